@@ -519,6 +519,50 @@ impl LobeModel {
     pub fn eval_local(self, params: &[f32; 3], wi: Vec3, wo: Vec3) -> f32 {
         with_kernel!(self, params, k => k.f(wi, wo))
     }
+
+    /// The constants a kernel derives from `params`, as the GPU reads them (the renderer stores
+    /// them with each dictionary lobe so that no shader recomputes them):
+    ///
+    /// | model | constants |
+    /// | --- | --- |
+    /// | Lambertian | none |
+    /// | Oren-Nayar | `A / pi`, `B / pi` |
+    /// | Blinn-Phong | `n`, `(n + 2) / (2 pi)` |
+    /// | Ward | `1 / ax^2`, `1 / ay^2`, `1 / (4 pi ax ay)` |
+    /// | Cook-Torrance | `1 / m^2`, `1 / (pi m^2)`, `F0` |
+    /// | Lafortune | `Cx`, `Cz`, `n` |
+    /// | Ashikhmin-Shirley | `nu`, `nv`, `(nu + nv) / 2`, `sqrt((nu + 1)(nv + 1)) / (8 pi)`, `Rs` |
+    ///
+    /// Unused entries are 0.
+    pub fn kernel_constants(self, params: &[f32; 3]) -> [f32; 5] {
+        match self {
+            LobeModel::Lambertian => [0.0; 5],
+            LobeModel::OrenNayar => {
+                let k = OrenNayarK::new(params);
+                [k.a, k.b, 0.0, 0.0, 0.0]
+            }
+            LobeModel::BlinnPhong => {
+                let k = BlinnPhongK::new(params);
+                [k.n, k.norm, 0.0, 0.0, 0.0]
+            }
+            LobeModel::Ward => {
+                let k = WardK::new(params);
+                [k.inv_ax2, k.inv_ay2, k.norm, 0.0, 0.0]
+            }
+            LobeModel::CookTorrance => {
+                let k = CookTorranceK::new(params);
+                [k.inv_m2, k.norm, k.f0, 0.0, 0.0]
+            }
+            LobeModel::Lafortune => {
+                let k = LafortuneK::new(params);
+                [k.cx, k.cz, k.n, 0.0, 0.0]
+            }
+            LobeModel::AshikhminShirley => {
+                let k = AshikhminShirleyK::new(params);
+                [k.nu, k.nv, k.n_mid, k.norm, k.rs]
+            }
+        }
+    }
 }
 
 impl Lobe {

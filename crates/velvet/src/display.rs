@@ -61,6 +61,24 @@ pub fn write_image(
     Ok(())
 }
 
+/// Writes an 8-bit RGBA image (rows top to bottom, already display encoded) as PNG, through a
+/// temporary file renamed into place.
+pub fn write_png_rgba8(path: &Path, width: u32, height: u32, rgba: &[u8]) -> Result<()> {
+    let tmp_dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let tmp = tempfile::Builder::new()
+        .prefix(".velvet-")
+        .suffix(".png")
+        .tempfile_in(tmp_dir)
+        .with_context(|| format!("cannot create a file in {}", tmp_dir.display()))?;
+    let img = image::RgbaImage::from_raw(width, height, rgba.to_vec())
+        .ok_or_else(|| anyhow::anyhow!("image buffer of the wrong size"))?;
+    img.save_with_format(tmp.path(), image::ImageFormat::Png)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    tmp.persist(path).with_context(|| format!("cannot write {}", path.display()))?;
+    publish_permissions(path);
+    Ok(())
+}
+
 /// Temporary files are created private (0600); give a finished output the usual 0644.
 pub fn publish_permissions(path: &Path) {
     #[cfg(unix)]

@@ -3,6 +3,7 @@
 mod cmd;
 mod display;
 mod progress;
+mod scenes;
 
 use std::process::ExitCode;
 
@@ -35,6 +36,8 @@ enum Command {
     Fit(cmd::fit::Args),
     /// Write a quality report (metrics, plots, image strips, baselines) of an SPMM.
     Report(cmd::report::Args),
+    /// Ray trace a scene file or built-in scene on the GPU into a PNG (and EXR).
+    Render(cmd::render::Args),
     /// Build the demo materials (cached) and show them: originals beside their SPMMs.
     Demo(cmd::demo::Args),
 }
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Sample(a) => cmd::sample::run(a),
         Command::Fit(a) => cmd::fit::run(a),
         Command::Report(a) => cmd::report::run(a),
+        Command::Render(a) => cmd::render::run(a),
         Command::Demo(a) => cmd::demo::run(a),
     };
     match result {

@@ -49,6 +49,18 @@ pub fn default_cache_dir() -> PathBuf {
     }
 }
 
+/// The cache paths of one demo material: its BTF and its SPMM. The file names carry what
+/// determines their content, so changed settings never reuse a stale file.
+pub fn demo_paths(kind: MaterialKind, size: u32, cache: &Path) -> (PathBuf, PathBuf) {
+    let gen_opts = GenerateOptions { size, ..GenerateOptions::for_material(kind) };
+    let fit_opts = FitOptions::default();
+    let stem = format!("{}-{size}-spp{}-seed{}", kind.name(), gen_opts.spp, gen_opts.seed);
+    let btf_path = cache.join(format!("{stem}.vbtf"));
+    let spmm_path =
+        cache.join(format!("{stem}-c{}-k{}.spmm", fit_opts.clusters, fit_opts.components));
+    (btf_path, spmm_path)
+}
+
 /// Generate (or read from the cache) one demo BTF and its SPMM.
 pub fn demo_material(
     kind: MaterialKind,
@@ -58,12 +70,7 @@ pub fn demo_material(
 ) -> Result<(Btf, Spmm)> {
     let gen_opts = GenerateOptions { size, ..GenerateOptions::for_material(kind) };
     let fit_opts = FitOptions::default();
-    // The file names carry what determines their content, so changed settings never reuse a
-    // stale file.
-    let stem = format!("{}-{size}-spp{}-seed{}", kind.name(), gen_opts.spp, gen_opts.seed);
-    let btf_path = cache.join(format!("{stem}.vbtf"));
-    let spmm_path =
-        cache.join(format!("{stem}-c{}-k{}.spmm", fit_opts.clusters, fit_opts.components));
+    let (btf_path, spmm_path) = demo_paths(kind, size, cache);
     let btf = match (rebuild, velvet_btf::vbtf::read(&btf_path)) {
         (false, Ok(b)) => b,
         _ => {

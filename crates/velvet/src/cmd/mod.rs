@@ -6,6 +6,7 @@ pub mod fit;
 pub mod generate;
 pub mod import;
 pub mod info;
+pub mod render;
 pub mod report;
 pub mod sample;
 

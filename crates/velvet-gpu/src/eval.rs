@@ -1,0 +1,146 @@
+//! The evaluation kernel (`spmm_eval.wgsl`): one SPMM or raw BTF material evaluated on the GPU
+//! at a list of (texel, wi, wo, component limit) queries. Used by the tests that compare the GPU
+//! with the CPU specification, and by benchmarks of the evaluation alone.
+
+use std::time::Instant;
+
+use glam::Vec3;
+use wgpu::util::DeviceExt;
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::gpu_util::{
+    compute_pipeline, heap_bind_group, heap_layout, read_buffer, storage_buffer, storage_entry,
+    uniform_entry,
+};
+use crate::heap::Heap;
+use crate::layout::GpuEvalQuery;
+use crate::material::{ResolvedMaterial, pack_materials};
+use crate::shaders;
+
+/// One query: light `wi` and view `wo` in the texel frame, `texel` index, residual component
+/// limit (`layout::ALL_COMPONENTS` for all).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalQuery {
+    pub texel: u32,
+    pub wi: Vec3,
+    pub wo: Vec3,
+    pub components: u32,
+}
+
+/// A material uploaded with the evaluation pipeline.
+#[derive(Debug)]
+pub struct GpuEvaluator {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::ComputePipeline,
+    heap_group: wgpu::BindGroup,
+    query_layout: wgpu::BindGroupLayout,
+    heap: Heap,
+}
+
+impl GpuEvaluator {
+    /// Uploads `material` (an SPMM or BTF) as material 0.
+    ///
+    /// # Errors
+    /// When packing or uploading fails.
+    pub fn new(ctx: &GpuContext, material: &ResolvedMaterial) -> Result<GpuEvaluator> {
+        let packed = pack_materials(std::slice::from_ref(material))?;
+        let device = &ctx.device;
+        let heap = Heap::upload(device, packed.heap.words(), ctx.max_binding_bytes())?;
+        let materials =
+            storage_buffer(device, "velvet materials", bytemuck::cast_slice(&packed.materials));
+        let hl = heap_layout(device);
+        let query_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("velvet eval queries"),
+            entries: &[storage_entry(0, true), storage_entry(1, false), uniform_entry(2, false)],
+        });
+        let pipeline = compute_pipeline(
+            device,
+            "spmm_eval",
+            &shaders::eval_module(),
+            "spmm_eval_main",
+            &[&hl, &query_layout],
+            Some(heap.split()),
+        );
+        let heap_group = heap_bind_group(device, &hl, &heap, &materials);
+        Ok(GpuEvaluator {
+            device: device.clone(),
+            queue: ctx.queue.clone(),
+            pipeline,
+            heap_group,
+            query_layout,
+            heap,
+        })
+    }
+
+    /// The heap as uploaded (its split shows whether the multi-binding path is in use).
+    pub fn heap(&self) -> &Heap {
+        &self.heap
+    }
+
+    /// Evaluates every query; returns linear RGB per query and the GPU wall time of the dispatch
+    /// in seconds (submission to completion).
+    ///
+    /// # Errors
+    /// On a device failure.
+    pub fn eval(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
+        if queries.is_empty() {
+            return Ok((Vec::new(), 0.0));
+        }
+        let n =
+            u32::try_from(queries.len()).ok().filter(|&n| n <= 65_535 * 64).ok_or_else(|| {
+                GpuError::Invalid(format!("{} queries: at most 4194240", queries.len()))
+            })?;
+        let q: Vec<GpuEvalQuery> = queries
+            .iter()
+            .map(|q| GpuEvalQuery {
+                wi: q.wi.extend(f32::from_bits(q.texel)).to_array(),
+                wo: q.wo.extend(f32::from_bits(q.components)).to_array(),
+            })
+            .collect();
+        let d = &self.device;
+        let qbuf = storage_buffer(d, "velvet eval queries", bytemuck::cast_slice(&q));
+        let size = queries.len() as u64 * 16;
+        let results = d.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet eval results"),
+            size,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let count = d.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("velvet eval count"),
+            contents: bytemuck::cast_slice(&[n, 0, 0, 0]),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let group = d.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("velvet eval queries"),
+            layout: &self.query_layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: qbuf.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: results.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: count.as_entire_binding() },
+            ],
+        });
+        let mut enc = d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("spmm_eval"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &self.heap_group, &[]);
+            pass.set_bind_group(1, &group, &[]);
+            pass.dispatch_workgroups(n.div_ceil(64), 1, 1);
+        }
+        let start = Instant::now();
+        self.queue.submit([enc.finish()]);
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| GpuError::Device(format!("waiting for the GPU: {e}")))?;
+        let secs = start.elapsed().as_secs_f64();
+        let bytes = read_buffer(d, &self.queue, &results, size)?;
+        let v: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
+        Ok((v.iter().map(|r| [r[0], r[1], r[2]]).collect(), secs))
+    }
+}

@@ -1,0 +1,203 @@
+//! `#[repr(C)]` mirrors of the WGSL structs (checked against the shaders by a naga test) and the
+//! layout constants shared with them.
+//!
+//! # The material heap
+//!
+//! All material data lives in one logical array of u32 words, the *heap*
+//! ([`crate::heap::Heap`]), split across up to eight storage bindings when it is larger than
+//! the device's binding limit (the analogue of the paper's slices of 3D textures). A
+//! [`GpuMaterial`] holds word offsets into it. An SPMM material packs, following Silva & Santos
+//! 2012, section 3:
+//!
+//! | array | per | type | offset field |
+//! | --- | --- | --- | --- |
+//! | cluster id | texel | u8 (4 per word) | `clusters` |
+//! | lobe count m | texel | u8 | `counts` |
+//! | lobe index into the cluster's dictionary | lobe slot (`max_lobes` per texel, fixed stride) | u16 (2 per word) | `indices` |
+//! | lobe weight | lobe slot | 3 x f32 (RGB) | `weights` |
+//! | residual coefficients | texel | K x f32 | `coeffs` |
+//! | first dictionary lobe | cluster | u32 | `dict_offsets` |
+//! | dictionary lobe | lobe | [`LOBE_WORDS`] words: model, kernel constants, frame | `dict` |
+//! | residual basis | cluster x (view, light) pair x (K + 1) | RGBA f16 (2 words) or f32 (4 words), mean first | `basis` |
+//! | direction tables | view, light | [`TABLE_WORDS`]-word header, 16-float records, compact grid | `view_table`, `light_table` |
+//!
+//! Like the paper, lobe slots have a fixed stride per texel (the model's largest lobe count)
+//! and the per-texel count says how many are used. The basis is ordered so that the K + 1
+//! vectors a (view, light) tap needs are contiguous. A raw BTF material (`btf`) stores its table
+//! as f16 RGB per texel and pair (`btf`) and its direction tables.
+
+use bytemuck::{Pod, Zeroable};
+
+/// Heap words per dictionary lobe (`lobes.wgsl`).
+pub const LOBE_WORDS: usize = 16;
+
+/// Heap words of a direction-table header (`interp.wgsl`).
+pub const TABLE_WORDS: usize = 12;
+
+/// Storage bindings the heap can be split across (`heap.wgsl`).
+pub const HEAP_BINDINGS: usize = 8;
+
+/// The residual component limit meaning "all" (`spmm.wgsl`).
+pub const ALL_COMPONENTS: u32 = u32::MAX;
+
+/// Material kinds as the shaders number them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum MaterialKindId {
+    Lambert = 0,
+    Ggx = 1,
+    Mirror = 2,
+    Spmm = 3,
+    Btf = 4,
+}
+
+/// [`GpuMaterial::flags`]: the residual basis is f16.
+pub const MAT_BASIS_F16: u32 = 1;
+/// [`GpuMaterial::flags`]: evaluate the analytic part only.
+pub const MAT_RESIDUAL_OFF: u32 = 2;
+
+/// One material (128 bytes; WGSL `Material` in `heap.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuMaterial {
+    /// [`MaterialKindId`].
+    pub kind: u32,
+    /// [`MAT_BASIS_F16`] | [`MAT_RESIDUAL_OFF`].
+    pub flags: u32,
+    /// Texels along u (SPMM, BTF).
+    pub width: u32,
+    /// Texels along v.
+    pub height: u32,
+    /// Lambert / GGX diffuse albedo, linear RGB; w = GGX alpha (roughness squared).
+    pub albedo: [f32; 4],
+    /// GGX Schlick F0 (rgb); w = 1 / tile size in metres (SPMM, BTF).
+    pub f0: [f32; 4],
+    /// Added ideal mirror reflectance (rgb); w = cos of the pattern rotation.
+    pub mirror: [f32; 4],
+    /// sin of the pattern rotation.
+    pub rot_sin: f32,
+    /// Captured view directions.
+    pub n_views: u32,
+    /// Captured light directions.
+    pub n_lights: u32,
+    /// Residual components K stored.
+    pub components: u32,
+    /// Lobe slots per texel.
+    pub max_lobes: u32,
+    /// Heap offsets (words); see the module documentation.
+    pub clusters: u32,
+    pub counts: u32,
+    pub indices: u32,
+    pub weights: u32,
+    pub coeffs: u32,
+    pub dict_offsets: u32,
+    pub dict: u32,
+    pub basis: u32,
+    pub view_table: u32,
+    pub light_table: u32,
+    pub btf: u32,
+}
+
+/// A point light (32 bytes; WGSL `Light` in `frame.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuLight {
+    /// Position, metres; w unused.
+    pub position: [f32; 4],
+    /// Radiant intensity per channel, W/sr; w unused.
+    pub intensity: [f32; 4],
+}
+
+/// [`GpuFrame::flags`]: trace ambient-occlusion rays.
+pub const FRAME_AO: u32 = 1;
+/// [`GpuFrame::flags`]: jitter primary rays inside their pixel.
+pub const FRAME_JITTER: u32 = 2;
+
+/// Per-frame uniform (128 bytes; WGSL `FrameUniform` in `frame.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuFrame {
+    /// Camera position (metres); w = tan(fov_y / 2).
+    pub origin: [f32; 4],
+    /// Unit view direction; w = width / height.
+    pub forward: [f32; 4],
+    /// Unit image-right direction; w unused.
+    pub right: [f32; 4],
+    /// Unit image-up direction; w = ray offset along the geometric normal, metres.
+    pub up: [f32; 4],
+    /// Ambient radiance (rgb); w = AO distance, metres.
+    pub ambient: [f32; 4],
+    pub width: u32,
+    pub height: u32,
+    /// 0 restarts the accumulation.
+    pub frame_index: u32,
+    pub light_count: u32,
+    /// Maximum number of specular bounces.
+    pub specular_depth: u32,
+    /// [`FRAME_AO`] | [`FRAME_JITTER`].
+    pub flags: u32,
+    /// Residual component limit ([`ALL_COMPONENTS`] for all).
+    pub components: u32,
+    /// BVH nodes (0 for an empty scene).
+    pub node_count: u32,
+    /// Random seed of the image.
+    pub seed: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+}
+
+/// Ray and evaluation counts of one frame (32 bytes; WGSL `RayCounters` in `frame.wgsl`),
+/// written by the counting pipeline only.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct GpuRayCounters {
+    /// Primary rays (one per pixel).
+    pub primary: u32,
+    /// Shadow rays.
+    pub shadow: u32,
+    /// Ambient-occlusion rays.
+    pub ao: u32,
+    /// Specular reflection rays.
+    pub specular: u32,
+    /// SPMM evaluations (lights and AO at SPMM hits that were not in shadow).
+    pub spmm_evals: u32,
+    /// Raw BTF evaluations.
+    pub btf_evals: u32,
+    /// Closest hits found (primary and specular rays that hit).
+    pub hits: u32,
+    pub _pad0: u32,
+}
+
+impl GpuRayCounters {
+    /// All rays traced.
+    pub fn rays(&self) -> u64 {
+        self.primary as u64 + self.shadow as u64 + self.ao as u64 + self.specular as u64
+    }
+}
+
+/// Tone-mapping uniform (32 bytes; WGSL `TonemapUniform` in `tonemap.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuTonemap {
+    pub width: u32,
+    pub height: u32,
+    /// 0 Khronos PBR Neutral, 1 clamp.
+    pub mode: u32,
+    pub _pad0: u32,
+    /// Linear scale applied before tone mapping.
+    pub exposure: f32,
+    pub _pad1: f32,
+    pub _pad2: f32,
+    pub _pad3: f32,
+}
+
+/// One query of the evaluation kernel (32 bytes; WGSL `EvalQuery` in `spmm_eval.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuEvalQuery {
+    /// Light direction (texel frame); w = bits of the texel index.
+    pub wi: [f32; 4],
+    /// View direction (texel frame); w = bits of the component limit.
+    pub wo: [f32; 4],
+}

@@ -1,0 +1,388 @@
+//! Scene materials resolved to data ([`MaterialData`]: files loaded) and packed into the heap
+//! ([`pack_materials`]); see [`crate::layout`] for the packed layout.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use glam::Vec3;
+use half::f16;
+use velvet_btf::interp::{DirectionTable, Outside, Projection, RECORD_LEN};
+use velvet_btf::{Btf, BtfData, Sampling};
+use velvet_scene::{Material, MaterialKind};
+use velvet_spmm::model::{BasisPrecision, Spmm};
+
+use crate::error::{GpuError, Result};
+use crate::heap::HeapBuilder;
+use crate::layout::{
+    GpuMaterial, LOBE_WORDS, MAT_BASIS_F16, MAT_RESIDUAL_OFF, MaterialKindId, TABLE_WORDS,
+};
+
+/// What a material slot renders with, files loaded.
+#[derive(Clone, Debug)]
+pub enum MaterialData {
+    /// Lambertian, linear RGB albedo.
+    Lambert { albedo: Vec3 },
+    /// GGX over Lambert (see [`velvet_scene::MaterialKind::Ggx`]).
+    Ggx { albedo: Vec3, roughness: f32, f0: Vec3 },
+    /// Ideal mirror (its reflectance is the material's `mirror`).
+    Mirror,
+    /// An SPMM tiled every `tile_mm` millimetres, rotated by `rotation_deg`; `residual: false`
+    /// evaluates the analytic part only.
+    Spmm { model: Arc<Spmm>, tile_mm: f32, rotation_deg: f32, residual: bool },
+    /// A raw BTF (the ground truth), tiled like an SPMM.
+    Btf { btf: Arc<Btf>, tile_mm: f32, rotation_deg: f32 },
+}
+
+/// One material slot of the scene.
+#[derive(Clone, Debug)]
+pub struct ResolvedMaterial {
+    /// The scene material's name.
+    pub name: String,
+    /// Its data.
+    pub data: MaterialData,
+    /// Linear RGB reflectance of the added ideal mirror reflection.
+    pub mirror: Vec3,
+    /// The file it came from, if any.
+    pub file: Option<PathBuf>,
+}
+
+/// Loaded material files, shared between slots that name the same file.
+#[derive(Debug, Default)]
+pub struct MaterialCache {
+    spmm: HashMap<PathBuf, Arc<Spmm>>,
+    btf: HashMap<PathBuf, Arc<Btf>>,
+}
+
+impl MaterialCache {
+    /// An empty cache.
+    pub fn new() -> MaterialCache {
+        MaterialCache::default()
+    }
+
+    /// The SPMM in `file` (loaded once).
+    pub fn spmm(&mut self, name: &str, file: &Path) -> Result<Arc<Spmm>> {
+        if let Some(m) = self.spmm.get(file) {
+            return Ok(m.clone());
+        }
+        let m = Arc::new(velvet_spmm::format::read(file).map_err(|e| GpuError::Material {
+            name: name.into(),
+            file: file.into(),
+            message: e.to_string(),
+        })?);
+        self.spmm.insert(file.into(), m.clone());
+        Ok(m)
+    }
+
+    /// The BTF in `file` (`.vbtf`, or any Bonn format; loaded once, as f16).
+    pub fn btf(&mut self, name: &str, file: &Path) -> Result<Arc<Btf>> {
+        if let Some(b) = self.btf.get(file) {
+            return Ok(b.clone());
+        }
+        let err =
+            |e: String| GpuError::Material { name: name.into(), file: file.into(), message: e };
+        let is_vbtf = file.extension().is_some_and(|e| e.eq_ignore_ascii_case("vbtf"));
+        let btf = if is_vbtf {
+            velvet_btf::vbtf::read(file).map_err(|e| err(e.to_string()))?
+        } else {
+            velvet_btf::bonn::open(file, &Default::default()).map_err(|e| err(e.to_string()))?
+        };
+        let b = Arc::new(btf);
+        self.btf.insert(file.into(), b.clone());
+        Ok(b)
+    }
+}
+
+/// Resolves scene materials (name, material) to data, loading files through `cache`.
+///
+/// # Errors
+/// [`GpuError::Material`] naming the material and file that failed.
+pub fn resolve_materials(
+    materials: &[(String, Material)],
+    cache: &mut MaterialCache,
+) -> Result<Vec<ResolvedMaterial>> {
+    materials
+        .iter()
+        .map(|(name, m)| {
+            let data = match &m.kind {
+                MaterialKind::Lambert { albedo } => MaterialData::Lambert { albedo: *albedo },
+                MaterialKind::Ggx { albedo, roughness, f0 } => {
+                    MaterialData::Ggx { albedo: *albedo, roughness: *roughness, f0: *f0 }
+                }
+                MaterialKind::Mirror { .. } => MaterialData::Mirror,
+                MaterialKind::Spmm { file, tile_mm, rotation_deg } => MaterialData::Spmm {
+                    model: cache.spmm(name, file)?,
+                    tile_mm: *tile_mm,
+                    rotation_deg: *rotation_deg,
+                    residual: true,
+                },
+                MaterialKind::Btf { file, tile_mm, rotation_deg } => MaterialData::Btf {
+                    btf: cache.btf(name, file)?,
+                    tile_mm: *tile_mm,
+                    rotation_deg: *rotation_deg,
+                },
+            };
+            let mirror = match &m.kind {
+                MaterialKind::Mirror { reflectance } => *reflectance,
+                _ => m.mirror,
+            };
+            Ok(ResolvedMaterial {
+                name: name.clone(),
+                data,
+                mirror,
+                file: m.file().map(Into::into),
+            })
+        })
+        .collect()
+}
+
+/// Direction tables already packed, by sampling (materials over the same sampling share them).
+#[derive(Default)]
+struct TableCache {
+    tables: Vec<(Sampling, u32)>,
+}
+
+impl TableCache {
+    fn get(&mut self, heap: &mut HeapBuilder, sampling: &Sampling) -> Result<u32> {
+        if let Some((_, at)) = self.tables.iter().find(|(s, _)| s == sampling) {
+            return Ok(*at);
+        }
+        let table = DirectionTable::new(sampling, Projection::default(), Outside::default())
+            .map_err(|e| GpuError::Invalid(format!("direction table: {e}")))?;
+        let at = pack_table(heap, &table)?;
+        self.tables.push((sampling.clone(), at));
+        Ok(at)
+    }
+}
+
+/// Packs a direction table: header, records, cell starts, cell references. Returns the
+/// header's offset.
+pub fn pack_table(heap: &mut HeapBuilder, table: &DirectionTable) -> Result<u32> {
+    let header = heap.push_zeros(TABLE_WORDS, "direction table")?;
+    let records: Vec<f32> = table.triangles().iter().flatten().copied().collect();
+    debug_assert_eq!(records.len() % RECORD_LEN, 0);
+    let rec = heap.push_f32s(&records, "direction table")?;
+    let starts = heap.push_u32s(table.cell_starts(), "direction table")?;
+    let refs = heap.push_u32s(table.cell_refs(), "direction table")?;
+    let g = table.grid();
+    let z_weight = match table.projection() {
+        Projection::Parabolic => 1.0f32,
+        Projection::Orthographic => 0.0,
+    };
+    let h = [
+        g.origin[0].to_bits(),
+        g.origin[1].to_bits(),
+        g.cell_size[0].to_bits(),
+        g.cell_size[1].to_bits(),
+        g.inv_cell_size[0].to_bits(),
+        g.inv_cell_size[1].to_bits(),
+        g.resolution[0],
+        g.resolution[1],
+        z_weight.to_bits(),
+        rec,
+        starts,
+        refs,
+    ];
+    heap.words_mut()[header as usize..header as usize + TABLE_WORDS].copy_from_slice(&h);
+    Ok(header)
+}
+
+/// The 16 heap words of a dictionary lobe (`lobes.wgsl`).
+pub fn lobe_words(lobe: &velvet_brdf::Lobe) -> [u32; LOBE_WORDS] {
+    let mut w = [0u32; LOBE_WORDS];
+    w[0] = lobe.model.id() as u32;
+    for (i, c) in lobe.model.kernel_constants(&lobe.params).iter().enumerate() {
+        w[1 + i] = c.to_bits();
+    }
+    for (a, axis) in [lobe.frame.x, lobe.frame.y, lobe.frame.z].iter().enumerate() {
+        for k in 0..3 {
+            w[6 + 3 * a + k] = axis[k].to_bits();
+        }
+    }
+    w
+}
+
+/// Where an SPMM's edit-able arrays live in the heap (for in-place updates).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SpmmOffsets {
+    /// Offset of the lobe weights (3 f32 per slot).
+    pub weights: u32,
+    /// Offset of the dictionary (16 words per lobe).
+    pub dict: u32,
+}
+
+/// Packs one SPMM; fills the SPMM fields of `g`.
+fn pack_spmm(
+    heap: &mut HeapBuilder,
+    tables: &mut TableCache,
+    name: &str,
+    m: &Spmm,
+    g: &mut GpuMaterial,
+) -> Result<SpmmOffsets> {
+    let n = m.texel_count();
+    let max_lobes = (0..n).map(|t| m.lobe_count(t)).max().unwrap_or(0).max(1);
+    let slots =
+        n.checked_mul(max_lobes).filter(|s| *s < u32::MAX as usize / 3).ok_or_else(|| {
+            GpuError::TooLarge(format!("material `{name}`: too many lobe slots for the GPU layout"))
+        })?;
+    let mut counts = Vec::with_capacity(n);
+    let mut indices = vec![0u16; slots];
+    let mut weights = vec![0f32; slots * 3];
+    for t in 0..n {
+        let r = m.lobe_range(t);
+        counts.push(r.len() as u8);
+        for (j, i) in r.enumerate() {
+            let s = t * max_lobes + j;
+            indices[s] = m.lobe_indices()[i];
+            weights[s * 3..s * 3 + 3].copy_from_slice(&m.lobe_weights()[i]);
+        }
+    }
+    g.kind = MaterialKindId::Spmm as u32;
+    g.width = m.width();
+    g.height = m.height();
+    g.n_views = m.views().len() as u32;
+    g.n_lights = m.lights().len() as u32;
+    g.components = m.components() as u32;
+    g.max_lobes = max_lobes as u32;
+    let what = format!("material `{name}`");
+    g.clusters = heap.push_bytes(m.cluster_ids(), &what)?;
+    g.counts = heap.push_bytes(&counts, &what)?;
+    g.indices = heap.push_u16s(&indices, &what)?;
+    g.weights = heap.push_f32s(&weights, &what)?;
+    g.coeffs = heap.push_f32s(m.all_coefficients(), &what)?;
+    g.dict_offsets = heap.push_u32s(&m.dictionary_offsets()[..m.n_clusters()], &what)?;
+    let dict: Vec<u32> = m.dictionary().iter().flat_map(lobe_words).collect();
+    g.dict = heap.push_u32s(&dict, &what)?;
+    // Basis reordered to [cluster][pair][k][rgba]: the K + 1 vectors of a tap are contiguous.
+    let k1 = m.components() + 1;
+    let pairs = m.views().len() * m.lights().len();
+    let f16_basis = m.basis_precision() == BasisPrecision::F16;
+    let per = if f16_basis { 2 } else { 4 };
+    let total = m.n_clusters() * pairs * k1 * per;
+    g.basis = heap.push_zeros(total, &what)?;
+    {
+        let words = &mut heap.words_mut()[g.basis as usize..g.basis as usize + total];
+        for c in 0..m.n_clusters() {
+            for k in 0..k1 {
+                let v = if k == 0 { m.cluster_mean(c) } else { m.cluster_component(c, k - 1) };
+                for p in 0..pairs {
+                    let rgb = [v[p * 3], v[p * 3 + 1], v[p * 3 + 2]];
+                    let at = ((c * pairs + p) * k1 + k) * per;
+                    if f16_basis {
+                        let h = rgb.map(f16::from_f32);
+                        words[at] = h[0].to_bits() as u32 | (h[1].to_bits() as u32) << 16;
+                        words[at + 1] = h[2].to_bits() as u32;
+                    } else {
+                        for ch in 0..3 {
+                            words[at + ch] = rgb[ch].to_bits();
+                        }
+                    }
+                }
+            }
+        }
+    }
+    if f16_basis {
+        g.flags |= MAT_BASIS_F16;
+    }
+    g.view_table = tables.get(heap, m.views())?;
+    g.light_table = tables.get(heap, m.lights())?;
+    Ok(SpmmOffsets { weights: g.weights, dict: g.dict })
+}
+
+/// Packs a raw BTF as f16; fills the BTF fields of `g`.
+fn pack_btf(
+    heap: &mut HeapBuilder,
+    tables: &mut TableCache,
+    name: &str,
+    b: &Btf,
+    g: &mut GpuMaterial,
+) -> Result<()> {
+    let what = format!("material `{name}`");
+    let values = b.value_count();
+    if values as u64 >= u32::MAX as u64 {
+        return Err(GpuError::TooLarge(format!(
+            "{what}: a raw BTF of {values} values is too large for the GPU layout (at most 2^32)"
+        )));
+    }
+    g.kind = MaterialKindId::Btf as u32;
+    g.width = b.width();
+    g.height = b.height();
+    g.n_views = b.views().len() as u32;
+    g.n_lights = b.lights().len() as u32;
+    g.btf = match b.data() {
+        BtfData::F16(v) => heap.push_f16s(v, &what)?,
+        BtfData::F32(v) => {
+            let h: Vec<f16> = v.iter().map(|&x| f16::from_f32(x)).collect();
+            heap.push_f16s(&h, &what)?
+        }
+    };
+    g.view_table = tables.get(heap, b.views())?;
+    g.light_table = tables.get(heap, b.lights())?;
+    Ok(())
+}
+
+/// The packed material table and heap of a scene.
+#[derive(Clone, Debug, Default)]
+pub struct PackedMaterials {
+    /// One entry per material id.
+    pub materials: Vec<GpuMaterial>,
+    /// The heap words.
+    pub heap: HeapBuilder,
+    /// Per material, where its SPMM arrays are (None for other kinds).
+    pub spmm: Vec<Option<SpmmOffsets>>,
+}
+
+/// Packs resolved materials (material id = index).
+///
+/// # Errors
+/// [`GpuError::TooLarge`] when the data exceeds the layout's limits.
+pub fn pack_materials(materials: &[ResolvedMaterial]) -> Result<PackedMaterials> {
+    let mut heap = HeapBuilder::new();
+    // Word 0 is never a valid offset of anything: keep one zero word so bad offsets read 0.
+    heap.push_zeros(1, "heap")?;
+    let mut tables = TableCache::default();
+    let mut out = Vec::with_capacity(materials.len().max(1));
+    let mut spmm = Vec::with_capacity(materials.len());
+    for r in materials {
+        let mut g = GpuMaterial::default();
+        let rotation = |deg: f32| deg.to_radians().sin_cos();
+        let mut offsets = None;
+        match &r.data {
+            MaterialData::Lambert { albedo } => {
+                g.kind = MaterialKindId::Lambert as u32;
+                g.albedo = albedo.extend(0.0).to_array();
+            }
+            MaterialData::Ggx { albedo, roughness, f0 } => {
+                g.kind = MaterialKindId::Ggx as u32;
+                g.albedo = albedo.extend(roughness * roughness).to_array();
+                g.f0 = f0.extend(0.0).to_array();
+            }
+            MaterialData::Mirror => g.kind = MaterialKindId::Mirror as u32,
+            MaterialData::Spmm { model, tile_mm, rotation_deg, residual } => {
+                offsets = Some(pack_spmm(&mut heap, &mut tables, &r.name, model, &mut g)?);
+                if !residual {
+                    g.flags |= MAT_RESIDUAL_OFF;
+                }
+                g.f0[3] = 1000.0 / tile_mm;
+                (g.rot_sin, g.mirror[3]) = rotation(*rotation_deg);
+            }
+            MaterialData::Btf { btf, tile_mm, rotation_deg } => {
+                pack_btf(&mut heap, &mut tables, &r.name, btf, &mut g)?;
+                g.f0[3] = 1000.0 / tile_mm;
+                (g.rot_sin, g.mirror[3]) = rotation(*rotation_deg);
+            }
+        }
+        if !matches!(r.data, MaterialData::Spmm { .. } | MaterialData::Btf { .. }) {
+            g.mirror[3] = 1.0;
+        }
+        g.mirror[0] = r.mirror.x;
+        g.mirror[1] = r.mirror.y;
+        g.mirror[2] = r.mirror.z;
+        out.push(g);
+        spmm.push(offsets);
+    }
+    if out.is_empty() {
+        out.push(GpuMaterial::default());
+    }
+    Ok(PackedMaterials { materials: out, heap, spmm })
+}

@@ -1,0 +1,899 @@
+//! The progressive ray-traced frame (`frame.wgsl` then `tonemap.wgsl`), shared by `velvet
+//! render`, `velvet bench`, the viewer and the tests.
+//!
+//! A [`Renderer`] owns the scene's GPU buffers, the accumulation buffer and the output texture.
+//! Every change of camera, lights, ambient light, materials or settings restarts the
+//! accumulation; [`Renderer::render`] adds frames (several per submission) and tone maps.
+
+use std::time::{Duration, Instant};
+
+use glam::Vec3;
+use velvet_scene::{
+    AmbientLight, Camera, GpuBvhNode, GpuTriangle, GpuVertex, PointLight, RenderSettings,
+    SceneGeometry,
+};
+use velvet_spmm::model::Spmm;
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::gpu_util::{
+    compute_pipeline, heap_bind_group, heap_layout, map_read, read_buffer, storage_buffer,
+    storage_entry, uniform_entry,
+};
+use crate::heap::Heap;
+use crate::layout::{
+    ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial, GpuRayCounters,
+    GpuTonemap,
+};
+use crate::material::{PackedMaterials, ResolvedMaterial, lobe_words, pack_materials};
+use crate::shaders;
+use crate::tonemap::ToneMap;
+
+/// Frames encoded per submission at most (one uniform slot each).
+pub const MAX_BATCH: u32 = 64;
+
+/// Bytes per frame-uniform slot (the dynamic-offset alignment every device accepts).
+const SLOT: u64 = 256;
+
+/// The output texture's format.
+pub const OUTPUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+
+/// Renderer options that are not scene settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RendererOptions {
+    /// Jitter primary rays within their pixel (anti-aliasing); off gives pixel-centre rays.
+    pub jitter: bool,
+    /// Seed of the per-pixel random sequences.
+    pub seed: u32,
+    /// Tone-mapping operator.
+    pub tone_map: ToneMap,
+}
+
+impl Default for RendererOptions {
+    fn default() -> Self {
+        RendererOptions { jitter: true, seed: 1, tone_map: ToneMap::PbrNeutral }
+    }
+}
+
+/// GPU times of the frames of one [`Renderer::render`] call.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameTimes {
+    /// Per frame, milliseconds of the `trace_frame` pass (from GPU timestamps; empty when the
+    /// device has none).
+    pub trace_ms: Vec<f64>,
+    /// Milliseconds of the final `tonemap` pass (timestamps), if measured.
+    pub tonemap_ms: Option<f64>,
+    /// Wall-clock time from the first submission to completion.
+    pub wall: Duration,
+}
+
+struct Timer {
+    queries: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    period_ns: f64,
+}
+
+/// The GPU half of a scene.
+pub struct Renderer {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    max_binding: u64,
+    opts: RendererOptions,
+    heap_layout: wgpu::BindGroupLayout,
+    scene_layout: wgpu::BindGroupLayout,
+    accum_layout: wgpu::BindGroupLayout,
+    tonemap_layout: wgpu::BindGroupLayout,
+    frame_pipeline: wgpu::ComputePipeline,
+    count_pipeline: Option<wgpu::ComputePipeline>,
+    counters: wgpu::Buffer,
+    tonemap_pipeline: wgpu::ComputePipeline,
+    heap: Heap,
+    packed: PackedMaterials,
+    materials_buf: wgpu::Buffer,
+    heap_group: wgpu::BindGroup,
+    triangles: wgpu::Buffer,
+    vertices: wgpu::Buffer,
+    nodes: wgpu::Buffer,
+    lights_buf: wgpu::Buffer,
+    scene_group: wgpu::BindGroup,
+    uniforms: wgpu::Buffer,
+    accum: wgpu::Buffer,
+    accum_group: wgpu::BindGroup,
+    tonemap_uniform: wgpu::Buffer,
+    output: wgpu::Texture,
+    tonemap_group: wgpu::BindGroup,
+    timer: Option<Timer>,
+    node_count: u32,
+    ray_offset: f32,
+    camera: Camera,
+    lights: Vec<PointLight>,
+    ambient: AmbientLight,
+    settings: RenderSettings,
+    frame_index: u32,
+}
+
+impl std::fmt::Debug for Renderer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Renderer")
+            .field("size", &(self.settings.width, self.settings.height))
+            .field("frames", &self.frame_index)
+            .field("heap_bytes", &self.heap.bytes())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Renderer {
+    /// Uploads `geometry` and `materials` (material id = index, as in
+    /// [`SceneGeometry::materials`]) and prepares `settings.width x settings.height` buffers.
+    ///
+    /// # Errors
+    /// When the settings are invalid, the data exceeds the device or the layout.
+    #[expect(clippy::too_many_arguments, reason = "one argument per part of a scene")]
+    pub fn new(
+        ctx: &GpuContext,
+        geometry: &SceneGeometry,
+        materials: &[ResolvedMaterial],
+        camera: Camera,
+        lights: &[PointLight],
+        ambient: AmbientLight,
+        settings: RenderSettings,
+        opts: RendererOptions,
+    ) -> Result<Renderer> {
+        settings.validate()?;
+        camera.validate()?;
+        let device = ctx.device.clone();
+        let d = &device;
+        let max_binding = ctx.max_binding_bytes();
+        let heap_layout = heap_layout(d);
+        let scene_layout = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("velvet scene"),
+            entries: &[
+                storage_entry(0, true),
+                storage_entry(1, true),
+                storage_entry(2, true),
+                storage_entry(3, true),
+            ],
+        });
+        let accum_layout = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("velvet accumulation"),
+            entries: &[storage_entry(0, false), uniform_entry(1, true), storage_entry(2, false)],
+        });
+        let tonemap_layout = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("velvet tonemap"),
+            entries: &[
+                storage_entry(0, true),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::StorageTexture {
+                        access: wgpu::StorageTextureAccess::WriteOnly,
+                        format: OUTPUT_FORMAT,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                    },
+                    count: None,
+                },
+                uniform_entry(2, false),
+            ],
+        });
+
+        let packed = pack_materials(materials)?;
+        let heap = Heap::upload(d, packed.heap.words(), max_binding)?;
+        let materials_buf =
+            storage_buffer(d, "velvet materials", bytemuck::cast_slice(&packed.materials));
+        let heap_group = heap_bind_group(d, &heap_layout, &heap, &materials_buf);
+        let frame_pipeline = compute_pipeline(
+            d,
+            "trace_frame",
+            &shaders::frame_module(),
+            "trace_frame",
+            &[&heap_layout, &scene_layout, &accum_layout],
+            Some(heap.split()),
+        );
+        let tonemap_pipeline = compute_pipeline(
+            d,
+            "tonemap",
+            &shaders::tonemap_module(),
+            "tonemap",
+            &[&tonemap_layout],
+            None,
+        );
+
+        let check = |what: &str, bytes: usize| -> Result<()> {
+            if bytes as u64 > max_binding {
+                return Err(GpuError::TooLarge(format!(
+                    "the scene's {what} take {} MiB, more than this device's {} MiB binding limit",
+                    bytes >> 20,
+                    max_binding >> 20
+                )));
+            }
+            Ok(())
+        };
+        check("triangles", std::mem::size_of_val(&geometry.triangles[..]))?;
+        check("vertices", std::mem::size_of_val(&geometry.vertices[..]))?;
+        let nodes_data: &[GpuBvhNode] = &geometry.bvh.nodes;
+        check("BVH nodes", std::mem::size_of_val(nodes_data))?;
+        let triangles: &[GpuTriangle] = &geometry.triangles;
+        let vertices: &[GpuVertex] = &geometry.vertices;
+        let triangles = storage_buffer(d, "velvet triangles", bytemuck::cast_slice(triangles));
+        let vertices = storage_buffer(d, "velvet vertices", bytemuck::cast_slice(vertices));
+        let nodes = storage_buffer(d, "velvet bvh", bytemuck::cast_slice(nodes_data));
+        let lights_buf = Self::make_lights(d, lights);
+        let scene_group =
+            Self::make_scene_group(d, &scene_layout, &triangles, &vertices, &nodes, &lights_buf);
+        let uniforms = d.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet frame uniforms"),
+            size: SLOT * MAX_BATCH as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let tonemap_uniform = d.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet tonemap uniform"),
+            size: std::mem::size_of::<GpuTonemap>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let (accum, output) = Self::make_targets(d, settings.width, settings.height, max_binding)?;
+        let counters = d.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet ray counters"),
+            size: std::mem::size_of::<GpuRayCounters>() as u64,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let accum_group = Self::make_accum_group(d, &accum_layout, &accum, &uniforms, &counters);
+        let tonemap_group =
+            Self::make_tonemap_group(d, &tonemap_layout, &accum, &output, &tonemap_uniform);
+        let timer = ctx.timestamps.then(|| {
+            let count = 2 * (MAX_BATCH + 1);
+            Timer {
+                queries: d.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("velvet timestamps"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count,
+                }),
+                resolve: d.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("velvet timestamp resolve"),
+                    size: count as u64 * 8,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+                readback: d.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("velvet timestamp readback"),
+                    size: count as u64 * 8,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                period_ns: ctx.queue.get_timestamp_period() as f64,
+            }
+        });
+        let (lo, hi) = geometry.bounds;
+        let extent = if lo.is_finite() && hi.is_finite() {
+            (hi - lo).max_element().max(lo.abs().max_element()).max(hi.abs().max_element())
+        } else {
+            1.0
+        };
+        Ok(Renderer {
+            device: device.clone(),
+            queue: ctx.queue.clone(),
+            max_binding,
+            opts,
+            heap_layout,
+            scene_layout,
+            accum_layout,
+            tonemap_layout,
+            frame_pipeline,
+            count_pipeline: None,
+            counters,
+            tonemap_pipeline,
+            heap,
+            packed,
+            materials_buf,
+            heap_group,
+            triangles,
+            vertices,
+            nodes,
+            lights_buf,
+            scene_group,
+            uniforms,
+            accum,
+            accum_group,
+            tonemap_uniform,
+            output,
+            tonemap_group,
+            timer,
+            node_count: nodes_data.len() as u32,
+            ray_offset: (extent * 1e-5).max(1e-7),
+            camera,
+            lights: lights.to_vec(),
+            ambient,
+            settings,
+            frame_index: 0,
+        })
+    }
+
+    fn make_lights(d: &wgpu::Device, lights: &[PointLight]) -> wgpu::Buffer {
+        let l: Vec<GpuLight> = lights
+            .iter()
+            .map(|l| GpuLight {
+                position: l.position.extend(1.0).to_array(),
+                intensity: l.radiant_intensity().extend(0.0).to_array(),
+            })
+            .collect();
+        storage_buffer(d, "velvet lights", bytemuck::cast_slice(&l))
+    }
+
+    fn make_scene_group(
+        d: &wgpu::Device,
+        layout: &wgpu::BindGroupLayout,
+        triangles: &wgpu::Buffer,
+        vertices: &wgpu::Buffer,
+        nodes: &wgpu::Buffer,
+        lights: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        d.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("velvet scene"),
+            layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: triangles.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: vertices.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: nodes.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: lights.as_entire_binding() },
+            ],
+        })
+    }
+
+    fn make_targets(
+        d: &wgpu::Device,
+        width: u32,
+        height: u32,
+        max_binding: u64,
+    ) -> Result<(wgpu::Buffer, wgpu::Texture)> {
+        let bytes = width as u64 * height as u64 * 16;
+        if bytes > max_binding {
+            return Err(GpuError::TooLarge(format!(
+                "a {width}x{height} accumulation buffer ({} MiB) exceeds this device's {} MiB \
+                 binding limit",
+                bytes >> 20,
+                max_binding >> 20
+            )));
+        }
+        let accum = d.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet accumulation"),
+            size: bytes,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let output = d.create_texture(&wgpu::TextureDescriptor {
+            label: Some("velvet output"),
+            size: wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: OUTPUT_FORMAT,
+            usage: wgpu::TextureUsages::STORAGE_BINDING
+                | wgpu::TextureUsages::TEXTURE_BINDING
+                | wgpu::TextureUsages::COPY_SRC,
+            view_formats: &[],
+        });
+        Ok((accum, output))
+    }
+
+    fn make_accum_group(
+        d: &wgpu::Device,
+        layout: &wgpu::BindGroupLayout,
+        accum: &wgpu::Buffer,
+        uniforms: &wgpu::Buffer,
+        counters: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        d.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("velvet accumulation"),
+            layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: accum.as_entire_binding() },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: uniforms,
+                        offset: 0,
+                        size: wgpu::BufferSize::new(std::mem::size_of::<GpuFrame>() as u64),
+                    }),
+                },
+                wgpu::BindGroupEntry { binding: 2, resource: counters.as_entire_binding() },
+            ],
+        })
+    }
+
+    fn make_tonemap_group(
+        d: &wgpu::Device,
+        layout: &wgpu::BindGroupLayout,
+        accum: &wgpu::Buffer,
+        output: &wgpu::Texture,
+        uniform: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        let view = output.create_view(&wgpu::TextureViewDescriptor::default());
+        d.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("velvet tonemap"),
+            layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: accum.as_entire_binding() },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::TextureView(&view),
+                },
+                wgpu::BindGroupEntry { binding: 2, resource: uniform.as_entire_binding() },
+            ],
+        })
+    }
+
+    /// Restarts the accumulation (the next frame overwrites it).
+    pub fn restart(&mut self) {
+        self.frame_index = 0;
+    }
+
+    /// Frames accumulated since the last restart.
+    pub fn frames_accumulated(&self) -> u32 {
+        self.frame_index
+    }
+
+    /// The current settings.
+    pub fn settings(&self) -> &RenderSettings {
+        &self.settings
+    }
+
+    /// The current camera.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// The current lights.
+    pub fn lights(&self) -> &[PointLight] {
+        &self.lights
+    }
+
+    /// The current ambient light.
+    pub fn ambient(&self) -> AmbientLight {
+        self.ambient
+    }
+
+    /// The packed material table (for statistics and tests).
+    pub fn materials(&self) -> &[GpuMaterial] {
+        &self.packed.materials
+    }
+
+    /// Bytes of GPU memory the materials use.
+    pub fn material_bytes(&self) -> u64 {
+        self.heap.bytes() + self.materials_buf.size()
+    }
+
+    /// The output texture (`OUTPUT_FORMAT`, the settings' size), tone mapped and sRGB encoded.
+    pub fn output_texture(&self) -> &wgpu::Texture {
+        &self.output
+    }
+
+    /// Changes the camera; restarts.
+    pub fn set_camera(&mut self, camera: Camera) -> Result<()> {
+        camera.validate()?;
+        self.camera = camera;
+        self.restart();
+        Ok(())
+    }
+
+    /// Replaces the lights; restarts.
+    pub fn set_lights(&mut self, lights: &[PointLight]) {
+        self.lights = lights.to_vec();
+        self.lights_buf = Self::make_lights(&self.device, lights);
+        self.scene_group = Self::make_scene_group(
+            &self.device,
+            &self.scene_layout,
+            &self.triangles,
+            &self.vertices,
+            &self.nodes,
+            &self.lights_buf,
+        );
+        self.restart();
+    }
+
+    /// Changes the ambient light; restarts.
+    pub fn set_ambient(&mut self, ambient: AmbientLight) {
+        self.ambient = ambient;
+        self.restart();
+    }
+
+    /// Changes the settings (a new size reallocates the targets); restarts.
+    pub fn set_settings(&mut self, settings: RenderSettings) -> Result<()> {
+        settings.validate()?;
+        if (settings.width, settings.height) != (self.settings.width, self.settings.height) {
+            let (accum, output) = Self::make_targets(
+                &self.device,
+                settings.width,
+                settings.height,
+                self.max_binding,
+            )?;
+            self.accum_group = Self::make_accum_group(
+                &self.device,
+                &self.accum_layout,
+                &accum,
+                &self.uniforms,
+                &self.counters,
+            );
+            self.tonemap_group = Self::make_tonemap_group(
+                &self.device,
+                &self.tonemap_layout,
+                &accum,
+                &output,
+                &self.tonemap_uniform,
+            );
+            self.accum = accum;
+            self.output = output;
+        }
+        self.settings = settings;
+        self.restart();
+        Ok(())
+    }
+
+    /// Changes the tone-mapping operator (no restart: it is applied after accumulation).
+    pub fn set_tone_map(&mut self, op: ToneMap) {
+        self.opts.tone_map = op;
+    }
+
+    /// Re-packs and uploads all materials (same ids); restarts.
+    ///
+    /// # Errors
+    /// As [`Renderer::new`].
+    pub fn set_materials(&mut self, materials: &[ResolvedMaterial]) -> Result<()> {
+        let packed = pack_materials(materials)?;
+        let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
+        if heap.split() != self.heap.split() {
+            self.frame_pipeline = compute_pipeline(
+                &self.device,
+                "trace_frame",
+                &shaders::frame_module(),
+                "trace_frame",
+                &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
+                Some(heap.split()),
+            );
+            self.count_pipeline = None;
+        }
+        self.materials_buf = storage_buffer(
+            &self.device,
+            "velvet materials",
+            bytemuck::cast_slice(&packed.materials),
+        );
+        self.heap_group =
+            heap_bind_group(&self.device, &self.heap_layout, &heap, &self.materials_buf);
+        self.heap = heap;
+        self.packed = packed;
+        self.restart();
+        Ok(())
+    }
+
+    /// Uploads the lobe weights and dictionary of material `id` from `model`, which must have
+    /// the layout of the SPMM packed there (an edit of it: same texels, lobe counts and
+    /// dictionary sizes). Only those arrays travel; restarts.
+    ///
+    /// # Errors
+    /// When `id` is not an SPMM material or the layouts differ.
+    pub fn update_spmm(&mut self, id: usize, model: &Spmm, residual: bool) -> Result<()> {
+        let g = *self
+            .packed
+            .materials
+            .get(id)
+            .ok_or_else(|| GpuError::Invalid(format!("no material {id}")))?;
+        let off = self
+            .packed
+            .spmm
+            .get(id)
+            .copied()
+            .flatten()
+            .ok_or_else(|| GpuError::Invalid(format!("material {id} is not an SPMM")))?;
+        let max_lobes = g.max_lobes as usize;
+        if model.texel_count() != (g.width * g.height) as usize
+            || model.dictionary().len() * crate::layout::LOBE_WORDS != (g.basis - g.dict) as usize
+            || (0..model.texel_count()).any(|t| model.lobe_count(t) > max_lobes)
+        {
+            return Err(GpuError::Invalid(format!(
+                "material {id}: the edited SPMM does not have the uploaded layout"
+            )));
+        }
+        let mut weights = vec![0u32; model.texel_count() * max_lobes * 3];
+        for t in 0..model.texel_count() {
+            for (j, i) in model.lobe_range(t).enumerate() {
+                let s = (t * max_lobes + j) * 3;
+                for ch in 0..3 {
+                    weights[s + ch] = model.lobe_weights()[i][ch].to_bits();
+                }
+            }
+        }
+        let dict: Vec<u32> = model.dictionary().iter().flat_map(lobe_words).collect();
+        self.heap.write(&self.queue, off.weights as usize, &weights);
+        self.heap.write(&self.queue, off.dict as usize, &dict);
+        let words = self.packed.heap.words_mut();
+        words[off.weights as usize..off.weights as usize + weights.len()].copy_from_slice(&weights);
+        words[off.dict as usize..off.dict as usize + dict.len()].copy_from_slice(&dict);
+        let flags = &mut self.packed.materials[id].flags;
+        if residual {
+            *flags &= !crate::layout::MAT_RESIDUAL_OFF;
+        } else {
+            *flags |= crate::layout::MAT_RESIDUAL_OFF;
+        }
+        self.queue.write_buffer(
+            &self.materials_buf,
+            (id * std::mem::size_of::<GpuMaterial>()) as u64,
+            bytemuck::bytes_of(&self.packed.materials[id]),
+        );
+        self.restart();
+        Ok(())
+    }
+
+    fn frame_uniform(&self, frame_index: u32) -> GpuFrame {
+        let s = &self.settings;
+        let f = self.camera.frame(s.aspect());
+        let ext = |v: Vec3, w: f32| v.extend(w).to_array();
+        let mut flags = 0;
+        if s.ambient_occlusion {
+            flags |= FRAME_AO;
+        }
+        if self.opts.jitter {
+            flags |= FRAME_JITTER;
+        }
+        GpuFrame {
+            origin: ext(f.origin, f.tan_half_fov_y),
+            forward: ext(f.forward, f.aspect),
+            right: ext(f.right, 0.0),
+            up: ext(f.up, self.ray_offset),
+            ambient: ext(self.ambient.color, self.ambient.ao_distance),
+            width: s.width,
+            height: s.height,
+            frame_index,
+            light_count: self.lights.len() as u32,
+            specular_depth: s.specular_depth,
+            flags,
+            components: s.residual_components.unwrap_or(ALL_COMPONENTS),
+            node_count: self.node_count,
+            seed: self.opts.seed,
+            ..Default::default()
+        }
+    }
+
+    /// Encodes `frames` (1..=[`MAX_BATCH`]) frames and the tone-mapping pass into `enc`, with
+    /// timestamps when `timed` and available. Advances the frame counter.
+    pub fn encode(&mut self, enc: &mut wgpu::CommandEncoder, frames: u32, timed: bool) {
+        let frames = frames.clamp(1, MAX_BATCH);
+        let s = self.settings;
+        for i in 0..frames {
+            let u = self.frame_uniform(self.frame_index + i);
+            self.queue.write_buffer(&self.uniforms, i as u64 * SLOT, bytemuck::bytes_of(&u));
+        }
+        let timer = if timed { self.timer.as_ref() } else { None };
+        for i in 0..frames {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("trace_frame"),
+                timestamp_writes: timer.map(|t| wgpu::ComputePassTimestampWrites {
+                    query_set: &t.queries,
+                    beginning_of_pass_write_index: Some(2 * i),
+                    end_of_pass_write_index: Some(2 * i + 1),
+                }),
+            });
+            pass.set_pipeline(&self.frame_pipeline);
+            pass.set_bind_group(0, &self.heap_group, &[]);
+            pass.set_bind_group(1, &self.scene_group, &[]);
+            pass.set_bind_group(2, &self.accum_group, &[(i as u64 * SLOT) as u32]);
+            pass.dispatch_workgroups(s.width.div_ceil(8), s.height.div_ceil(8), 1);
+        }
+        self.frame_index += frames;
+        let tm = GpuTonemap {
+            width: s.width,
+            height: s.height,
+            mode: self.opts.tone_map.mode(),
+            exposure: 2f32.powf(s.exposure),
+            ..Default::default()
+        };
+        self.queue.write_buffer(&self.tonemap_uniform, 0, bytemuck::bytes_of(&tm));
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("tonemap"),
+                timestamp_writes: timer.map(|t| wgpu::ComputePassTimestampWrites {
+                    query_set: &t.queries,
+                    beginning_of_pass_write_index: Some(2 * MAX_BATCH),
+                    end_of_pass_write_index: Some(2 * MAX_BATCH + 1),
+                }),
+            });
+            pass.set_pipeline(&self.tonemap_pipeline);
+            pass.set_bind_group(0, &self.tonemap_group, &[]);
+            pass.dispatch_workgroups(s.width.div_ceil(8), s.height.div_ceil(8), 1);
+        }
+        if let Some(t) = timer {
+            let n = 2 * (MAX_BATCH + 1);
+            enc.resolve_query_set(&t.queries, 0..n, &t.resolve, 0);
+            enc.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, n as u64 * 8);
+        }
+    }
+
+    /// Renders `frames` more frames (in submissions of up to [`MAX_BATCH`]), tone maps, and
+    /// waits for the GPU. With `timed`, returns per-frame GPU times from timestamps.
+    ///
+    /// # Errors
+    /// On a device failure.
+    pub fn render(&mut self, frames: u32, timed: bool) -> Result<FrameTimes> {
+        let mut out = FrameTimes::default();
+        let start = Instant::now();
+        let mut left = frames;
+        while left > 0 {
+            let n = left.min(MAX_BATCH);
+            let mut enc =
+                self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+            self.encode(&mut enc, n, timed);
+            self.queue.submit([enc.finish()]);
+            if timed && let Some(t) = &self.timer {
+                let bytes = map_read(&self.device, &t.readback)?;
+                let ticks: &[u64] = bytemuck::cast_slice(&bytes);
+                for i in 0..n as usize {
+                    let dt = ticks[2 * i + 1].saturating_sub(ticks[2 * i]);
+                    out.trace_ms.push(dt as f64 * t.period_ns * 1e-6);
+                }
+                let m = 2 * MAX_BATCH as usize;
+                out.tonemap_ms =
+                    Some(ticks[m + 1].saturating_sub(ticks[m]) as f64 * t.period_ns * 1e-6);
+            }
+            left -= n;
+        }
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| GpuError::Device(format!("waiting for the GPU: {e}")))?;
+        out.wall = start.elapsed();
+        Ok(out)
+    }
+
+    /// Renders one frame with the counting pipeline (slower: atomics) and returns how many rays
+    /// of each kind and how many material evaluations it made. The frame is not accumulated
+    /// (the accumulation restarts).
+    ///
+    /// # Errors
+    /// On a device failure.
+    pub fn count_rays(&mut self) -> Result<GpuRayCounters> {
+        if self.count_pipeline.is_none() {
+            let module = shaders::frame_module()
+                .replace("override COUNT_RAYS: bool = false;", "override COUNT_RAYS: bool = true;");
+            self.count_pipeline = Some(compute_pipeline(
+                &self.device,
+                "trace_frame_count",
+                &module,
+                "trace_frame",
+                &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
+                Some(self.heap.split()),
+            ));
+        }
+        self.queue.write_buffer(&self.counters, 0, bytemuck::bytes_of(&GpuRayCounters::default()));
+        let u = self.frame_uniform(0);
+        self.queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
+        let s = self.settings;
+        let mut enc =
+            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("trace_frame_count"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(self.count_pipeline.as_ref().expect("built above"));
+            pass.set_bind_group(0, &self.heap_group, &[]);
+            pass.set_bind_group(1, &self.scene_group, &[]);
+            pass.set_bind_group(2, &self.accum_group, &[0]);
+            pass.dispatch_workgroups(s.width.div_ceil(8), s.height.div_ceil(8), 1);
+        }
+        self.queue.submit([enc.finish()]);
+        let bytes = read_buffer(&self.device, &self.queue, &self.counters, self.counters.size())?;
+        self.restart();
+        Ok(*bytemuck::from_bytes(&bytes))
+    }
+
+    /// The tone-mapped image, RGBA8 sRGB, rows top to bottom.
+    ///
+    /// # Errors
+    /// On a device failure.
+    pub fn read_rgba8(&self) -> Result<Vec<u8>> {
+        let (w, h) = (self.settings.width, self.settings.height);
+        let row = (w * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
+            * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet image readback"),
+            size: row as u64 * h as u64,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc =
+            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        enc.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo {
+                texture: &self.output,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &staging,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(row),
+                    rows_per_image: Some(h),
+                },
+            },
+            wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
+        );
+        self.queue.submit([enc.finish()]);
+        let bytes = map_read(&self.device, &staging)?;
+        let mut out = Vec::with_capacity((w * h * 4) as usize);
+        for y in 0..h as usize {
+            out.extend_from_slice(&bytes[y * row as usize..y * row as usize + w as usize * 4]);
+        }
+        Ok(out)
+    }
+
+    /// The accumulated linear radiance per pixel (the mean over the frames so far, before
+    /// exposure and tone mapping), rows top to bottom.
+    ///
+    /// # Errors
+    /// On a device failure.
+    pub fn read_linear(&self) -> Result<Vec<[f32; 3]>> {
+        let bytes = read_buffer(&self.device, &self.queue, &self.accum, self.accum.size())?;
+        let v: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
+        Ok(v.iter()
+            .map(|p| {
+                let n = p[3].max(1.0);
+                [p[0] / n, p[1] / n, p[2] / n]
+            })
+            .collect())
+    }
+}
+
+/// A scene with its geometry built and its material files loaded: everything a [`Renderer`]
+/// needs from the CPU side.
+#[derive(Clone, Debug)]
+pub struct PreparedScene {
+    /// The scene description.
+    pub scene: velvet_scene::Scene,
+    /// Flattened triangles, vertices and BVH.
+    pub geometry: SceneGeometry,
+    /// One entry per material id of `geometry.materials`.
+    pub materials: Vec<ResolvedMaterial>,
+}
+
+impl PreparedScene {
+    /// Builds the geometry and loads the materials of `scene` (files through `cache`).
+    ///
+    /// # Errors
+    /// Scene and mesh errors with their location; material errors naming the file.
+    pub fn new(
+        scene: velvet_scene::Scene,
+        cache: &mut crate::material::MaterialCache,
+    ) -> Result<PreparedScene> {
+        let geometry = SceneGeometry::build(&scene)?;
+        let materials = crate::material::resolve_materials(&geometry.materials, cache)?;
+        Ok(PreparedScene { scene, geometry, materials })
+    }
+}
+
+impl Renderer {
+    /// A renderer for a prepared scene with its own camera, lights, ambient light and settings.
+    ///
+    /// # Errors
+    /// As [`Renderer::new`].
+    pub fn for_scene(
+        ctx: &GpuContext,
+        prepared: &PreparedScene,
+        opts: RendererOptions,
+    ) -> Result<Renderer> {
+        let s = &prepared.scene;
+        Renderer::new(
+            ctx,
+            &prepared.geometry,
+            &prepared.materials,
+            s.camera,
+            &s.lights,
+            s.ambient,
+            s.render,
+            opts,
+        )
+    }
+}

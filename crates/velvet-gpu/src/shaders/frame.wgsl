@@ -1,0 +1,298 @@
+// frame.wgsl: one progressive frame, one invocation per pixel (workgroup 8 x 8).
+//
+// Bindings:
+//   group 0: the material heap and table (heap.wgsl)
+//   group 1: 0..=2 geometry (trace.wgsl); 3 lights: array<Light> (Rust mirror: layout::GpuLight)
+//   group 2: 0 accum: array<vec4f>, read-write, one per pixel (rgb radiance sum, w = samples)
+//            1 frame: uniform FrameUniform with a dynamic offset (Rust mirror: layout::GpuFrame)
+//            2 counters: RayCounters, read-write (Rust mirror: layout::GpuRayCounters); written
+//              only by the pipeline built with COUNT_RAYS = true (the benchmark's counting pass)
+//
+// Per pixel and frame: a jittered primary ray; at each hit the light-independent shading work
+// (surface frame, texel, view-side interpolation weights) once, then one shadow ray and one
+// material evaluation per point light, one ambient-occlusion ray (cosine-distributed, stratified
+// over frames by a per-pixel rotated R2 sequence), and an ideal specular reflection ray while
+// the material has a mirror reflectance and the depth allows. Frame 0 overwrites the
+// accumulation; later frames add to it.
+
+struct Light {
+    position: vec4f,   // metres; w unused
+    intensity: vec4f,  // radiant intensity per channel, W/sr; w unused
+}
+
+const FRAME_AO: u32 = 1u;
+const FRAME_JITTER: u32 = 2u;
+const NO_HIT: u32 = 0xffffffffu;
+
+struct FrameUniform {
+    origin: vec4f,     // camera position; w = tan(fov_y / 2)
+    forward: vec4f,    // w = width / height
+    right: vec4f,      // w unused
+    up: vec4f,         // w = ray offset, metres
+    ambient: vec4f,    // ambient radiance (rgb); w = AO distance, metres
+    width: u32,
+    height: u32,
+    frame_index: u32,
+    light_count: u32,
+    specular_depth: u32,
+    flags: u32,
+    components: u32,   // residual component limit (ALL_COMPONENTS for all)
+    node_count: u32,
+    seed: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+override COUNT_RAYS: bool = false;
+
+struct RayCounters {
+    primary: atomic<u32>,
+    shadow: atomic<u32>,
+    ao: atomic<u32>,
+    specular: atomic<u32>,
+    spmm_evals: atomic<u32>,
+    btf_evals: atomic<u32>,
+    hits: atomic<u32>,
+    pad0: atomic<u32>,
+}
+
+@group(1) @binding(3) var<storage, read> lights: array<Light>;
+@group(2) @binding(2) var<storage, read_write> counters: RayCounters;
+@group(2) @binding(0) var<storage, read_write> accum: array<vec4f>;
+@group(2) @binding(1) var<uniform> frame: FrameUniform;
+
+fn pcg(v: u32) -> u32 {
+    let s = v * 747796405u + 2891336453u;
+    let w = ((s >> ((s >> 28u) + 4u)) ^ s) * 277803737u;
+    return (w >> 22u) ^ w;
+}
+
+fn u01(x: u32) -> f32 {
+    return f32(x >> 8u) * (1.0 / 16777216.0);
+}
+
+// Point `n` of the R2 sequence (Roberts 2018) rotated by `offset` (Cranley-Patterson).
+fn r2(n: u32, offset: vec2f) -> vec2f {
+    return fract(offset + f32(n) * vec2f(0.7548776662466927, 0.5698402909980532));
+}
+
+// Light-independent shading state of a hit.
+struct Shade {
+    m: Material,
+    n: vec3f,         // shading normal, facing the viewer
+    x: vec3f,         // material frame x (texture u rotated by the pattern rotation)
+    y: vec3f,         // material frame y
+    wo: vec3f,        // view direction, material frame
+    texel: u32,
+    tx: SpmmTexel,
+    vw: DirWeights,
+}
+
+fn make_shade(mat_id: u32, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f32, wo_world: vec3f) -> Shade {
+    let m = materials[mat_id];
+    var sh: Shade;
+    sh.m = m;
+    sh.n = n;
+    let c = m.mirror.w;
+    let s = m.rot_sin;
+    sh.x = c * t + s * b;
+    sh.y = -s * t + c * b;
+    sh.wo = vec3f(dot(wo_world, sh.x), dot(wo_world, sh.y), dot(wo_world, n));
+    sh.texel = 0u;
+    sh.vw = DirWeights(vec3<u32>(0u), vec3f(0.0, 0.0, 1.0));
+    sh.tx = SpmmTexel(0u, 0u, 0u);
+    if (m.kind == KIND_SPMM || m.kind == KIND_BTF) {
+        // Texture-space metres to tiles, rotated with the pattern; v up, texel row 0 on top.
+        let st = uv * (uv_scale * m.f0.w);
+        let a = c * st.x + s * st.y;
+        let bb = -s * st.x + c * st.y;
+        let tx = min(u32(fract(a) * f32(m.width)), m.width - 1u);
+        let ty = min(u32((1.0 - fract(bb)) * f32(m.height)), m.height - 1u);
+        sh.texel = ty * m.width + tx;
+        sh.vw = dir_weights(m.view_table, sh.wo);
+        if (m.kind == KIND_SPMM) {
+            sh.tx = spmm_texel(m, sh.texel);
+        }
+    }
+    return sh;
+}
+
+// GGX (Walter et al. 2007) with separable Smith G1 and Schlick F over a Lambertian base.
+fn ggx_brdf(m: Material, wi: vec3f, wo: vec3f) -> vec3f {
+    let a2 = max(m.albedo.w * m.albedo.w, 1e-8);
+    let h = normalize(wi + wo);
+    let nh = max(h.z, 0.0);
+    let d = a2 / (PI * pow((nh * nh) * (a2 - 1.0) + 1.0, 2.0));
+    let g1i = 2.0 * wi.z / (wi.z + sqrt(a2 + (1.0 - a2) * wi.z * wi.z));
+    let g1o = 2.0 * wo.z / (wo.z + sqrt(a2 + (1.0 - a2) * wo.z * wo.z));
+    let c = clamp(1.0 - dot(h, wi), 0.0, 1.0);
+    let c2 = c * c;
+    let f = m.f0.xyz + (vec3f(1.0) - m.f0.xyz) * (c2 * c2 * c);
+    return m.albedo.xyz * FRAC_1_PI + f * (d * g1i * g1o / (4.0 * wi.z * wo.z));
+}
+
+// "Reflectance times cosine" of the hit for light direction `wi_world` (unit).
+fn shade_eval(sh: Shade, wi_world: vec3f) -> vec3f {
+    let wi = vec3f(dot(wi_world, sh.x), dot(wi_world, sh.y), dot(wi_world, sh.n));
+    if (wi.z <= 0.0 || sh.wo.z <= 0.0) {
+        return vec3f(0.0);
+    }
+    switch (sh.m.kind) {
+        case 0u: {
+            return sh.m.albedo.xyz * (FRAC_1_PI * wi.z);
+        }
+        case 1u: {
+            return ggx_brdf(sh.m, wi, sh.wo) * wi.z;
+        }
+        case 3u: {
+            return spmm_eval(sh.m, sh.tx, sh.vw, wi, sh.wo, frame.components);
+        }
+        case 4u: {
+            return btf_eval(sh.m, sh.texel, sh.vw, wi);
+        }
+        default: {
+            return vec3f(0.0);
+        }
+    }
+}
+
+@compute @workgroup_size(8, 8)
+fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= frame.width || gid.y >= frame.height) {
+        return;
+    }
+    let pix = gid.y * frame.width + gid.x;
+    let h0 = pcg(pix ^ pcg(frame.seed));
+    let h1 = pcg(h0);
+    let h2 = pcg(h1);
+    let h3 = pcg(h2);
+    var jitter = vec2f(0.5);
+    if ((frame.flags & FRAME_JITTER) != 0u) {
+        jitter = r2(frame.frame_index, vec2f(u01(h0), u01(h1)));
+    }
+    let ao_u = r2(frame.frame_index, vec2f(u01(h2), u01(h3)));
+    let px = f32(gid.x) + jitter.x;
+    let py = f32(gid.y) + jitter.y;
+    let ndc = vec2f(2.0 * px / f32(frame.width) - 1.0, 1.0 - 2.0 * py / f32(frame.height));
+    let tf = frame.origin.w;
+    let dir = normalize(frame.forward.xyz + (ndc.x * frame.forward.w * tf) * frame.right.xyz
+        + (ndc.y * tf) * frame.up.xyz);
+    var ray = Ray(frame.origin.xyz, dir, 0.0, 3.0e38);
+    var throughput = vec3f(1.0);
+    var radiance = vec3f(0.0);
+    let eps = frame.up.w;
+    var n_shadow = 0u;
+    var n_ao = 0u;
+    var n_specular = 0u;
+    var n_evals = 0u;
+    var n_hits = 0u;
+    var n_spmm = 0u;
+    var n_btf = 0u;
+    for (var depth = 0u; depth <= frame.specular_depth; depth++) {
+        let hit = traverse(ray, false, frame.node_count);
+        if (hit.triangle == NO_HIT) {
+            break;
+        }
+        n_hits += 1u;
+        let tri = triangles[hit.triangle];
+        let w = vec3f(1.0 - hit.u - hit.v, hit.u, hit.v);
+        let va = vertices[tri.v0];
+        let vb = vertices[tri.v1];
+        let vc = vertices[tri.v2];
+        var ng = cross(tri.p1.xyz - tri.p0.xyz, tri.p2.xyz - tri.p0.xyz);
+        ng = select(vec3f(0.0, 1.0, 0.0), normalize(ng), dot(ng, ng) > 0.0);
+        let ns = w.x * va.normal.xyz + w.y * vb.normal.xyz + w.z * vc.normal.xyz;
+        var n = select(ng, normalize(ns), dot(ns, ns) > 0.0);
+        let wo_world = -ray.dir;
+        // Two-sided surfaces: face the viewer.
+        if (dot(ng, wo_world) < 0.0) {
+            ng = -ng;
+            n = -n;
+        }
+        let tl = w.x * va.tangent.xyz + w.y * vb.tangent.xyz + w.z * vc.tangent.xyz;
+        var t = tl - n * dot(n, tl);
+        if (dot(t, t) < 1e-12) {
+            t = select(vec3f(1.0, 0.0, 0.0), vec3f(0.0, 1.0, 0.0), abs(n.x) > 0.9);
+            t = t - n * dot(n, t);
+        }
+        t = normalize(t);
+        let b = va.tangent.w * cross(n, t);
+        let uv = w.x * va.uv + w.y * vb.uv + w.z * vc.uv;
+        let uv_scale = w.x * va.uv_scale + w.y * vb.uv_scale + w.z * vc.uv_scale;
+        let pos = ray.origin + hit.t * ray.dir;
+        let offset = pos + ng * eps;
+        let sh = make_shade(tri.material, n, t, b, uv, uv_scale, wo_world);
+        let evals_before = n_evals;
+
+        if (sh.m.kind != KIND_MIRROR) {
+            for (var li = 0u; li < frame.light_count; li++) {
+                let lt = lights[li];
+                let to_light = lt.position.xyz - offset;
+                let d2 = dot(to_light, to_light);
+                let d = sqrt(d2);
+                let wi = to_light / d;
+                if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
+                    continue;
+                }
+                let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true, frame.node_count);
+                n_shadow += 1u;
+                if (shadow.triangle != NO_HIT) {
+                    continue;
+                }
+                n_evals += 1u;
+                radiance = radiance + throughput * lt.intensity.xyz * shade_eval(sh, wi) / d2;
+            }
+            let amb = frame.ambient.xyz;
+            if ((frame.flags & FRAME_AO) != 0u && max(amb.x, max(amb.y, amb.z)) > 0.0) {
+                // Cosine-distributed direction about n (Malley's method).
+                let r = sqrt(ao_u.x);
+                let phi = 2.0 * PI * ao_u.y;
+                let local = vec3f(r * cos(phi), r * sin(phi), sqrt(max(0.0, 1.0 - ao_u.x)));
+                let ao_dir = normalize(local.x * t + local.y * b + local.z * n);
+                if (dot(ao_dir, ng) > 0.0) {
+                    let occl = traverse(Ray(offset, ao_dir, 0.0, frame.ambient.w), true, frame.node_count);
+                    n_ao += 1u;
+                    if (occl.triangle == NO_HIT) {
+                        // Estimator of the ambient integral with pdf cos / pi: pi B / cos (for a
+                        // Lambertian surface exactly its albedo; elsewhere the cosine is kept
+                        // above 0.05 against the variance of grazing samples).
+                        var f = sh.m.albedo.xyz;
+                        if (sh.m.kind != KIND_LAMBERT) {
+                            f = shade_eval(sh, ao_dir) * (PI / max(local.z, 0.05));
+                            n_evals += 1u;
+                        }
+                        radiance = radiance + throughput * amb * f;
+                    }
+                }
+            }
+        }
+        if (sh.m.kind == KIND_SPMM) {
+            n_spmm += n_evals - evals_before;
+        } else if (sh.m.kind == KIND_BTF) {
+            n_btf += n_evals - evals_before;
+        }
+        let mirror = sh.m.mirror.xyz;
+        if (depth == frame.specular_depth || max(mirror.x, max(mirror.y, mirror.z)) <= 0.0) {
+            break;
+        }
+        throughput = throughput * mirror;
+        n_specular += 1u;
+        var rd = reflect(ray.dir, n);
+        if (dot(rd, ng) <= 0.0) {
+            rd = reflect(ray.dir, ng);
+        }
+        ray = Ray(offset, rd, 0.0, 3.0e38);
+    }
+    if (COUNT_RAYS) {
+        atomicAdd(&counters.primary, 1u);
+        atomicAdd(&counters.shadow, n_shadow);
+        atomicAdd(&counters.ao, n_ao);
+        atomicAdd(&counters.specular, n_specular);
+        atomicAdd(&counters.spmm_evals, n_spmm);
+        atomicAdd(&counters.btf_evals, n_btf);
+        atomicAdd(&counters.hits, n_hits);
+    }
+    let prev = select(accum[pix], vec4f(0.0), frame.frame_index == 0u);
+    accum[pix] = prev + vec4f(radiance, 1.0);
+}

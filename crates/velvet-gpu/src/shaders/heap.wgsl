@@ -1,0 +1,108 @@
+// heap.wgsl: the material heap and the material table (bind group 0).
+//
+// Bindings (group 0):
+//   0..=7  heap0..heap7: array<u32>, read-only storage. One logical array of u32 words split
+//          into slices of 2^HEAP_SHIFT words each (`crate::heap::Heap`); unused slices are bound
+//          to a one-word dummy buffer.
+//   8      materials: array<Material>, read-only storage (Rust mirror: `layout::GpuMaterial`).
+//
+// Pipeline constants (overrides): HEAP_SHIFT (log2 of words per slice), HEAP_SLICES (1..=8).
+// Every offset stored in a Material or a table header is a word index into the logical heap.
+
+override HEAP_SHIFT: u32 = 28u;
+override HEAP_SLICES: u32 = 1u;
+
+const PI: f32 = 3.14159265358979;
+const FRAC_1_PI: f32 = 0.318309886183791;
+const LOG2_E: f32 = 1.44269504088896;
+const MIN_POSITIVE: f32 = 1.17549435e-38;
+
+// Material kinds (`layout::MaterialKindId`).
+const KIND_LAMBERT: u32 = 0u;
+const KIND_GGX: u32 = 1u;
+const KIND_MIRROR: u32 = 2u;
+const KIND_SPMM: u32 = 3u;
+const KIND_BTF: u32 = 4u;
+
+// Material flags.
+const MAT_BASIS_F16: u32 = 1u;
+const MAT_RESIDUAL_OFF: u32 = 2u;
+
+// One material, 32 words (Rust mirror: `layout::GpuMaterial`).
+struct Material {
+    kind: u32,
+    flags: u32,
+    width: u32,
+    height: u32,
+    albedo: vec4f,      // lambert / ggx diffuse albedo (rgb); w = GGX alpha
+    f0: vec4f,          // ggx Schlick F0 (rgb); w = 1 / tile size in metres
+    mirror: vec4f,      // added ideal mirror reflectance (rgb); w = cos(pattern rotation)
+    rot_sin: f32,       // sin(pattern rotation)
+    n_views: u32,
+    n_lights: u32,
+    components: u32,    // K, residual components stored
+    max_lobes: u32,     // lobe slots per texel (the fixed stride)
+    clusters: u32,      // u8 per texel: cluster id
+    counts: u32,        // u8 per texel: lobe count m
+    indices: u32,       // u16 per lobe slot: index into the cluster's dictionary
+    weights: u32,       // 3 f32 per lobe slot: RGB weight
+    coeffs: u32,        // K f32 per texel: residual coefficients
+    dict_offsets: u32,  // u32 per cluster: first lobe of its dictionary
+    dict: u32,          // 16 words per dictionary lobe (`layout::LOBE_WORDS`)
+    basis: u32,         // per cluster, per (view, light) pair, K + 1 RGBA values (f16 or f32)
+    view_table: u32,    // direction table header (`layout::TABLE_WORDS` words)
+    light_table: u32,
+    btf: u32,           // raw BTF: per texel, per (view, light) pair, RGB f16 (3 halves)
+}
+
+@group(0) @binding(0) var<storage, read> heap0: array<u32>;
+@group(0) @binding(1) var<storage, read> heap1: array<u32>;
+@group(0) @binding(2) var<storage, read> heap2: array<u32>;
+@group(0) @binding(3) var<storage, read> heap3: array<u32>;
+@group(0) @binding(4) var<storage, read> heap4: array<u32>;
+@group(0) @binding(5) var<storage, read> heap5: array<u32>;
+@group(0) @binding(6) var<storage, read> heap6: array<u32>;
+@group(0) @binding(7) var<storage, read> heap7: array<u32>;
+@group(0) @binding(8) var<storage, read> materials: array<Material>;
+
+// Word `i` of the logical heap.
+fn hw(i: u32) -> u32 {
+    if (HEAP_SLICES == 1u) {
+        return heap0[i];
+    }
+    let j = i & ((1u << HEAP_SHIFT) - 1u);
+    switch (i >> HEAP_SHIFT) {
+        case 0u: { return heap0[j]; }
+        case 1u: { return heap1[j]; }
+        case 2u: { return heap2[j]; }
+        case 3u: { return heap3[j]; }
+        case 4u: { return heap4[j]; }
+        case 5u: { return heap5[j]; }
+        case 6u: { return heap6[j]; }
+        default: { return heap7[j]; }
+    }
+}
+
+fn hf(i: u32) -> f32 {
+    return bitcast<f32>(hw(i));
+}
+
+fn hvec3(i: u32) -> vec3f {
+    return vec3f(hf(i), hf(i + 1u), hf(i + 2u));
+}
+
+// Byte `i` of the byte array starting at word `base`.
+fn hbyte(base: u32, i: u32) -> u32 {
+    return (hw(base + (i >> 2u)) >> ((i & 3u) * 8u)) & 0xffu;
+}
+
+// u16 number `i` of the u16 array starting at word `base`.
+fn hu16(base: u32, i: u32) -> u32 {
+    return (hw(base + (i >> 1u)) >> ((i & 1u) * 16u)) & 0xffffu;
+}
+
+// f16 number `i` of the f16 array starting at word `base`.
+fn hhalf(base: u32, i: u32) -> f32 {
+    let v = unpack2x16float(hw(base + (i >> 1u)));
+    return select(v.x, v.y, (i & 1u) == 1u);
+}

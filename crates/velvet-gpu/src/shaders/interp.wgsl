@@ -1,0 +1,79 @@
+// interp.wgsl: direction interpolation weights, the GPU twin of
+// `velvet_btf::interp::DirectionTable::weights` (projection, compact grid, 16-float records).
+//
+// No bindings. A direction table header is `layout::TABLE_WORDS` heap words:
+//   0..2 grid origin (f32 x, y)   2..4 cell size   4..6 1 / cell size   6..8 resolution (u32 x, y)
+//   8    z weight of the projection (1 parabolic, 0 orthographic, f32)
+//   9    word offset of the records (16 f32 each: T^-1, origin v3, ids, v1, v2, masks, kind)
+//   10   word offset of the cell starts (u32, cells + 1)
+//   11   word offset of the cell references (u32 record indices)
+
+struct DirWeights {
+    ids: vec3<u32>,
+    w: vec3f,
+}
+
+// Interpolation weights of direction `d` (tangent frame, need not be unit) over the captured
+// directions of the table at heap word `table`.
+fn dir_weights(table: u32, d: vec3f) -> DirWeights {
+    var p = vec2f(0.0);
+    if (d.z >= 0.0) {
+        p = d.xy / (length(d) + hf(table + 8u) * d.z);
+    } else {
+        // Below the surface: the horizon at the same azimuth.
+        let l = length(d.xy);
+        if (l > 0.0) {
+            p = d.xy / l;
+        }
+    }
+    // NaN or infinity (a zero direction): the normal.
+    if (!(abs(p.x) <= 3.0e38 && abs(p.y) <= 3.0e38)) {
+        p = vec2f(0.0);
+    }
+    let origin = vec2f(hf(table), hf(table + 1u));
+    let inv_cell = vec2f(hf(table + 4u), hf(table + 5u));
+    let res = vec2<u32>(hw(table + 6u), hw(table + 7u));
+    let c = (p - origin) * inv_cell;
+    let cx = u32(clamp(i32(c.x), 0, i32(res.x) - 1));
+    let cy = u32(clamp(i32(c.y), 0, i32(res.y) - 1));
+    let cell = cy * res.x + cx;
+    let records = hw(table + 9u);
+    let starts = hw(table + 10u);
+    let refs = hw(table + 11u);
+    let s = hw(starts + cell);
+    let e = hw(starts + cell + 1u);
+    var best_margin = -3.0e38;
+    var best_rec = 0u;
+    var best_w = vec3f(0.0, 0.0, 1.0);
+    for (var i = s; i < e; i++) {
+        let r = records + hw(refs + i) * 16u;
+        let dx = p.x - hf(r + 4u);
+        let dy = p.y - hf(r + 5u);
+        let l1 = hf(r) * dx + hf(r + 1u) * dy;
+        let l2 = hf(r + 2u) * dx + hf(r + 3u) * dy;
+        let w1 = hf(r + 13u) * l1;
+        let w2 = hf(r + 14u) * l2;
+        let w3 = 1.0 - w1 - w2;
+        let ids = vec3<u32>(u32(hf(r + 6u)), u32(hf(r + 7u)), u32(hf(r + 8u)));
+        if (l1 >= 0.0 && l2 >= 0.0 && w3 >= 0.0) {
+            return DirWeights(ids, vec3f(w1, w2, w3));
+        }
+        let margin = min(min(l1, l2), w3);
+        if (margin > best_margin) {
+            best_margin = margin;
+            best_rec = r;
+            best_w = vec3f(w1, w2, w3);
+        }
+    }
+    // f32 rounding on a shared edge: the best candidate, weights clamped and renormalised.
+    if (e == s) {
+        return DirWeights(vec3<u32>(0u), vec3f(0.0, 0.0, 1.0));
+    }
+    let ids = vec3<u32>(u32(hf(best_rec + 6u)), u32(hf(best_rec + 7u)), u32(hf(best_rec + 8u)));
+    let w = max(best_w, vec3f(0.0));
+    let sum = w.x + w.y + w.z;
+    if (sum > 0.0) {
+        return DirWeights(ids, w / sum);
+    }
+    return DirWeights(ids, vec3f(0.0, 0.0, 1.0));
+}

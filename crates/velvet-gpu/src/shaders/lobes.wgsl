@@ -1,0 +1,121 @@
+// lobes.wgsl: the seven SPMM lobe families, the GPU twin of `velvet_brdf::lobe`.
+//
+// No bindings. A dictionary lobe is 16 heap words (`layout::LOBE_WORDS`):
+//   0      model id (`velvet_brdf::LobeModel::id`)
+//   1..6   the kernel constants (`LobeModel::kernel_constants`)
+//   6..9   the lobe frame's x axis, 9..12 its y axis, 12..15 its z axis (the lobe normal), all in
+//          the texel's tangent frame
+//   15     unused
+//
+// The formulas, guards and their sources are documented in velvet-brdf's lobe module. Where the
+// CPU uses polynomial exp/ln (so that its loops vectorise) the GPU uses the hardware exp2/log2;
+// the two agree to about 1e-6 relative for the exponents in range.
+
+const COS_EPSILON: f32 = 1e-4;
+
+fn fast_exp(x: f32) -> f32 {
+    return select(exp2(max(x, -87.0) * LOG2_E), 0.0, x < -87.0);
+}
+
+// x^y for x >= 0, y >= 0; 0^0 = 1 (as the CPU's pow_f32).
+fn fast_pow(x: f32, y: f32) -> f32 {
+    let e = y * log2(max(x, MIN_POSITIVE));
+    return select(exp2(max(e, -126.0)), 0.0, e < -125.5);
+}
+
+fn schlick(f0: f32, c: f32) -> f32 {
+    let m = clamp(1.0 - c, 0.0, 1.0);
+    let m2 = m * m;
+    return f0 + (1.0 - f0) * (m2 * m2 * m);
+}
+
+struct HalfVec {
+    hxy2: f32,
+    cos_h: f32,
+    tan2_h: f32,
+    cos_d: f32,
+}
+
+fn half_vec(wi: vec3f, wo: vec3f) -> HalfVec {
+    let h = wi + wo;
+    let hxy2 = h.x * h.x + h.y * h.y;
+    let hz = max(h.z, 0.0);
+    let hz2 = max(hz * hz, MIN_POSITIVE);
+    let len = max(max(sqrt(hxy2 + hz * hz), hz), MIN_POSITIVE);
+    return HalfVec(hxy2, min(hz / len, 1.0), hxy2 / hz2, 0.5 * len);
+}
+
+// f(wi, wo) of model `model` with constants `c` (lobe frame), both directions above the horizon.
+fn lobe_f(model: u32, c0: f32, c1: f32, c2: f32, c3: f32, c4: f32, wi: vec3f, wo: vec3f) -> f32 {
+    switch (model) {
+        case 0u: {
+            return FRAC_1_PI;
+        }
+        case 1u: {
+            // Oren-Nayar 1994, qualitative model: A/pi + B/pi max(0, cos dphi) sin a tan b.
+            let c = max(wi.x * wo.x + wi.y * wo.y, 0.0);
+            let d = max(max(wi.z, wo.z), MIN_POSITIVE);
+            return c0 + c1 * (c / d);
+        }
+        case 2u: {
+            // Normalised Blinn-Phong.
+            let h = half_vec(wi, wo);
+            return c1 * fast_pow(h.cos_h, c0);
+        }
+        case 3u: {
+            // Ward 1992, eq. 5a, Cartesian form.
+            let h = wi + wo;
+            let hz2 = max(h.z * h.z, MIN_POSITIVE);
+            let e = (h.x * h.x * c0 + h.y * h.y * c1) / hz2;
+            let ci = max(wi.z, COS_EPSILON);
+            let co = max(wo.z, COS_EPSILON);
+            return c2 * fast_exp(-e) / sqrt(ci * co);
+        }
+        case 4u: {
+            // Cook-Torrance: Beckmann D, V-cavity G, Schlick F, / (4 ci co).
+            let h = half_vec(wi, wo);
+            let t = min(h.tan2_h, 1e12);
+            let sec2 = 1.0 + t;
+            let d = c1 * fast_exp(-t * c0) * (sec2 * sec2);
+            let ci = max(wi.z, COS_EPSILON);
+            let co = max(wo.z, COS_EPSILON);
+            let g = min(2.0 * h.cos_h * min(ci, co) / max(h.cos_d, COS_EPSILON), 1.0);
+            let f = schlick(c2, h.cos_d);
+            return d * g * f / (4.0 * ci * co);
+        }
+        case 5u: {
+            // Lafortune et al. 1997, one lobe with Cx = Cy.
+            let b = c0 * (wi.x * wo.x + wi.y * wo.y) + c1 * (wi.z * wo.z);
+            return fast_pow(max(b, 0.0), c2);
+        }
+        default: {
+            // Ashikhmin & Shirley 2000, specular term.
+            let hv = wi + wo;
+            let h = half_vec(wi, wo);
+            var e = c2;
+            if (h.hxy2 > MIN_POSITIVE) {
+                e = (c0 * hv.x * hv.x + c1 * hv.y * hv.y) / h.hxy2;
+            }
+            let ci = max(wi.z, COS_EPSILON);
+            let co = max(wo.z, COS_EPSILON);
+            let den = max(h.cos_d, COS_EPSILON) * max(ci, co);
+            let f = schlick(c4, h.cos_d);
+            return c3 * fast_pow(h.cos_h, e) * f / den;
+        }
+    }
+}
+
+// The rotated lobe p(wi, wo) = f(R wi, R wo) max(0, n . wi) of the dictionary lobe at heap
+// word `rec`; wi, wo in the texel frame.
+fn lobe_eval(rec: u32, wi: vec3f, wo: vec3f) -> f32 {
+    let fx = hvec3(rec + 6u);
+    let fy = hvec3(rec + 9u);
+    let fz = hvec3(rec + 12u);
+    let li = vec3f(dot(fx, wi), dot(fy, wi), dot(fz, wi));
+    let lo = vec3f(dot(fx, wo), dot(fy, wo), dot(fz, wo));
+    if (li.z <= 0.0 || lo.z <= 0.0) {
+        return 0.0;
+    }
+    let f = lobe_f(hw(rec), hf(rec + 1u), hf(rec + 2u), hf(rec + 3u), hf(rec + 4u), hf(rec + 5u), li, lo);
+    return f * li.z;
+}

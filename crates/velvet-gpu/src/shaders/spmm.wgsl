@@ -1,0 +1,111 @@
+// spmm.wgsl: SPMM and raw-BTF evaluation, the GPU twin of `velvet_spmm::Spmm::eval_taps`
+// (same order of operations) and of `velvet_btf::BtfInterpolator::interpolate`.
+//
+// No bindings (reads the heap and the material table of heap.wgsl). The packed layout is
+// documented on `layout::GpuMaterial` and in docs/FORMATS.md ("GPU material heap").
+//
+// Light-independent work is split from the per-light work: `spmm_texel` (cluster, lobe count)
+// and `view_side` (the view direction's three interpolation weights) are computed once per hit
+// and shared by every light, the AO ray and the test kernel.
+
+// Residual components: all of them.
+const ALL_COMPONENTS: u32 = 0xffffffffu;
+
+struct SpmmTexel {
+    index: u32,
+    cluster: u32,
+    count: u32,
+}
+
+fn spmm_texel(m: Material, t: u32) -> SpmmTexel {
+    return SpmmTexel(t, hbyte(m.clusters, t), hbyte(m.counts, t));
+}
+
+// The analytic part: sum over the texel's lobes of weight * p(wi, wo), in stored order.
+fn spmm_analytic(m: Material, tx: SpmmTexel, wi: vec3f, wo: vec3f) -> vec3f {
+    var out = vec3f(0.0);
+    let first = hw(m.dict_offsets + tx.cluster);
+    let slot0 = tx.index * m.max_lobes;
+    for (var j = 0u; j < tx.count; j++) {
+        let slot = slot0 + j;
+        let rec = m.dict + (first + hu16(m.indices, slot)) * 16u;
+        let p = lobe_eval(rec, wi, wo);
+        let w = hvec3(m.weights + slot * 3u);
+        out = out + w * p;
+    }
+    return out;
+}
+
+// RGB of basis vector `k` (0 = mean) of the cluster basis at heap word `pair_base`.
+fn basis_rgb(m: Material, pair_base: u32, k: u32) -> vec3f {
+    if ((m.flags & MAT_BASIS_F16) != 0u) {
+        let i = pair_base + k * 2u;
+        let rg = unpack2x16float(hw(i));
+        let ba = unpack2x16float(hw(i + 1u));
+        return vec3f(rg.x, rg.y, ba.x);
+    }
+    return hvec3(pair_base + k * 4u);
+}
+
+// The residual interpolated with the 9 taps (view weights `vw`, light weights `lw`), with the
+// first `k` components (clamped to K); taps of weight 0 are skipped.
+fn spmm_residual(m: Material, tx: SpmmTexel, vw: DirWeights, lw: DirWeights, k_limit: u32) -> vec3f {
+    let kk = min(k_limit, m.components);
+    let stride = select(4u, 2u, (m.flags & MAT_BASIS_F16) != 0u);
+    let per_pair = (m.components + 1u) * stride;
+    let pairs = m.n_views * m.n_lights;
+    let cluster_base = m.basis + tx.cluster * pairs * per_pair;
+    let coeff_base = m.coeffs + tx.index * m.components;
+    var s = vec3f(0.0);
+    for (var a = 0u; a < 3u; a++) {
+        for (var b = 0u; b < 3u; b++) {
+            let w = vw.w[a] * lw.w[b];
+            if (w == 0.0) {
+                continue;
+            }
+            let pair_base = cluster_base + (vw.ids[a] * m.n_lights + lw.ids[b]) * per_pair;
+            var r = basis_rgb(m, pair_base, 0u);
+            for (var c = 0u; c < kk; c++) {
+                r = r + hf(coeff_base + c) * basis_rgb(m, pair_base, c + 1u);
+            }
+            s = s + w * r;
+        }
+    }
+    return s;
+}
+
+// An SPMM at (wi, wo) given the view-side weights; `k_limit` residual components
+// (ALL_COMPONENTS for all); the material's MAT_RESIDUAL_OFF flag drops the residual.
+fn spmm_eval(m: Material, tx: SpmmTexel, vw: DirWeights, wi: vec3f, wo: vec3f, k_limit: u32) -> vec3f {
+    if (wi.z <= 0.0 || wo.z <= 0.0) {
+        return vec3f(0.0);
+    }
+    var out = spmm_analytic(m, tx, wi, wo);
+    if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
+        let lw = dir_weights(m.light_table, wi);
+        out = out + spmm_residual(m, tx, vw, lw, k_limit);
+    }
+    return out;
+}
+
+// A raw BTF (f16 RGB per texel and (view, light) pair) at (wi, wo) by 9-tap interpolation.
+fn btf_eval(m: Material, t: u32, vw: DirWeights, wi: vec3f) -> vec3f {
+    if (wi.z <= 0.0) {
+        return vec3f(0.0);
+    }
+    let lw = dir_weights(m.light_table, wi);
+    let pairs = m.n_views * m.n_lights;
+    let base = t * pairs * 3u;
+    var s = vec3f(0.0);
+    for (var a = 0u; a < 3u; a++) {
+        for (var b = 0u; b < 3u; b++) {
+            let w = vw.w[a] * lw.w[b];
+            if (w == 0.0) {
+                continue;
+            }
+            let i = base + (vw.ids[a] * m.n_lights + lw.ids[b]) * 3u;
+            s = s + w * vec3f(hhalf(m.btf, i), hhalf(m.btf, i + 1u), hhalf(m.btf, i + 2u));
+        }
+    }
+    return s;
+}

@@ -1,0 +1,119 @@
+//! Scenes by name or file, with the built-in scenes' material slots bound to the generated
+//! demo materials (built into the cache on first use).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use glam::Vec3;
+use velvet_btf::generate::MaterialKind;
+use velvet_scene::{
+    BuiltinScene, Material, MaterialKind as SceneMaterialKind, RenderSettings, Scene,
+};
+
+use crate::cmd::demo::{DEMO_MATERIALS, demo_material, demo_paths};
+
+/// Mirror reflectance of the glazed floor tiles in the built-in scenes.
+pub const FLOOR_TILE_MIRROR: f32 = 0.08;
+
+/// Where the demo materials live and how large they are.
+#[derive(Clone, Debug)]
+pub struct DemoCache {
+    /// The cache folder.
+    pub dir: PathBuf,
+    /// Texels per side.
+    pub size: u32,
+}
+
+impl DemoCache {
+    /// The SPMM and BTF files of `kind`, generated and fitted first if missing.
+    pub fn files(&self, kind: MaterialKind) -> Result<(PathBuf, PathBuf)> {
+        let (btf, spmm) = demo_paths(kind, self.size, &self.dir);
+        if !(btf.is_file() && spmm.is_file()) {
+            std::fs::create_dir_all(&self.dir)
+                .with_context(|| format!("cannot create {}", self.dir.display()))?;
+            eprintln!("building the {} demo material in {}", kind.name(), self.dir.display());
+            demo_material(kind, self.size, &self.dir, false)?;
+        }
+        Ok((spmm, btf))
+    }
+
+    /// A scene material for `kind`: its SPMM (or, with `raw`, its BTF) at the material's
+    /// physical tile size.
+    pub fn material(&self, kind: MaterialKind, raw: bool) -> Result<Material> {
+        let (spmm, btf) = self.files(kind)?;
+        let tile_mm = velvet_btf::generate::GenerateOptions::for_material(kind).tile_mm;
+        let mut m = if raw {
+            Material::new(SceneMaterialKind::Btf { file: btf, tile_mm, rotation_deg: 0.0 })
+        } else {
+            Material::new(SceneMaterialKind::Spmm { file: spmm, tile_mm, rotation_deg: 0.0 })
+        };
+        if kind == MaterialKind::FloorTile {
+            m.mirror = Vec3::splat(FLOOR_TILE_MIRROR);
+        }
+        Ok(m)
+    }
+}
+
+/// Whether `spec` names a built-in scene rather than a file.
+pub fn is_builtin(spec: &str) -> bool {
+    !Path::new(spec).exists() && spec.parse::<BuiltinScene>().is_ok()
+}
+
+/// Binds the demo materials to the slots of a built-in scene: Cornell box as in the paper
+/// (wool spheres, corduroy, wallpaper and floor-tile walls, a plain white ceiling); `spmm0..`
+/// cycle through the four demo materials; the drape is wool on a tiled floor.
+pub fn bind_demo_materials(
+    scene: &mut Scene,
+    which: BuiltinScene,
+    cache: &DemoCache,
+    raw: bool,
+) -> Result<()> {
+    match which {
+        BuiltinScene::Cornell => {
+            for kind in DEMO_MATERIALS {
+                scene.set_material(kind.name(), cache.material(kind, raw)?);
+            }
+        }
+        BuiltinScene::Plane { .. } | BuiltinScene::Spheres { .. } => {
+            let slots: Vec<String> =
+                scene.materials.keys().filter(|k| k.starts_with("spmm")).cloned().collect();
+            for slot in slots {
+                let i: usize = slot[4..].parse().unwrap_or(0);
+                let kind = DEMO_MATERIALS[i % DEMO_MATERIALS.len()];
+                scene.set_material(&slot, cache.material(kind, raw)?);
+            }
+        }
+        BuiltinScene::Drape => {
+            scene.set_material("cloth", cache.material(MaterialKind::Wool, raw)?);
+            scene.set_material("floor", cache.material(MaterialKind::FloorTile, raw)?);
+        }
+    }
+    Ok(())
+}
+
+/// Loads a scene file, or builds a built-in scene (`cornell`, `plane[:TILT]`, `spheres[:N]`,
+/// `drape`) with `render` settings and, unless `placeholders`, the demo materials.
+pub fn load_scene(
+    spec: &str,
+    render: RenderSettings,
+    cache: &DemoCache,
+    placeholders: bool,
+) -> Result<(Scene, Option<BuiltinScene>)> {
+    if is_builtin(spec) {
+        let which: BuiltinScene = spec.parse()?;
+        let mut scene = which.scene(render)?;
+        if !placeholders {
+            bind_demo_materials(&mut scene, which, cache, false)?;
+        }
+        return Ok((scene, Some(which)));
+    }
+    let path = Path::new(spec);
+    if !path.exists() {
+        anyhow::bail!(
+            "`{spec}` is neither a scene file nor a built-in scene (one of: {})",
+            velvet_scene::BUILTIN_SCENES.join(", ")
+        );
+    }
+    let scene = Scene::from_file(path)?;
+    Ok((scene, None))
+}
