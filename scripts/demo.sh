@@ -8,6 +8,7 @@ if ! command -v cargo >/dev/null; then
     echo "error: cargo not found; install the Rust toolchain (https://rustup.rs)" >&2
     exit 1
 fi
+scripts/deps.sh
 cargo build --release --locked -p velvet
 cd "$here"
 exec "$(dirname "$0")/../target/release/velvet" demo "$@"

@@ -9,6 +9,7 @@ if ! command -v cargo >/dev/null; then
     echo "error: cargo not found; install the Rust toolchain (https://rustup.rs)" >&2
     exit 1
 fi
+scripts/deps.sh
 
 echo "== cargo fmt --check"
 cargo fmt --all --check

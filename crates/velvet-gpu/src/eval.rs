@@ -144,3 +144,148 @@ impl GpuEvaluator {
         Ok((v.iter().map(|r| [r[0], r[1], r[2]]).collect(), secs))
     }
 }
+
+/// The BVH traversal kernel on its own (`trace_test.wgsl`): closest and any hit of given rays
+/// against a scene's geometry (the GPU half of the traversal tests).
+#[derive(Debug)]
+pub struct GpuTracer {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::ComputePipeline,
+    ray_layout: wgpu::BindGroupLayout,
+    scene_group: wgpu::BindGroup,
+    node_count: u32,
+}
+
+/// A GPU hit: `triangle` is `u32::MAX` for a miss.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GpuHit {
+    pub t: f32,
+    pub triangle: u32,
+    pub u: f32,
+    pub v: f32,
+    /// The any-hit query's answer.
+    pub any: bool,
+}
+
+impl GpuTracer {
+    /// Uploads `geometry`'s triangles, vertices and nodes.
+    pub fn new(ctx: &GpuContext, geometry: &velvet_scene::SceneGeometry) -> GpuTracer {
+        let d = &ctx.device;
+        let scene_layout = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("velvet trace test scene"),
+            entries: &[storage_entry(0, true), storage_entry(1, true), storage_entry(2, true)],
+        });
+        let ray_layout = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("velvet trace test rays"),
+            entries: &[
+                storage_entry(0, true),
+                storage_entry(1, false),
+                storage_entry(2, false),
+                uniform_entry(3, false),
+            ],
+        });
+        let pipeline = compute_pipeline(
+            d,
+            "trace_test",
+            &shaders::trace_test_module(),
+            "trace_test_main",
+            &[&ray_layout, &scene_layout],
+            None,
+        );
+        let t = storage_buffer(d, "triangles", bytemuck::cast_slice(&geometry.triangles));
+        let v = storage_buffer(d, "vertices", bytemuck::cast_slice(&geometry.vertices));
+        let n = storage_buffer(d, "nodes", bytemuck::cast_slice(&geometry.bvh.nodes));
+        let scene_group = d.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("velvet trace test scene"),
+            layout: &scene_layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: t.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: v.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: n.as_entire_binding() },
+            ],
+        });
+        GpuTracer {
+            device: d.clone(),
+            queue: ctx.queue.clone(),
+            pipeline,
+            ray_layout,
+            scene_group,
+            node_count: geometry.bvh.nodes.len() as u32,
+        }
+    }
+
+    /// Traces `rays` (at most 4194240).
+    ///
+    /// # Errors
+    /// On a device failure or too many rays.
+    pub fn trace(&self, rays: &[velvet_scene::Ray]) -> Result<Vec<GpuHit>> {
+        if rays.is_empty() {
+            return Ok(Vec::new());
+        }
+        let n = u32::try_from(rays.len())
+            .ok()
+            .filter(|&n| n <= 65_535 * 64)
+            .ok_or_else(|| GpuError::Invalid(format!("{} rays: at most 4194240", rays.len())))?;
+        let r: Vec<crate::layout::GpuTestRay> = rays
+            .iter()
+            .map(|r| crate::layout::GpuTestRay {
+                origin: r.origin.extend(r.t_min).to_array(),
+                dir: r.dir.extend(r.t_max).to_array(),
+            })
+            .collect();
+        let d = &self.device;
+        let rbuf = storage_buffer(d, "rays", bytemuck::cast_slice(&r));
+        let mk = |size: u64| {
+            d.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("velvet trace test out"),
+                size,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            })
+        };
+        let closest = mk(rays.len() as u64 * 16);
+        let any = mk(rays.len() as u64 * 4);
+        let params = d.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("velvet trace test params"),
+            contents: bytemuck::cast_slice(&[n, self.node_count, 0, 0]),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let group = d.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("velvet trace test rays"),
+            layout: &self.ray_layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: rbuf.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: closest.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: any.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: params.as_entire_binding() },
+            ],
+        });
+        let mut enc = d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("trace_test"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &group, &[]);
+            pass.set_bind_group(1, &self.scene_group, &[]);
+            pass.dispatch_workgroups(n.div_ceil(64), 1, 1);
+        }
+        self.queue.submit([enc.finish()]);
+        let c = read_buffer(d, &self.queue, &closest, closest.size())?;
+        let a = read_buffer(d, &self.queue, &any, any.size())?;
+        let c: &[[f32; 4]] = bytemuck::cast_slice(&c);
+        let a: &[u32] = bytemuck::cast_slice(&a);
+        Ok(c.iter()
+            .zip(a)
+            .map(|(h, &any)| GpuHit {
+                t: h[0],
+                triangle: h[1].to_bits(),
+                u: h[2],
+                v: h[3],
+                any: any != 0,
+            })
+            .collect())
+    }
+}

@@ -103,9 +103,10 @@ pub(crate) fn compute_pipeline(
     })
 }
 
-/// A storage buffer holding `data` (at least 4 bytes: an empty slice uploads one zero word).
+/// A storage buffer holding `data`. An empty slice uploads 256 zero bytes: a binding of a
+/// runtime-sized array must hold at least one element of any of our structs.
 pub(crate) fn storage_buffer(device: &wgpu::Device, label: &str, data: &[u8]) -> wgpu::Buffer {
-    let zero = [0u8; 16];
+    let zero = [0u8; 256];
     device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
         label: Some(label),
         contents: if data.is_empty() { &zero } else { data },

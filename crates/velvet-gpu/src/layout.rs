@@ -201,3 +201,13 @@ pub struct GpuEvalQuery {
     /// View direction (texel frame); w = bits of the component limit.
     pub wo: [f32; 4],
 }
+
+/// One ray of the traversal test kernel (32 bytes; WGSL `TestRay` in `trace_test.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuTestRay {
+    /// Origin (metres); w = t_min.
+    pub origin: [f32; 4],
+    /// Direction; w = t_max.
+    pub dir: [f32; 4],
+}

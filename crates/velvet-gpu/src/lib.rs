@@ -15,13 +15,14 @@ mod gpu_util;
 pub mod heap;
 pub mod layout;
 pub mod material;
+pub mod micro;
 pub mod renderer;
 pub mod shaders;
 pub mod tonemap;
 
 pub use context::{ContextOptions, GpuContext, NO_ADAPTER_HELP, list_adapters};
 pub use error::{GpuError, Result};
-pub use eval::{EvalQuery, GpuEvaluator};
+pub use eval::{EvalQuery, GpuEvaluator, GpuHit, GpuTracer};
 pub use layout::{ALL_COMPONENTS, GpuMaterial, GpuRayCounters};
 pub use material::{
     MaterialCache, MaterialData, ResolvedMaterial, pack_materials, resolve_materials,

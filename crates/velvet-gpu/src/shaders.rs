@@ -18,6 +18,14 @@ pub const TONEMAP: &str = include_str!("shaders/tonemap.wgsl");
 /// The evaluation kernel of the GPU-versus-CPU tests.
 pub const SPMM_EVAL: &str = include_str!("shaders/spmm_eval.wgsl");
 
+/// The traversal test kernel.
+pub const TRACE_TEST: &str = include_str!("shaders/trace_test.wgsl");
+
+/// The traversal test pipeline's module (entry point `trace_test_main`).
+pub fn trace_test_module() -> String {
+    [TRACE, TRACE_TEST].join("\n")
+}
+
 /// The frame pipeline's module (entry point `trace_frame`).
 pub fn frame_module() -> String {
     [HEAP, LOBES, INTERP, SPMM, TRACE, FRAME].join("\n")
@@ -54,6 +62,7 @@ mod tests {
         parse(&frame_module());
         parse(&tonemap_module());
         parse(&eval_module());
+        parse(&trace_test_module());
     }
 
     /// Member (name, offset) pairs and the size of WGSL struct `name`.
@@ -130,6 +139,8 @@ mod tests {
         ]);
         let eval = parse(&eval_module());
         check_layout!(&eval, "EvalQuery", GpuEvalQuery, [wi => "wi", wo => "wo"]);
+        let tt = parse(&trace_test_module());
+        check_layout!(&tt, "TestRay", GpuTestRay, [origin => "origin", dir => "dir"]);
     }
 
     /// Constants written in both languages agree.

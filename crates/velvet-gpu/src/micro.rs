@@ -1,0 +1,1064 @@
+//! Roofline micro-benchmarks (`micro.wgsl`) and the operation counts of one SPMM evaluation.
+//!
+//! Two kernels bound what a device can do: [`stream_read`] reads a buffer well above the
+//! last-level cache once (memory bandwidth, GB/s) and [`fma_chain`] runs independent chains of
+//! fused multiply-adds (fp32 throughput, GFLOP/s). Both are timed with GPU timestamps where the
+//! device has them, else with the wall clock, and both reduce their work to a checksum the host
+//! compares with a CPU reference, so a broken or optimised-away kernel cannot report a speed.
+//!
+//! [`SpmmEvalCost`] counts the flops and heap bytes of one `spmm_eval` call (`spmm.wgsl`,
+//! `lobes.wgsl`, `interp.wgsl`) for a model's lobe mix, residual components and direction
+//! tables. The per-block counts in [`costs`] are hand counts of the WGSL under the rules of
+//! [`OpCount`]; a test recounts every block from the parsed shaders with naga, so a shader edit
+//! that changes them fails until the table follows.
+
+use std::time::Instant;
+
+use bytemuck::{Pod, Zeroable};
+use glam::Vec3;
+use velvet_btf::interp::{DirectionTable, Outside, Projection, RECORD_LEN, slot};
+use velvet_spmm::model::{BasisPrecision, Spmm};
+use wgpu::util::DeviceExt;
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::gpu_util::{compute_pipeline, map_read, read_buffer, storage_entry, uniform_entry};
+
+/// The micro-benchmark shader source.
+pub const MICRO_WGSL: &str = include_str!("shaders/micro.wgsl");
+
+/// Invocations per workgroup of every micro kernel (`micro.wgsl`).
+pub const WORKGROUP: u32 = 256;
+
+/// Buffer size [`stream_read`] aims for: far above any last-level cache (an H100 has 50 MB).
+pub const STREAM_TARGET_BYTES: u64 = 1 << 30;
+
+/// Scalar FMAs per loop trip of `micro_fma` (8 vec4 FMAs).
+pub const FMAS_PER_ITERATION: u64 = 32;
+
+/// Largest `micro_fma` trip count: the chains stay exact integers below 2^24.
+pub const FMA_MAX_ITERATIONS: u32 = 1 << 20;
+
+/// Largest workgroup count of one dispatch along x that every device accepts.
+const MAX_WORKGROUPS: u32 = 65_535;
+
+/// Uniform of the micro kernels (32 bytes; WGSL `MicroParams` in `micro.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GpuMicroParams {
+    /// `vec4<u32>` elements of the data buffer.
+    pub count: u32,
+    /// Invocations of the dispatch (the grid stride).
+    pub threads: u32,
+    /// `micro_fma` loop trips.
+    pub iterations: u32,
+    /// Fill pattern seed.
+    pub seed: u32,
+    /// FMA multiplier.
+    pub mul: f32,
+    /// FMA addend.
+    pub add: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+}
+
+/// How a kernel was timed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TimeSource {
+    /// Timestamps written by the GPU at the start and end of the pass.
+    GpuTimestamps,
+    /// Submission to completion on the host clock (the device has no timestamps).
+    WallClock,
+}
+
+impl TimeSource {
+    /// `gpu-timestamps` or `wall-clock`.
+    pub fn name(self) -> &'static str {
+        match self {
+            TimeSource::GpuTimestamps => "gpu-timestamps",
+            TimeSource::WallClock => "wall-clock",
+        }
+    }
+}
+
+/// Times of the repetitions of one kernel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KernelTimes {
+    /// Milliseconds per repetition.
+    pub ms: Vec<f64>,
+    /// How they were measured.
+    pub source: TimeSource,
+}
+
+impl KernelTimes {
+    /// The fastest repetition, milliseconds.
+    pub fn best(&self) -> f64 {
+        self.ms.iter().copied().fold(f64::INFINITY, f64::min)
+    }
+
+    /// The median repetition, milliseconds.
+    pub fn median(&self) -> f64 {
+        let mut v = self.ms.clone();
+        v.sort_by(f64::total_cmp);
+        match v.len() {
+            0 => f64::NAN,
+            n if n % 2 == 1 => v[n / 2],
+            n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+        }
+    }
+}
+
+/// What [`stream_read`] measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StreamResult {
+    /// Bytes read per repetition.
+    pub bytes: u64,
+    /// Workgroups of the dispatch.
+    pub workgroups: u32,
+    pub times: KernelTimes,
+    /// Wrapping u32 sum of every word, as the GPU computed it.
+    pub checksum: u32,
+    /// The same sum on the CPU ([`stream_checksum_reference`]).
+    pub expected: u32,
+}
+
+impl StreamResult {
+    /// Bandwidth of the fastest repetition, GB/s (10^9 bytes per second).
+    pub fn gb_per_s(&self) -> f64 {
+        self.bytes as f64 / (self.times.best() * 1e-3) / 1e9
+    }
+
+    /// Bandwidth of the median repetition, GB/s.
+    pub fn gb_per_s_median(&self) -> f64 {
+        self.bytes as f64 / (self.times.median() * 1e-3) / 1e9
+    }
+
+    /// Whether the GPU's checksum is the CPU's.
+    pub fn checksum_ok(&self) -> bool {
+        self.checksum == self.expected
+    }
+}
+
+/// What [`fma_chain`] measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FmaResult {
+    /// Workgroups of the dispatch.
+    pub workgroups: u32,
+    /// Loop trips per invocation.
+    pub iterations: u32,
+    pub times: KernelTimes,
+    /// Wrapping u32 sum of every chain's final value, as the GPU computed it.
+    pub checksum: u32,
+    /// The same sum on the CPU ([`fma_checksum_reference`]).
+    pub expected: u32,
+}
+
+impl FmaResult {
+    /// Invocations of the dispatch.
+    pub fn threads(&self) -> u64 {
+        self.workgroups as u64 * WORKGROUP as u64
+    }
+
+    /// Floating-point operations per repetition (an FMA counts as two).
+    pub fn flops(&self) -> f64 {
+        (self.threads() * self.iterations as u64 * FMAS_PER_ITERATION * 2) as f64
+    }
+
+    /// Throughput of the fastest repetition, GFLOP/s.
+    pub fn gflop_per_s(&self) -> f64 {
+        self.flops() / (self.times.best() * 1e-3) / 1e9
+    }
+
+    /// Throughput of the median repetition, GFLOP/s.
+    pub fn gflop_per_s_median(&self) -> f64 {
+        self.flops() / (self.times.median() * 1e-3) / 1e9
+    }
+
+    /// Whether the GPU's checksum is the CPU's.
+    pub fn checksum_ok(&self) -> bool {
+        self.checksum == self.expected
+    }
+}
+
+/// Word `v` of the fill pattern before the seed is applied (PCG hash, as `micro_word`).
+pub fn micro_word(v: u32) -> u32 {
+    let s = v.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
+    let w = ((s >> ((s >> 28) + 4)) ^ s).wrapping_mul(277_803_737);
+    (w >> 22) ^ w
+}
+
+/// The wrapping u32 sum of the first `words` words of the fill pattern with `seed`.
+pub fn stream_checksum_reference(words: u64, seed: u32) -> u32 {
+    (0..words).fold(0u32, |acc, i| acc.wrapping_add(micro_word(i as u32 ^ seed)))
+}
+
+/// The wrapping u32 sum over `threads` invocations and their 8 chains of the final chain value
+/// `(g & 7) + j + 4 * iterations` (closed form of `micro_fma` with mul = add = 1).
+pub fn fma_checksum_reference(threads: u64, iterations: u32) -> u32 {
+    let trips = 4 * iterations as u64;
+    (0..threads).fold(0u32, |acc, g| {
+        let lane: u64 = (0..8).map(|j| (g & 7) + j + trips).sum();
+        acc.wrapping_add(lane as u32)
+    })
+}
+
+/// The largest streaming buffer this device allows, up to [`STREAM_TARGET_BYTES`], a multiple
+/// of one element per invocation of a workgroup (4 KiB).
+pub fn stream_capacity(ctx: &GpuContext) -> u64 {
+    let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
+    let unit = 16 * WORKGROUP as u64;
+    (STREAM_TARGET_BYTES.min(limit) / unit) * unit
+}
+
+fn params_buffer(device: &wgpu::Device, p: &GpuMicroParams) -> wgpu::Buffer {
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("velvet micro params"),
+        contents: bytemuck::bytes_of(p),
+        usage: wgpu::BufferUsages::UNIFORM,
+    })
+}
+
+fn partials_buffer(device: &wgpu::Device, workgroups: u32) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("velvet micro partials"),
+        size: workgroups as u64 * 4,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    })
+}
+
+fn bind_group(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    entries: &[(u32, &wgpu::Buffer)],
+) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry<'_>> = entries
+        .iter()
+        .map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() })
+        .collect();
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("velvet micro"),
+        layout,
+        entries: &entries,
+    })
+}
+
+fn layout(device: &wgpu::Device, entries: &[wgpu::BindGroupLayoutEntry]) -> wgpu::BindGroupLayout {
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("velvet micro"),
+        entries,
+    })
+}
+
+fn wait(device: &wgpu::Device) -> Result<()> {
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map(|_| ())
+        .map_err(|e| GpuError::Device(format!("waiting for the GPU: {e}")))
+}
+
+/// Runs `reps` passes of one dispatch of `pipeline` and returns their times: from timestamps
+/// when the device has them (all passes in one submission), else one submission per pass on
+/// the host clock.
+fn time_dispatches(
+    ctx: &GpuContext,
+    pipeline: &wgpu::ComputePipeline,
+    group: &wgpu::BindGroup,
+    workgroups: u32,
+    reps: u32,
+) -> Result<KernelTimes> {
+    let reps = reps.max(1);
+    let d = &ctx.device;
+    let record = |enc: &mut wgpu::CommandEncoder,
+                  ts: Option<wgpu::ComputePassTimestampWrites<'_>>| {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("velvet micro"),
+            timestamp_writes: ts,
+        });
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, group, &[]);
+        pass.dispatch_workgroups(workgroups, 1, 1);
+    };
+    if ctx.timestamps {
+        let count = 2 * reps;
+        let queries = d.create_query_set(&wgpu::QuerySetDescriptor {
+            label: Some("velvet micro timestamps"),
+            ty: wgpu::QueryType::Timestamp,
+            count,
+        });
+        let size = count as u64 * 8;
+        let resolve = d.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet micro timestamp resolve"),
+            size,
+            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let readback = d.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("velvet micro timestamp readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        for r in 0..reps {
+            record(
+                &mut enc,
+                Some(wgpu::ComputePassTimestampWrites {
+                    query_set: &queries,
+                    beginning_of_pass_write_index: Some(2 * r),
+                    end_of_pass_write_index: Some(2 * r + 1),
+                }),
+            );
+        }
+        enc.resolve_query_set(&queries, 0..count, &resolve, 0);
+        enc.copy_buffer_to_buffer(&resolve, 0, &readback, 0, size);
+        ctx.queue.submit([enc.finish()]);
+        let bytes = map_read(d, &readback)?;
+        let ticks: &[u64] = bytemuck::cast_slice(&bytes);
+        let period_ns = ctx.queue.get_timestamp_period() as f64;
+        let ms = (0..reps as usize)
+            .map(|r| ticks[2 * r + 1].saturating_sub(ticks[2 * r]) as f64 * period_ns * 1e-6)
+            .collect();
+        return Ok(KernelTimes { ms, source: TimeSource::GpuTimestamps });
+    }
+    let mut ms = Vec::with_capacity(reps as usize);
+    for _ in 0..reps {
+        let mut enc = d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        record(&mut enc, None);
+        let start = Instant::now();
+        ctx.queue.submit([enc.finish()]);
+        wait(d)?;
+        ms.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(KernelTimes { ms, source: TimeSource::WallClock })
+}
+
+/// Wrapping sum of the u32 partials the last pass wrote.
+fn read_checksum(ctx: &GpuContext, partials: &wgpu::Buffer) -> Result<u32> {
+    let bytes = read_buffer(&ctx.device, &ctx.queue, partials, partials.size())?;
+    let words: &[u32] = bytemuck::cast_slice(&bytes);
+    Ok(words.iter().fold(0u32, |a, &w| a.wrapping_add(w)))
+}
+
+/// Fills a buffer of `bytes` (rounded down to 4 KiB, at most [`stream_capacity`]) with the
+/// seeded pattern on the GPU, then reads all of it `reps` times with `micro_stream` and checks
+/// the wrapping sum of its words against the CPU.
+///
+/// # Errors
+/// When `bytes` is below 4 KiB or on a device failure. A wrong checksum is reported in the
+/// result, not as an error.
+pub fn stream_read(ctx: &GpuContext, bytes: u64, reps: u32) -> Result<StreamResult> {
+    let unit = 16 * WORKGROUP as u64;
+    let bytes = (bytes.min(stream_capacity(ctx)) / unit) * unit;
+    if bytes == 0 {
+        return Err(GpuError::Invalid(format!(
+            "stream benchmark: at least {unit} bytes are needed (device allows {})",
+            stream_capacity(ctx)
+        )));
+    }
+    let count = u32::try_from(bytes / 16)
+        .map_err(|_| GpuError::Invalid(format!("stream benchmark: {bytes} bytes is too many")))?;
+    // About eight elements per invocation.
+    let workgroups = count.div_ceil(WORKGROUP * 8).clamp(1, MAX_WORKGROUPS);
+    let threads = workgroups * WORKGROUP;
+    let seed = 0x5eed_u32;
+    let d = &ctx.device;
+    let data = d.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("velvet micro stream data"),
+        size: bytes,
+        usage: wgpu::BufferUsages::STORAGE,
+        mapped_at_creation: false,
+    });
+    let params = params_buffer(
+        d,
+        &GpuMicroParams { count, threads, seed, mul: 1.0, add: 1.0, ..Default::default() },
+    );
+    let partials = partials_buffer(d, workgroups);
+
+    let fill_layout = layout(d, &[storage_entry(0, false), uniform_entry(1, false)]);
+    let fill = compute_pipeline(d, "micro_fill", MICRO_WGSL, "micro_fill", &[&fill_layout], None);
+    let fill_group = bind_group(d, &fill_layout, &[(0, &data), (1, &params)]);
+    let stream_layout =
+        layout(d, &[uniform_entry(1, false), storage_entry(2, true), storage_entry(3, false)]);
+    let stream =
+        compute_pipeline(d, "micro_stream", MICRO_WGSL, "micro_stream", &[&stream_layout], None);
+    let stream_group = bind_group(d, &stream_layout, &[(1, &params), (2, &data), (3, &partials)]);
+
+    let mut enc = d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("micro_fill"),
+            timestamp_writes: None,
+        });
+        pass.set_pipeline(&fill);
+        pass.set_bind_group(0, &fill_group, &[]);
+        pass.dispatch_workgroups(workgroups, 1, 1);
+    }
+    ctx.queue.submit([enc.finish()]);
+    // One untimed pass first: caches, clocks and lazily compiled pipelines settle.
+    time_dispatches(ctx, &stream, &stream_group, workgroups, 1)?;
+    let times = time_dispatches(ctx, &stream, &stream_group, workgroups, reps)?;
+    let checksum = read_checksum(ctx, &partials)?;
+    let expected = stream_checksum_reference(bytes / 4, seed);
+    Ok(StreamResult { bytes, workgroups, times, checksum, expected })
+}
+
+/// Runs `micro_fma` with `workgroups` (1..=65535) workgroups of `iterations`
+/// (1..=[`FMA_MAX_ITERATIONS`]) loop trips, `reps` times, and checks its checksum.
+///
+/// # Errors
+/// On arguments out of range or a device failure.
+pub fn fma_chain(
+    ctx: &GpuContext,
+    workgroups: u32,
+    iterations: u32,
+    reps: u32,
+) -> Result<FmaResult> {
+    if !(1..=MAX_WORKGROUPS).contains(&workgroups)
+        || !(1..=FMA_MAX_ITERATIONS).contains(&iterations)
+    {
+        return Err(GpuError::Invalid(format!(
+            "FMA benchmark: {workgroups} workgroups x {iterations} iterations is out of range \
+             (1..={MAX_WORKGROUPS} x 1..={FMA_MAX_ITERATIONS})"
+        )));
+    }
+    let d = &ctx.device;
+    let params = params_buffer(
+        d,
+        &GpuMicroParams {
+            threads: workgroups * WORKGROUP,
+            iterations,
+            mul: 1.0,
+            add: 1.0,
+            ..Default::default()
+        },
+    );
+    let partials = partials_buffer(d, workgroups);
+    let fma_layout = layout(d, &[uniform_entry(1, false), storage_entry(3, false)]);
+    let fma = compute_pipeline(d, "micro_fma", MICRO_WGSL, "micro_fma", &[&fma_layout], None);
+    let group = bind_group(d, &fma_layout, &[(1, &params), (3, &partials)]);
+    time_dispatches(ctx, &fma, &group, workgroups, 1)?;
+    let times = time_dispatches(ctx, &fma, &group, workgroups, reps)?;
+    let checksum = read_checksum(ctx, &partials)?;
+    let threads = workgroups as u64 * WORKGROUP as u64;
+    Ok(FmaResult {
+        workgroups,
+        iterations,
+        times,
+        checksum,
+        expected: fma_checksum_reference(threads, iterations),
+    })
+}
+
+/// [`fma_chain`] sized for this device: starting small, the workgroups (up to 8192) and then
+/// the iterations grow until one repetition takes at least `target_ms`.
+///
+/// # Errors
+/// As [`fma_chain`].
+pub fn fma_calibrated(ctx: &GpuContext, target_ms: f64, reps: u32) -> Result<FmaResult> {
+    const MAX_GROUPS: u32 = 8192;
+    let (mut workgroups, mut iterations) = (64u32, 256u32);
+    loop {
+        let probe = fma_chain(ctx, workgroups, iterations, 1)?;
+        let t = probe.times.best();
+        if t >= target_ms || (workgroups >= MAX_GROUPS && iterations >= FMA_MAX_ITERATIONS) {
+            break;
+        }
+        let grow = (target_ms / t.max(1e-6)).ceil().clamp(2.0, 16.0) as u32;
+        if workgroups < MAX_GROUPS {
+            workgroups = (workgroups * grow).min(MAX_GROUPS);
+        } else {
+            iterations = (iterations * grow).min(FMA_MAX_ITERATIONS);
+        }
+    }
+    fma_chain(ctx, workgroups, iterations, reps)
+}
+
+/// Flops and 32-bit heap words of a piece of WGSL.
+///
+/// Counting rules (the same for the hand counts in [`costs`] and for the naga recount in the
+/// tests): an f32 add, subtract, multiply or divide counts one flop per vector component;
+/// `dot` of n components 2n - 1; `length` of n components 2n (squares, sums, square root);
+/// `sqrt`, `exp2`, `log2` one; `fma` two per component. Negation, comparisons, `min`, `max`,
+/// `clamp`, `abs`, `select`, conversions, `unpack2x16float` and integer arithmetic count
+/// nothing. Every call of `hw` (one word of the material heap, `heap.wgsl`) reads 4 bytes;
+/// the helpers built on it (`hf`, `hvec3`, `hbyte`, `hu16`, `hhalf`) count their `hw` calls.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct OpCount {
+    pub flops: u32,
+    pub words: u32,
+}
+
+impl OpCount {
+    const fn new(flops: u32, words: u32) -> OpCount {
+        OpCount { flops, words }
+    }
+}
+
+/// Hand counts of the blocks of the SPMM evaluation (rules: [`OpCount`]). A block's count
+/// leaves out the calls it makes to `lobe_f`, `lobe_eval`, `basis_rgb`, `dir_weights`,
+/// `spmm_analytic` and `spmm_residual`, which [`SpmmEvalCost`] composes itself.
+pub mod costs {
+    use super::OpCount;
+
+    /// `lobe_f` in `lobes.wgsl`, per `switch` case (the lobe model id): lambertian,
+    /// Oren-Nayar, Blinn-Phong, Ward, Cook-Torrance, Lafortune, Ashikhmin-Shirley. The shared
+    /// helpers `half_vec` (13 flops), `schlick` (7), `fast_exp` (2) and `fast_pow` (3) are
+    /// counted in the cases that call them.
+    pub const LOBE_F: [OpCount; 7] = [
+        OpCount::new(0, 0),
+        OpCount::new(6, 0),
+        OpCount::new(17, 0),
+        OpCount::new(16, 0),
+        OpCount::new(35, 0),
+        OpCount::new(10, 0),
+        OpCount::new(36, 0),
+    ];
+    /// `lobe_eval` without `lobe_f`: the frame (9 words), model and constants (6 words), two
+    /// directions rotated into the lobe frame (6 dots) and the cosine factor.
+    pub const LOBE_EVAL: OpCount = OpCount::new(31, 15);
+    /// `spmm_analytic` outside its loop: the cluster's first dictionary lobe.
+    pub const ANALYTIC_SETUP: OpCount = OpCount::new(0, 1);
+    /// `spmm_analytic` per lobe, without `lobe_eval`: index (u16), RGB weight, `out += w * p`.
+    pub const ANALYTIC_PER_LOBE: OpCount = OpCount::new(6, 4);
+    /// `dir_weights` before its loop for a direction above the horizon: projection, header (12
+    /// words), grid cell.
+    pub const DIR_SETUP: OpCount = OpCount::new(14, 12);
+    /// `dir_weights`: what the below-horizon branch of the projection adds (not on the
+    /// evaluation path: both directions are above the horizon there).
+    pub const DIR_BELOW_HORIZON: OpCount = OpCount::new(6, 0);
+    /// `dir_weights` per candidate triangle of the grid cell: reference, 12-float record
+    /// reads, barycentric weights.
+    pub const DIR_PER_CANDIDATE: OpCount = OpCount::new(12, 12);
+    /// `dir_weights` after its loop: the rounding fallback when no candidate contains the
+    /// point (rare; not on the modelled path).
+    pub const DIR_FALLBACK: OpCount = OpCount::new(5, 3);
+    /// `spmm_residual` outside its loops (offsets only).
+    pub const RESIDUAL_SETUP: OpCount = OpCount::new(0, 0);
+    /// `spmm_residual` per (view, light) tap, without `basis_rgb`: tap weight, `s += w * r`.
+    pub const RESIDUAL_PER_TAP: OpCount = OpCount::new(7, 0);
+    /// `spmm_residual` per tap and component, without `basis_rgb`: coefficient, `r += c * b`.
+    pub const RESIDUAL_PER_COMPONENT: OpCount = OpCount::new(6, 1);
+    /// `basis_rgb` of an f16 basis (two words: RG, B_).
+    pub const BASIS_F16: OpCount = OpCount::new(0, 2);
+    /// `basis_rgb` of an f32 basis (three words).
+    pub const BASIS_F32: OpCount = OpCount::new(0, 3);
+    /// `spmm_eval` itself: analytic + residual.
+    pub const EVAL: OpCount = OpCount::new(3, 0);
+    /// (view, light) taps of the residual: 3 view weights x 3 light weights (a tap of weight
+    /// exactly 0 is skipped; inside a triangle none is).
+    pub const TAPS: u32 = 9;
+}
+
+/// What an SPMM looks like to the cost model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpmmStats {
+    /// Mean lobes per texel.
+    pub lobes_per_texel: f64,
+    /// Mean lobes per texel of each model (by id; sums to `lobes_per_texel`).
+    pub lobe_mix: [f64; 7],
+    /// Residual components K stored.
+    pub components: u32,
+    /// Whether the residual basis is f16.
+    pub basis_f16: bool,
+    /// Mean candidate triangles `dir_weights` tests in the light table (see
+    /// [`mean_candidates`]).
+    pub light_candidates: f64,
+    /// The same for the view table.
+    pub view_candidates: f64,
+}
+
+/// Mean number of candidate triangles the grid lookup of `table` (the loop of `dir_weights`)
+/// tests before it finds the containing one, over 4096 directions spread uniformly in solid
+/// angle over the upper hemisphere (a Fibonacci lattice). A direction whose triangle is not
+/// found among its cell's candidates counts all of them.
+pub fn mean_candidates(table: &DirectionTable) -> f64 {
+    const N: usize = 4096;
+    let grid = table.grid();
+    let origin = glam::Vec2::from_array(grid.origin);
+    let inv_cell = glam::Vec2::from_array(grid.inv_cell_size);
+    let res = grid.resolution;
+    let (starts, refs, records) = (table.cell_starts(), table.cell_refs(), table.triangles());
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut total = 0usize;
+    for i in 0..N {
+        let z = 1.0 - (i as f64 + 0.5) / N as f64;
+        let r = (1.0 - z * z).sqrt();
+        let phi = golden * i as f64;
+        let d = Vec3::new((r * phi.cos()) as f32, (r * phi.sin()) as f32, z as f32);
+        let p = table.project(d);
+        let c = (p - origin) * inv_cell;
+        let cx = (c.x as i32).clamp(0, res[0] as i32 - 1) as usize;
+        let cy = (c.y as i32).clamp(0, res[1] as i32 - 1) as usize;
+        let k = cy * res[0] as usize + cx;
+        let (s, e) = (starts[k] as usize, starts[k + 1] as usize);
+        let ids = table.weights(d).map(|(id, _)| id);
+        let record_ids = |rec: &[f32; RECORD_LEN]| {
+            [rec[slot::IDS] as u32, rec[slot::IDS + 1] as u32, rec[slot::IDS + 2] as u32]
+        };
+        let found = refs[s..e].iter().position(|&r| record_ids(&records[r as usize]) == ids);
+        total += found.map_or(e - s, |j| j + 1);
+    }
+    total as f64 / N as f64
+}
+
+impl SpmmStats {
+    /// The statistics of `model`.
+    ///
+    /// # Errors
+    /// When a direction table cannot be built from the model's samplings.
+    pub fn of(model: &Spmm) -> Result<SpmmStats> {
+        let n = model.texel_count().max(1) as f64;
+        let mut mix = [0f64; 7];
+        for t in 0..model.texel_count() {
+            for (lobe, _) in model.lobes_of(t) {
+                mix[(lobe.model.id() as usize).min(6)] += 1.0;
+            }
+        }
+        let mix = mix.map(|c| c / n);
+        let table = |s| {
+            DirectionTable::new(s, Projection::default(), Outside::default())
+                .map_err(|e| GpuError::Invalid(format!("direction table: {e}")))
+        };
+        Ok(SpmmStats {
+            lobes_per_texel: mix.iter().sum(),
+            lobe_mix: mix,
+            components: model.components() as u32,
+            basis_f16: model.basis_precision() == BasisPrecision::F16,
+            light_candidates: mean_candidates(&table(model.lights())?),
+            view_candidates: mean_candidates(&table(model.views())?),
+        })
+    }
+
+    /// The mean of several models' statistics (costs are linear in them, so the cost of the
+    /// mean is the mean cost). `None` for an empty list.
+    pub fn mean(all: &[SpmmStats]) -> Option<SpmmStats> {
+        let n = all.len() as f64;
+        let first = all.first()?;
+        let avg = |f: &dyn Fn(&SpmmStats) -> f64| all.iter().map(f).sum::<f64>() / n;
+        let mut mix = [0f64; 7];
+        for (m, slot) in mix.iter_mut().enumerate() {
+            *slot = avg(&|s| s.lobe_mix[m]);
+        }
+        Some(SpmmStats {
+            lobes_per_texel: avg(&|s| s.lobes_per_texel),
+            lobe_mix: mix,
+            components: (avg(&|s| s.components as f64)).round() as u32,
+            basis_f16: first.basis_f16,
+            light_candidates: avg(&|s| s.light_candidates),
+            view_candidates: avg(&|s| s.view_candidates),
+        })
+    }
+}
+
+/// Flops and bytes of one SPMM evaluation (`spmm_eval` with the residual on), and of the
+/// light-independent work per hit that every evaluation at that hit shares.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpmmEvalCost {
+    /// Flops per evaluation.
+    pub flops: f64,
+    /// Heap bytes read per evaluation (every word the WGSL reads, cached or not).
+    pub bytes: f64,
+    /// Of `bytes`, what the dictionary lobes and direction tables (a few kB per material,
+    /// cache resident in practice) contribute.
+    pub table_bytes: f64,
+    /// Flops per hit: the view-side `dir_weights`.
+    pub hit_flops: f64,
+    /// Heap bytes per hit: texel cluster and lobe count, view-side `dir_weights`.
+    pub hit_bytes: f64,
+}
+
+impl SpmmEvalCost {
+    /// The cost for `stats` with `components` residual components evaluated (clamped to the
+    /// model's K; `None` = all).
+    pub fn of(stats: &SpmmStats, components: Option<u32>) -> SpmmEvalCost {
+        use costs::*;
+        let k = components.map_or(stats.components, |c| c.min(stats.components)) as f64;
+        let f = |c: OpCount| c.flops as f64;
+        let w = |c: OpCount| c.words as f64;
+        let lobe_f: f64 = (0..7).map(|m| stats.lobe_mix[m] * f(LOBE_F[m])).sum();
+        let lobes = stats.lobes_per_texel;
+        let analytic_flops =
+            f(ANALYTIC_SETUP) + lobes * (f(ANALYTIC_PER_LOBE) + f(LOBE_EVAL)) + lobe_f;
+        let analytic_words = w(ANALYTIC_SETUP) + lobes * (w(ANALYTIC_PER_LOBE) + w(LOBE_EVAL));
+        let dir = |cands: f64| {
+            (
+                f(DIR_SETUP) + cands * f(DIR_PER_CANDIDATE),
+                w(DIR_SETUP) + cands * w(DIR_PER_CANDIDATE),
+            )
+        };
+        let (light_flops, light_words) = dir(stats.light_candidates);
+        let basis = if stats.basis_f16 { BASIS_F16 } else { BASIS_F32 };
+        let taps = TAPS as f64;
+        let residual_flops = f(RESIDUAL_SETUP)
+            + taps * (f(RESIDUAL_PER_TAP) + f(basis) + k * (f(RESIDUAL_PER_COMPONENT) + f(basis)));
+        let residual_words = w(RESIDUAL_SETUP)
+            + taps * (w(RESIDUAL_PER_TAP) + w(basis) + k * (w(RESIDUAL_PER_COMPONENT) + w(basis)));
+        let (view_flops, view_words) = dir(stats.view_candidates);
+        // Dictionary lobe records (all of LOBE_EVAL's words) and the light table (all of
+        // dir_weights' reads).
+        let table_words = lobes * w(LOBE_EVAL) + light_words;
+        SpmmEvalCost {
+            flops: f(EVAL) + analytic_flops + light_flops + residual_flops,
+            bytes: 4.0 * (w(EVAL) + analytic_words + light_words + residual_words),
+            table_bytes: 4.0 * table_words,
+            hit_flops: view_flops,
+            hit_bytes: 4.0 * (2.0 + view_words),
+        }
+    }
+
+    /// Flops per byte read.
+    pub fn intensity(&self) -> f64 {
+        self.flops / self.bytes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use super::*;
+    use crate::context::ContextOptions;
+    use naga::valid::{Capabilities, ValidationFlags, Validator};
+
+    fn context() -> Option<GpuContext> {
+        match GpuContext::new(&ContextOptions::default()) {
+            Ok(c) => Some(c),
+            Err(e) if std::env::var_os("CI").is_some() => {
+                panic!("CI is set and no GPU adapter is usable: {e}")
+            }
+            Err(e) => {
+                eprintln!("skipping GPU test: {e}");
+                None
+            }
+        }
+    }
+
+    fn parse(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
+        let module = naga::front::wgsl::parse_str(src)
+            .unwrap_or_else(|e| panic!("WGSL parse error:\n{}", e.emit_to_string(src)));
+        let info = Validator::new(ValidationFlags::all(), Capabilities::all())
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("WGSL validation error:\n{}", e.emit_to_string(src)));
+        (module, info)
+    }
+
+    #[test]
+    fn micro_params_match_the_wgsl_struct() {
+        let (module, _) = parse(MICRO_WGSL);
+        let (_, ty) = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some("MicroParams"))
+            .expect("struct MicroParams");
+        let naga::TypeInner::Struct { members, span } = &ty.inner else {
+            panic!("MicroParams is not a struct")
+        };
+        assert_eq!(*span as usize, std::mem::size_of::<GpuMicroParams>());
+        let want = [
+            ("count", std::mem::offset_of!(GpuMicroParams, count)),
+            ("threads", std::mem::offset_of!(GpuMicroParams, threads)),
+            ("iterations", std::mem::offset_of!(GpuMicroParams, iterations)),
+            ("seed", std::mem::offset_of!(GpuMicroParams, seed)),
+            ("mul", std::mem::offset_of!(GpuMicroParams, mul)),
+            ("add", std::mem::offset_of!(GpuMicroParams, add)),
+            ("pad0", std::mem::offset_of!(GpuMicroParams, _pad0)),
+            ("pad1", std::mem::offset_of!(GpuMicroParams, _pad1)),
+        ];
+        assert_eq!(members.len(), want.len());
+        for (m, (name, off)) in members.iter().zip(want) {
+            assert_eq!(m.name.as_deref(), Some(name));
+            assert_eq!(m.offset as usize, off, "{name}");
+        }
+        // The workgroup size the host divides by is the shader's.
+        for ep in &module.entry_points {
+            assert_eq!(ep.workgroup_size, [WORKGROUP, 1, 1], "{}", ep.name);
+        }
+    }
+
+    #[test]
+    fn references_match_brute_force() {
+        // The pattern sum against a direct loop with the seed applied per word.
+        let mut s = 0u32;
+        for i in 0..1000u32 {
+            s = s.wrapping_add(micro_word(i ^ 7));
+        }
+        assert_eq!(stream_checksum_reference(1000, 7), s);
+        assert_ne!(micro_word(1), micro_word(2));
+        // The closed form against simulating the chains with f32 fused multiply-adds.
+        let (threads, iterations) = (40u64, 37u32);
+        let mut sum = 0u32;
+        for g in 0..threads {
+            for j in 0..8u64 {
+                let mut x = ((g & 7) + j) as f32;
+                for _ in 0..4 * iterations {
+                    x = x.mul_add(1.0, 1.0);
+                }
+                sum = sum.wrapping_add(x as u32);
+            }
+        }
+        assert_eq!(fma_checksum_reference(threads, iterations), sum);
+    }
+
+    #[test]
+    fn micro_kernels_compute_their_checksums() {
+        let Some(ctx) = context() else { return };
+        // Three workgroups' worth of elements plus a partial one: the grid-stride loop and the
+        // bounds check both matter.
+        let s = stream_read(&ctx, 16 * WORKGROUP as u64 * 3 + 4096, 2).unwrap();
+        assert_eq!(s.bytes, 16 * WORKGROUP as u64 * 4);
+        assert_eq!(s.checksum, stream_checksum_reference(s.bytes / 4, 0x5eed));
+        assert!(s.checksum_ok());
+        assert_eq!(s.times.ms.len(), 2);
+        assert!(s.times.ms.iter().all(|t| t.is_finite() && *t >= 0.0));
+        let f = fma_chain(&ctx, 3, 50, 2).unwrap();
+        assert_eq!(f.checksum, fma_checksum_reference(3 * WORKGROUP as u64, 50));
+        assert!(f.checksum_ok());
+        assert_eq!(f.flops(), (3 * 256 * 50 * 32 * 2) as f64);
+        assert!(fma_chain(&ctx, 0, 1, 1).is_err());
+        assert!(stream_read(&ctx, 100, 1).is_err());
+    }
+
+    /// Counts flops and `hw` calls of naga blocks under the rules of [`OpCount`].
+    struct Counter<'a> {
+        module: &'a naga::Module,
+        info: &'a naga::valid::ModuleInfo,
+        /// Functions whose calls count nothing (composed by the cost model).
+        excluded: &'a [&'a str],
+    }
+
+    impl Counter<'_> {
+        fn function(&self, name: &str) -> (naga::Handle<naga::Function>, &naga::Function) {
+            self.module
+                .functions
+                .iter()
+                .find(|(_, f)| f.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("no WGSL function {name}"))
+        }
+
+        fn total(&self, name: &str) -> OpCount {
+            let (h, f) = self.function(name);
+            self.block(h, &f.body)
+        }
+
+        fn components(&self, inner: &naga::TypeInner) -> u32 {
+            match inner {
+                naga::TypeInner::Scalar(s) if s.kind == naga::ScalarKind::Float => 1,
+                naga::TypeInner::Vector { size, scalar }
+                    if scalar.kind == naga::ScalarKind::Float =>
+                {
+                    *size as u32
+                }
+                _ => 0,
+            }
+        }
+
+        fn expr(&self, fh: naga::Handle<naga::Function>, e: naga::Handle<naga::Expression>) -> u32 {
+            use naga::{BinaryOperator as B, Expression as E, MathFunction as M};
+            let f = &self.module.functions[fh];
+            let ty = |h: naga::Handle<naga::Expression>| {
+                self.components(self.info[fh][h].ty.inner_with(&self.module.types))
+            };
+            match &f.expressions[e] {
+                E::Binary { op: B::Add | B::Subtract | B::Multiply | B::Divide, .. } => ty(e),
+                E::Math { fun, arg, .. } => match fun {
+                    M::Dot => 2 * ty(*arg) - 1,
+                    M::Length => 2 * ty(*arg),
+                    M::Sqrt | M::Exp2 | M::Log2 | M::InverseSqrt => ty(e),
+                    M::Fma => 2 * ty(e),
+                    M::Min | M::Max | M::Clamp | M::Abs | M::Unpack2x16float | M::Saturate => 0,
+                    other => panic!("no counting rule for {other:?}"),
+                },
+                _ => 0,
+            }
+        }
+
+        fn block(&self, fh: naga::Handle<naga::Function>, block: &naga::Block) -> OpCount {
+            use naga::Statement as S;
+            let mut c = OpCount::default();
+            let mut add = |o: OpCount| {
+                c.flops += o.flops;
+                c.words += o.words;
+            };
+            for st in block.iter() {
+                match st {
+                    S::Emit(range) => {
+                        for e in range.clone() {
+                            add(OpCount::new(self.expr(fh, e), 0));
+                        }
+                    }
+                    S::Block(b) => add(self.block(fh, b)),
+                    S::If { accept, reject, .. } => {
+                        add(self.block(fh, accept));
+                        add(self.block(fh, reject));
+                    }
+                    S::Switch { cases, .. } => {
+                        for case in cases {
+                            add(self.block(fh, &case.body));
+                        }
+                    }
+                    S::Loop { body, continuing, .. } => {
+                        add(self.block(fh, body));
+                        add(self.block(fh, continuing));
+                    }
+                    S::Call { function, .. } => {
+                        let name = self.module.functions[*function].name.as_deref().unwrap_or("");
+                        if name == "hw" {
+                            add(OpCount::new(0, 1));
+                        } else if !self.excluded.contains(&name) {
+                            add(self.total(name));
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            c
+        }
+
+        /// Bodies (with continuing blocks) of the loops of `name`, outermost first, in order.
+        fn loops(&self, name: &str) -> Vec<OpCount> {
+            fn walk<'b>(b: &'b naga::Block, out: &mut Vec<(&'b naga::Block, &'b naga::Block)>) {
+                for st in b.iter() {
+                    match st {
+                        naga::Statement::Loop { body, continuing, .. } => {
+                            out.push((body, continuing));
+                            walk(body, out);
+                        }
+                        naga::Statement::Block(x) => walk(x, out),
+                        naga::Statement::If { accept, reject, .. } => {
+                            walk(accept, out);
+                            walk(reject, out);
+                        }
+                        naga::Statement::Switch { cases, .. } => {
+                            cases.iter().for_each(|c| walk(&c.body, out))
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            let (h, f) = self.function(name);
+            let mut found = Vec::new();
+            walk(&f.body, &mut found);
+            found
+                .into_iter()
+                .map(|(b, c)| {
+                    let (x, y) = (self.block(h, b), self.block(h, c));
+                    OpCount::new(x.flops + y.flops, x.words + y.words)
+                })
+                .collect()
+        }
+
+        /// Counts of the cases of the first `switch` in `name`, by case order.
+        fn switch_cases(&self, name: &str) -> Vec<OpCount> {
+            let (h, f) = self.function(name);
+            let cases = f
+                .body
+                .iter()
+                .find_map(|st| match st {
+                    naga::Statement::Switch { cases, .. } => Some(cases),
+                    _ => None,
+                })
+                .unwrap_or_else(|| panic!("{name} has no switch at its top level"));
+            cases.iter().map(|c| self.block(h, &c.body)).collect()
+        }
+    }
+
+    fn sub(a: OpCount, b: OpCount) -> OpCount {
+        OpCount::new(a.flops - b.flops, a.words - b.words)
+    }
+
+    fn sum(parts: &[OpCount]) -> OpCount {
+        parts
+            .iter()
+            .fold(OpCount::default(), |a, b| OpCount::new(a.flops + b.flops, a.words + b.words))
+    }
+
+    /// The hand counts of [`costs`] are what the WGSL does.
+    #[test]
+    fn cost_table_matches_the_wgsl() {
+        use costs::*;
+        let src = crate::shaders::eval_module();
+        let (module, info) = parse(&src);
+        let excluded =
+            ["lobe_f", "lobe_eval", "basis_rgb", "dir_weights", "spmm_analytic", "spmm_residual"];
+        let c = Counter { module: &module, info: &info, excluded: &excluded };
+        let mut seen = HashMap::new();
+        for (name, want) in [("half_vec", 13), ("schlick", 7), ("fast_exp", 2), ("fast_pow", 3)] {
+            seen.insert(name, c.total(name).flops);
+            assert_eq!(c.total(name), OpCount::new(want, 0), "{name}");
+        }
+        // lobe_f: one case per model id, in order, the last being `default`.
+        let cases = c.switch_cases("lobe_f");
+        assert_eq!(cases, LOBE_F.to_vec(), "lobe_f cases");
+        assert_eq!(c.total("lobe_eval"), LOBE_EVAL);
+        let analytic = c.loops("spmm_analytic");
+        assert_eq!(analytic.len(), 1);
+        assert_eq!(analytic[0], ANALYTIC_PER_LOBE, "spmm_analytic loop");
+        assert_eq!(sub(c.total("spmm_analytic"), analytic[0]), ANALYTIC_SETUP);
+        let dir = c.loops("dir_weights");
+        assert_eq!(dir.len(), 1);
+        assert_eq!(dir[0], DIR_PER_CANDIDATE, "dir_weights loop");
+        assert_eq!(
+            c.total("dir_weights"),
+            sum(&[DIR_SETUP, DIR_BELOW_HORIZON, DIR_PER_CANDIDATE, DIR_FALLBACK]),
+            "dir_weights total"
+        );
+        assert_eq!(c.total("basis_rgb"), sum(&[BASIS_F16, BASIS_F32]), "basis_rgb both branches");
+        let res = c.loops("spmm_residual");
+        assert_eq!(res.len(), 3, "spmm_residual: view, light, component loops");
+        assert_eq!(res[2], RESIDUAL_PER_COMPONENT, "component loop");
+        assert_eq!(sub(res[1], res[2]), RESIDUAL_PER_TAP, "light loop without the components");
+        assert_eq!(sub(res[0], res[1]), OpCount::default(), "view loop adds nothing");
+        assert_eq!(sub(c.total("spmm_residual"), res[0]), RESIDUAL_SETUP);
+        assert_eq!(c.total("spmm_eval"), EVAL);
+    }
+
+    #[test]
+    fn eval_cost_composes_the_blocks() {
+        // One Lambertian lobe, no residual components, one candidate per lookup, f16 basis.
+        let mut mix = [0.0; 7];
+        mix[0] = 1.0;
+        let s = SpmmStats {
+            lobes_per_texel: 1.0,
+            lobe_mix: mix,
+            components: 0,
+            basis_f16: true,
+            light_candidates: 1.0,
+            view_candidates: 2.0,
+        };
+        let c = SpmmEvalCost::of(&s, None);
+        // eval 3 + analytic (0 + 6 + 31 + 0) + dir (14 + 12) + 9 taps x (7 + 0).
+        assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 63.0);
+        // words: analytic 1 + 4 + 15, dir 12 + 12, taps 9 x 2.
+        assert_eq!(c.bytes, 4.0 * (20.0 + 24.0 + 18.0));
+        assert_eq!(c.table_bytes, 4.0 * (15.0 + 24.0));
+        assert_eq!(c.hit_flops, 14.0 + 24.0);
+        assert_eq!(c.hit_bytes, 4.0 * (2.0 + 12.0 + 24.0));
+        // Each component adds 9 x (6 + 0) flops and 9 x (1 + 2) words; the limit clamps to K.
+        let s4 = SpmmStats { components: 4, ..s.clone() };
+        let c4 = SpmmEvalCost::of(&s4, None);
+        assert_eq!(c4.flops - c.flops, 4.0 * 54.0);
+        assert_eq!(c4.bytes - c.bytes, 4.0 * 4.0 * 27.0);
+        assert_eq!(SpmmEvalCost::of(&s4, Some(9)), c4);
+        assert_eq!(SpmmEvalCost::of(&s4, Some(0)), c);
+        // The mean of two statistics costs the mean of their costs.
+        let mut mix6 = [0.0; 7];
+        mix6[6] = 3.0;
+        let t = SpmmStats { lobes_per_texel: 3.0, lobe_mix: mix6, components: 0, ..s.clone() };
+        let m = SpmmStats::mean(&[s.clone(), t.clone()]).unwrap();
+        let (a, b, cm) =
+            (SpmmEvalCost::of(&s, None), SpmmEvalCost::of(&t, None), SpmmEvalCost::of(&m, None));
+        assert!((cm.flops - 0.5 * (a.flops + b.flops)).abs() < 1e-9);
+        assert!((cm.bytes - 0.5 * (a.bytes + b.bytes)).abs() < 1e-9);
+        assert!(SpmmStats::mean(&[]).is_none());
+    }
+
+    #[test]
+    fn candidates_of_a_real_table_are_few_and_at_least_one() {
+        let s = velvet_btf::Sampling::ubo2003();
+        let t = DirectionTable::new(&s, Projection::default(), Outside::default()).unwrap();
+        let c = mean_candidates(&t);
+        let max_cell = t.cell_starts().windows(2).map(|w| w[1] - w[0]).max().unwrap();
+        assert!(c >= 1.0 && c <= max_cell as f64, "{c} (largest cell {max_cell})");
+    }
+}

@@ -1,0 +1,250 @@
+//! The WGSL kernels against their CPU specifications: SPMM and raw-BTF evaluation at random
+//! texels and directions with every component limit (also with the heap split across several
+//! bindings), and BVH traversal against brute-force intersection.
+
+mod common;
+
+use std::sync::Arc;
+
+use common::{context, random_spmm, upper};
+use glam::Vec3;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use velvet_btf::interp::{BtfInterpolator, Outside, Projection};
+use velvet_btf::{Btf, BtfMeta, Sampling, Storage};
+use velvet_gpu::material::{MaterialData, ResolvedMaterial};
+use velvet_gpu::{ALL_COMPONENTS, ContextOptions, EvalQuery, GpuEvaluator, GpuTracer};
+use velvet_scene::bvh::intersect_triangle;
+use velvet_scene::{BuiltinScene, Mesh, MeshData, Ray, RenderSettings, SceneGeometry};
+use velvet_spmm::model::{BasisPrecision, Spmm};
+
+/// Relative error of `gpu` against `cpu`, per channel, with the floor `1e-3` on the magnitude
+/// (values are reflectance times cosine, typically 0.01 to 1).
+fn rel_err(gpu: [f32; 3], cpu: [f32; 3]) -> f32 {
+    (0..3).map(|c| (gpu[c] - cpu[c]).abs() / cpu[c].abs().max(1e-3)).fold(0.0, f32::max)
+}
+
+fn spmm_material(model: Spmm, residual: bool) -> ResolvedMaterial {
+    ResolvedMaterial {
+        name: "test".into(),
+        data: MaterialData::Spmm {
+            model: Arc::new(model),
+            tile_mm: 10.0,
+            rotation_deg: 0.0,
+            residual,
+        },
+        mirror: Vec3::ZERO,
+        file: None,
+    }
+}
+
+/// Random queries: texels, upper-hemisphere directions (a few below the horizon), every
+/// component limit 0..=K and "all".
+fn queries(seed: u64, texels: u32, k: u32, n: usize) -> Vec<EvalQuery> {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    (0..n)
+        .map(|i| {
+            let mut wi = upper(&mut rng);
+            let wo = upper(&mut rng);
+            if i % 50 == 7 {
+                wi.z = -wi.z;
+            }
+            let limit = (i as u32) % (k + 2);
+            EvalQuery {
+                texel: rng.random_range(0..texels),
+                wi,
+                wo,
+                components: if limit == k + 1 { ALL_COMPONENTS } else { limit },
+            }
+        })
+        .collect()
+}
+
+fn check_spmm(opts: &ContextOptions, precision: BasisPrecision, expect_split: bool) {
+    let Some(ctx) = context(opts) else { return };
+    let s = Sampling::ubo2003();
+    let k = 4;
+    let model = random_spmm(7, 8, s.clone(), s.clone(), k, precision);
+    let interp = BtfInterpolator::new(&s, &s, Projection::default(), Outside::default()).unwrap();
+    for residual in [true, false] {
+        let ev = GpuEvaluator::new(&ctx, &spmm_material(model.clone(), residual)).unwrap();
+        assert_eq!(ev.heap().split().slices > 1, expect_split, "{:?}", ev.heap().split());
+        let q = queries(11, model.texel_count() as u32, k as u32, 4000);
+        let (gpu, _) = ev.eval(&q).unwrap();
+        let mut worst = 0.0f32;
+        for (q, g) in q.iter().zip(&gpu) {
+            let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
+            let cpu = model.eval(
+                &interp,
+                q.texel as usize,
+                q.wi,
+                q.wo,
+                if residual { Some(limit.unwrap_or(k)) } else { None },
+            );
+            let e = rel_err(*g, cpu);
+            assert!(e <= 1e-4, "query {q:?}: GPU {g:?} vs CPU {cpu:?} (relative error {e:e})");
+            worst = worst.max(e);
+        }
+        eprintln!("{precision:?} residual {residual}: worst relative error {worst:e}");
+    }
+}
+
+#[test]
+fn spmm_eval_matches_the_cpu_specification() {
+    check_spmm(&ContextOptions::default(), BasisPrecision::F16, false);
+    check_spmm(&ContextOptions::default(), BasisPrecision::F32, false);
+}
+
+#[test]
+fn spmm_eval_with_the_heap_split_across_bindings() {
+    // The test model's heap is about 1 MB: 256 KiB bindings split it into several slices.
+    let opts = ContextOptions { max_binding_bytes: Some(256 << 10), ..Default::default() };
+    check_spmm(&opts, BasisPrecision::F16, true);
+}
+
+#[test]
+fn btf_eval_matches_cpu_interpolation() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = Sampling::ubo2003();
+    let mut btf = Btf::zeros(4, 4, s.clone(), s.clone(), Storage::F16, BtfMeta::default()).unwrap();
+    let mut rng = Pcg64Mcg::seed_from_u64(3);
+    for t in 0..16 {
+        for v in 0..s.len() {
+            for l in 0..s.len() {
+                btf.set(t, v, l, [rng.random(), rng.random(), rng.random()]);
+            }
+        }
+    }
+    let interp = BtfInterpolator::for_btf(&btf, Projection::default(), Outside::default()).unwrap();
+    let btf = Arc::new(btf);
+    let m = ResolvedMaterial {
+        name: "raw".into(),
+        data: MaterialData::Btf { btf: btf.clone(), tile_mm: 10.0, rotation_deg: 0.0 },
+        mirror: Vec3::ZERO,
+        file: None,
+    };
+    let ev = GpuEvaluator::new(&ctx, &m).unwrap();
+    let q: Vec<EvalQuery> = (0..3000)
+        .map(|_| EvalQuery {
+            texel: rng.random_range(0..16),
+            wi: upper(&mut rng),
+            wo: upper(&mut rng),
+            components: 0,
+        })
+        .collect();
+    let (gpu, _) = ev.eval(&q).unwrap();
+    for (q, g) in q.iter().zip(&gpu) {
+        let cpu = btf.interpolate(&interp, q.texel as usize, q.wi, q.wo);
+        let e = rel_err(*g, cpu);
+        assert!(e <= 1e-4, "{q:?}: GPU {g:?} vs CPU {cpu:?}");
+    }
+}
+
+/// Brute force: the closest hit over every triangle.
+fn brute_force(g: &SceneGeometry, ray: &Ray) -> Option<(f32, u32)> {
+    let mut best: Option<(f32, u32)> = None;
+    for (i, tri) in g.triangles.iter().enumerate() {
+        let t_max = best.map_or(ray.t_max, |b| b.0);
+        if let Some((t, _, _)) = intersect_triangle(tri, ray, t_max) {
+            best = Some((t, i as u32));
+        }
+    }
+    best
+}
+
+fn check_traversal(g: &SceneGeometry, rays: &[Ray]) {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let tracer = GpuTracer::new(&ctx, g);
+    let hits = tracer.trace(rays).unwrap();
+    let mut hit_count = 0;
+    for (ray, h) in rays.iter().zip(&hits) {
+        let want = brute_force(g, ray);
+        assert_eq!(h.any, want.is_some(), "any-hit of {ray:?}");
+        match want {
+            None => assert_eq!(h.triangle, u32::MAX, "{ray:?} should miss"),
+            Some((t, tri)) => {
+                hit_count += 1;
+                assert!(h.triangle != u32::MAX, "{ray:?} should hit triangle {tri} at {t}");
+                // Ties between triangles sharing an edge may pick either; t must agree.
+                assert!((h.t - t).abs() <= 1e-5 * t.max(1.0), "{ray:?}: t {} vs {t}", h.t);
+            }
+        }
+    }
+    assert!(hit_count > rays.len() / 4, "the test rays hit something ({hit_count})");
+}
+
+#[test]
+fn traversal_matches_brute_force_on_random_rays() {
+    let scene = BuiltinScene::Cornell.scene(RenderSettings::default()).unwrap();
+    let g = SceneGeometry::build(&scene).unwrap();
+    let mut rng = Pcg64Mcg::seed_from_u64(5);
+    let (lo, hi) = g.bounds;
+    let rays: Vec<Ray> = (0..3000)
+        .map(|i| {
+            let o = lo + (hi - lo) * Vec3::new(rng.random(), rng.random(), rng.random());
+            let d = Vec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            )
+            .normalize_or(Vec3::Y);
+            let mut r = Ray::new(o, d);
+            if i % 3 == 0 {
+                r.t_max = rng.random_range(0.01..0.3);
+            }
+            r
+        })
+        .collect();
+    check_traversal(&g, &rays);
+}
+
+#[test]
+fn traversal_of_a_mesh_with_degenerate_triangles() {
+    // A grid of triangles where every third one is degenerate (collinear or repeated vertices).
+    let mut positions = Vec::new();
+    let mut triangles = Vec::new();
+    for i in 0..20 {
+        for j in 0..20 {
+            let base = positions.len() as u32;
+            let (x, z) = (i as f32 * 0.05, j as f32 * 0.05);
+            positions.push(Vec3::new(x, 0.0, z));
+            positions.push(Vec3::new(x + 0.05, 0.01 * i as f32, z));
+            positions.push(Vec3::new(x, 0.0, z + 0.05));
+            positions.push(Vec3::new(x + 0.1, 0.0, z + 0.1));
+            match (i + j) % 3 {
+                0 => triangles.push([base, base, base + 1]),
+                1 => triangles.push([base, base + 3, base + 3]),
+                _ => {}
+            }
+            triangles.push([base, base + 1, base + 2]);
+        }
+    }
+    let triangle_materials = vec![0; triangles.len()];
+    let mesh = Mesh::from_data(
+        MeshData {
+            positions,
+            normals: None,
+            uvs: None,
+            triangles,
+            triangle_materials,
+            material_names: vec!["spmm0".into()],
+        },
+        std::path::Path::new("<degenerate>"),
+    )
+    .unwrap();
+    let mut scene = BuiltinScene::Plane { tilt_deg: 0.0 }.scene(RenderSettings::default()).unwrap();
+    scene.meshes = vec![velvet_scene::MeshInstance {
+        material: Some("spmm0".into()),
+        ..velvet_scene::MeshInstance::new(velvet_scene::MeshSource::Inline(Arc::new(mesh)))
+    }];
+    let g = SceneGeometry::build(&scene).unwrap();
+    let mut rng = Pcg64Mcg::seed_from_u64(9);
+    let rays: Vec<Ray> = (0..2000)
+        .map(|_| {
+            let o = Vec3::new(rng.random_range(-0.1..1.1), 0.5, rng.random_range(-0.1..1.1));
+            let d = Vec3::new(rng.random_range(-0.3..0.3), -1.0, rng.random_range(-0.3..0.3));
+            Ray::new(o, d.normalize())
+        })
+        .collect();
+    check_traversal(&g, &rays);
+}

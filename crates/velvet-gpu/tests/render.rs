@@ -1,0 +1,256 @@
+//! Rendering tests with known answers: radiometry of a Lambertian plane under a point light,
+//! ambient occlusion of an open plane and of a corner, small renders of the built-in scenes
+//! against committed golden images, and an SPMM against its raw BTF in the same scene.
+
+mod common;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use common::{context, psnr};
+use glam::Vec3;
+use velvet_gpu::material::{MaterialData, ResolvedMaterial, resolve_materials};
+use velvet_gpu::{ContextOptions, MaterialCache, Renderer, RendererOptions, ToneMap};
+use velvet_scene::shapes::quad_from_corners;
+use velvet_scene::{
+    AmbientLight, BuiltinScene, Camera, Material, Mesh, MeshInstance, MeshSource, PointLight,
+    RenderSettings, Scene, SceneGeometry,
+};
+
+fn settings(size: u32, frames: u32) -> RenderSettings {
+    RenderSettings {
+        width: size,
+        height: size,
+        frames,
+        specular_depth: 0,
+        ambient_occlusion: true,
+        residual_components: None,
+        exposure: 0.0,
+    }
+}
+
+fn renderer(
+    ctx: &velvet_gpu::GpuContext,
+    scene: &Scene,
+    jitter: bool,
+) -> (Renderer, SceneGeometry) {
+    let g = SceneGeometry::build(scene).unwrap();
+    let m = resolve_materials(&g.materials, &mut MaterialCache::new()).unwrap();
+    let opts = RendererOptions { jitter, seed: 1, tone_map: ToneMap::PbrNeutral };
+    let r =
+        Renderer::new(ctx, &g, &m, scene.camera, &scene.lights, scene.ambient, scene.render, opts)
+            .unwrap();
+    (r, g)
+}
+
+/// The plane scene with a Lambertian material, one light and no ambient light.
+fn lambert_plane(albedo: f32, size: u32) -> Scene {
+    let mut s = BuiltinScene::Plane { tilt_deg: 20.0 }.scene(settings(size, 1)).unwrap();
+    s.set_material("spmm0", Material::lambert(Vec3::splat(albedo)));
+    s.lights = vec![PointLight {
+        position: Vec3::new(0.05, 0.12, -0.03),
+        color: Vec3::new(1.0, 0.5, 0.25),
+        intensity: 0.3,
+    }];
+    s.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.1 };
+    s
+}
+
+#[test]
+fn lambertian_plane_under_a_point_light_matches_the_closed_form() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let (albedo, size) = (0.6, 48);
+    let scene = lambert_plane(albedo, size);
+    let (mut r, g) = renderer(&ctx, &scene, false);
+    r.render(1, false).unwrap();
+    let img = r.read_linear().unwrap();
+    let f = scene.camera.frame(1.0);
+    let light = scene.lights[0];
+    let mut checked = 0;
+    for y in 0..size {
+        for x in 0..size {
+            let ray = f.pixel_ray(x as f32 + 0.5, y as f32 + 0.5, size, size);
+            let hit = g.closest_hit(&ray).expect("every pixel sees the plane");
+            let p = ray.at(hit.t);
+            let to = light.position - p;
+            let d2 = to.length_squared();
+            let cos = to.normalize().y;
+            // L = I cos(theta) / d^2 * albedo / pi.
+            let want = light.radiant_intensity() * (cos / d2 * albedo / std::f32::consts::PI);
+            let got = Vec3::from_array(img[(y * size + x) as usize]);
+            let err = ((got - want).abs() / want.max(Vec3::splat(1e-6))).max_element();
+            assert!(err < 1e-3, "pixel ({x}, {y}): {got} vs {want}");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, size * size);
+}
+
+#[test]
+fn ambient_occlusion_of_an_open_plane_is_one() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let mut scene = lambert_plane(1.0, 32);
+    scene.lights.clear();
+    scene.ambient = AmbientLight { color: Vec3::ONE, ao_distance: 10.0 };
+    let (mut r, _) = renderer(&ctx, &scene, true);
+    r.render(16, false).unwrap();
+    for (i, p) in r.read_linear().unwrap().iter().enumerate() {
+        for c in p {
+            assert!((c - 1.0).abs() < 1e-5, "pixel {i}: {p:?}");
+        }
+    }
+}
+
+#[test]
+fn ambient_occlusion_in_a_corner_converges_to_a_quarter() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    // A floor (y = 0) and two tall walls (x = 0 and z = 0) meeting at the origin, 10 m each.
+    let l = 10.0;
+    let quads = [
+        [Vec3::ZERO, Vec3::new(0.0, 0.0, l), Vec3::new(l, 0.0, l), Vec3::new(l, 0.0, 0.0)],
+        [Vec3::ZERO, Vec3::new(0.0, l, 0.0), Vec3::new(0.0, l, l), Vec3::new(0.0, 0.0, l)],
+        [Vec3::ZERO, Vec3::new(l, 0.0, 0.0), Vec3::new(l, l, 0.0), Vec3::new(0.0, l, 0.0)],
+    ];
+    let mut scene = lambert_plane(1.0, 40);
+    scene.meshes = quads
+        .iter()
+        .map(|q| MeshInstance {
+            material: Some("spmm0".into()),
+            ..MeshInstance::new(MeshSource::Inline(Arc::new(
+                Mesh::from_data(quad_from_corners(*q), std::path::Path::new("<quad>")).unwrap(),
+            )))
+        })
+        .collect();
+    scene.camera =
+        Camera::look_at(Vec3::new(0.04, 0.3, 0.04), Vec3::new(0.04, 0.0, 0.04), Vec3::NEG_Z, 12.0);
+    scene.lights.clear();
+    scene.ambient = AmbientLight { color: Vec3::ONE, ao_distance: 100.0 };
+    let (mut r, g) = renderer(&ctx, &scene, false);
+    r.render(256, false).unwrap();
+    let img = r.read_linear().unwrap();
+    let f = scene.camera.frame(1.0);
+    let (mut sum, mut n) = (0.0f64, 0);
+    for y in 0..40 {
+        for x in 0..40 {
+            let ray = f.pixel_ray(x as f32 + 0.5, y as f32 + 0.5, 40, 40);
+            let Some(hit) = g.closest_hit(&ray) else { continue };
+            let p = ray.at(hit.t);
+            // Floor points between 3 mm and 8 cm from both walls: for walls of height H the
+            // cosine-weighted unoccluded fraction is 1/4 + O(distance / H).
+            if p.y.abs() > 1e-4 || p.x < 0.003 || p.z < 0.003 || p.x > 0.08 || p.z > 0.08 {
+                continue;
+            }
+            let v = img[y * 40 + x][0] as f64;
+            assert!((v - 0.25).abs() < 0.06, "pixel ({x}, {y}) at {p}: AO {v}");
+            sum += v;
+            n += 1;
+        }
+    }
+    assert!(n > 200, "{n} corner pixels");
+    let mean = sum / n as f64;
+    assert!((mean - 0.25).abs() < 0.01, "mean AO {mean} over {n} pixels");
+}
+
+fn golden_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
+}
+
+/// Renders `name` at 64 x 64 with its Lambertian placeholders and compares with the committed
+/// golden image (`VELVET_UPDATE_GOLDEN=1` rewrites it).
+fn check_golden(name: &str) {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let which: BuiltinScene = name.parse().unwrap();
+    let mut s = settings(64, 8);
+    s.specular_depth = 2;
+    let mut scene = which.scene(s).unwrap();
+    if which == BuiltinScene::Cornell {
+        // Glazed floor: exercises the specular rays.
+        scene.materials.get_mut("floortile").unwrap().mirror = Vec3::splat(0.3);
+    }
+    let (mut r, _) = renderer(&ctx, &scene, true);
+    r.render(8, false).unwrap();
+    let rgba = r.read_rgba8().unwrap();
+    let path = golden_dir().join(format!("{}.png", name.replace(':', "-")));
+    if std::env::var_os("VELVET_UPDATE_GOLDEN").is_some() {
+        std::fs::create_dir_all(golden_dir()).unwrap();
+        image::RgbaImage::from_raw(64, 64, rgba.clone()).unwrap().save(&path).unwrap();
+    }
+    let golden = image::open(&path)
+        .unwrap_or_else(|e| panic!("{}: {e} (VELVET_UPDATE_GOLDEN=1 writes it)", path.display()))
+        .to_rgba8();
+    let to_rgb = |b: &[u8]| -> Vec<[f32; 3]> {
+        b.chunks(4)
+            .map(|p| [p[0] as f32 / 255.0, p[1] as f32 / 255.0, p[2] as f32 / 255.0])
+            .collect()
+    };
+    let (a, b) = (to_rgb(&rgba), to_rgb(golden.as_raw()));
+    let p = psnr(&a, &b, 1.0);
+    assert!(p >= 40.0, "{name}: PSNR {p:.1} dB against {}", path.display());
+    // FLIP-CHECK
+}
+
+#[test]
+fn golden_cornell() {
+    check_golden("cornell");
+}
+
+#[test]
+fn golden_plane() {
+    check_golden("plane");
+}
+
+#[test]
+fn golden_spheres() {
+    check_golden("spheres:4");
+}
+
+#[test]
+fn golden_drape() {
+    check_golden("drape");
+}
+
+#[test]
+fn spmm_renders_close_to_its_raw_btf() {
+    use velvet_btf::generate::{GenerateOptions, MaterialKind, generate};
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let kind = MaterialKind::Wool;
+    let opts = GenerateOptions { size: 16, ..GenerateOptions::for_material(kind) };
+    let btf = generate(kind, &opts, &|_, _| {}).unwrap();
+    let spmm =
+        velvet_spmm::fit::fit(&btf, &Default::default(), &velvet_spmm::fit::NoProgress).unwrap();
+    let mut scene = BuiltinScene::Plane { tilt_deg: 30.0 }.scene(settings(48, 4)).unwrap();
+    scene.ambient = AmbientLight { color: Vec3::splat(0.05), ao_distance: 0.05 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let mat = |data: MaterialData| {
+        vec![ResolvedMaterial { name: "spmm0".into(), data, mirror: Vec3::ZERO, file: None }]
+    };
+    let tile_mm = 4.0;
+    let raw = mat(MaterialData::Btf { btf: Arc::new(btf), tile_mm, rotation_deg: 0.0 });
+    let fitted = mat(MaterialData::Spmm {
+        model: Arc::new(spmm),
+        tile_mm,
+        rotation_deg: 0.0,
+        residual: true,
+    });
+    let render = |m: &[ResolvedMaterial]| {
+        let mut r = Renderer::new(
+            &ctx,
+            &g,
+            m,
+            scene.camera,
+            &scene.lights,
+            scene.ambient,
+            scene.render,
+            RendererOptions { jitter: true, seed: 3, tone_map: ToneMap::PbrNeutral },
+        )
+        .unwrap();
+        r.render(4, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let (a, b) = (render(&raw), render(&fitted));
+    let peak = a.iter().flatten().fold(0.0f32, |m, &v| m.max(v));
+    assert!(peak > 0.01, "the raw BTF render is lit (peak {peak})");
+    let p = psnr(&a, &b, peak);
+    eprintln!("SPMM vs raw BTF render: PSNR {p:.1} dB (peak {peak:.3})");
+    assert!(p >= 30.0, "SPMM render PSNR {p:.1} dB against the raw BTF");
+}
