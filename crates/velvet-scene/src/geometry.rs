@@ -33,7 +33,7 @@ pub struct GpuVertex {
     pub tangent: [f32; 4],
     /// Texture coordinates (v up).
     pub uv: [f32; 2],
-    /// Metres of surface per UV unit near this vertex (see [`Mesh::uv_scales`]).
+    /// Metres of surface per UV unit of this vertex's mesh (see [`Mesh::uv_scale`]).
     pub uv_scale: f32,
     /// Padding to a 16-byte multiple.
     pub _pad0: u32,
@@ -150,15 +150,13 @@ impl SceneGeometry {
             if base + mesh.positions.len() > u32::MAX as usize {
                 return Err(SceneError::invalid("the scene has more than 2^32 vertices"));
             }
-            let scales = mesh.uv_scales();
-            for (((n, t), uv), scale) in
-                mesh.normals.iter().zip(&mesh.tangents).zip(&mesh.uvs).zip(&scales)
-            {
+            let scale = mesh.uv_scale();
+            for ((n, t), uv) in mesh.normals.iter().zip(&mesh.tangents).zip(&mesh.uvs) {
                 vertices.push(GpuVertex {
                     normal: [n.x, n.y, n.z, 0.0],
                     tangent: t.to_array(),
                     uv: uv.to_array(),
-                    uv_scale: *scale,
+                    uv_scale: scale,
                     _pad0: 0,
                 });
             }
@@ -278,11 +276,11 @@ mod tests {
             let phi = radial.x.atan2(radial.z).rem_euclid(std::f32::consts::TAU);
             let d = (sp.uv.x - phi / std::f32::consts::TAU).rem_euclid(1.0);
             assert!(d.min(1.0 - d) < 2e-3, "u {} vs phi {phi}", sp.uv.x);
-            // Metres per UV unit: |dP/du| = 2 pi r sin(theta), |dP/dv| = pi r; the area scale
-            // is their geometric mean, pi r sqrt(2 sin(theta)).
-            let (r, sin_theta) =
-                ((sp.position - centre).length(), (1.0 - radial.y * radial.y).sqrt());
-            let want = std::f32::consts::PI * r * (2.0 * sin_theta).sqrt();
+            // Metres per UV unit, one value per mesh: sqrt(sphere area / UV area) =
+            // sqrt(4 pi r^2 / 1) = 2 r sqrt(pi).
+            let r = (sp.position - centre).length();
+            let want = 2.0 * r * std::f32::consts::PI.sqrt();
+            // (The pole triangles cover half their UV quad: a few per cent above the ideal.)
             assert!((sp.uv_scale / want - 1.0).abs() < 0.03, "{} vs {want}", sp.uv_scale);
             checked += 1;
         }

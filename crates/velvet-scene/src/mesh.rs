@@ -250,6 +250,25 @@ impl Mesh {
         acc.iter().map(|&(s, w)| if w > 0.0 { (s / w) as f32 } else { 1.0 }).collect()
     }
 
+    /// Metres of surface per unit of UV for the whole mesh: `sqrt(total world area / total UV
+    /// area)` over the triangles with a UV area; 1 when there are none. The renderer uses one
+    /// scale per mesh so that texel coordinates `uv * scale / tile` stay a smooth
+    /// parameterisation (a per-vertex scale would add a `uv * d(scale)` distortion).
+    pub fn uv_scale(&self) -> f32 {
+        let (mut area, mut uv_area) = (0.0f64, 0.0f64);
+        for tri in &self.triangles {
+            let [a, b, c] = tri.map(|i| self.positions[i as usize].as_dvec3());
+            let [ua, ub, uc] = tri.map(|i| self.uvs[i as usize].as_dvec2());
+            let uva = 0.5 * (ub - ua).perp_dot(uc - ua).abs();
+            if uva > 1e-30 {
+                area += 0.5 * (b - a).cross(c - a).length();
+                uv_area += uva;
+            }
+        }
+        let s = (area / uv_area).sqrt();
+        if uv_area > 0.0 && s.is_finite() && s > 0.0 { s as f32 } else { 1.0 }
+    }
+
     /// Checks the invariants of a completed mesh (attribute counts, index ranges, finite and
     /// unit vectors); meshes built in code should pass this before rendering.
     pub fn validate(&self, origin: &Path) -> Result<()> {

@@ -91,19 +91,33 @@ pub fn bind_demo_materials(
     Ok(())
 }
 
+/// Which materials a built-in scene gets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DemoMaterials {
+    /// The demo SPMMs.
+    #[default]
+    Spmm,
+    /// The raw generated BTFs the SPMMs were fitted to (the ground truth).
+    RawBtf,
+    /// The scene's Lambertian placeholders (no files, fast).
+    Placeholders,
+}
+
 /// Loads a scene file, or builds a built-in scene (`cornell`, `plane[:TILT]`, `spheres[:N]`,
-/// `drape`) with `render` settings and, unless `placeholders`, the demo materials.
+/// `drape`) with `render` settings and the chosen materials.
 pub fn load_scene(
     spec: &str,
     render: RenderSettings,
     cache: &DemoCache,
-    placeholders: bool,
+    materials: DemoMaterials,
 ) -> Result<(Scene, Option<BuiltinScene>)> {
     if is_builtin(spec) {
         let which: BuiltinScene = spec.parse()?;
         let mut scene = which.scene(render)?;
-        if !placeholders {
-            bind_demo_materials(&mut scene, which, cache, false)?;
+        match materials {
+            DemoMaterials::Spmm => bind_demo_materials(&mut scene, which, cache, false)?,
+            DemoMaterials::RawBtf => bind_demo_materials(&mut scene, which, cache, true)?,
+            DemoMaterials::Placeholders => {}
         }
         return Ok((scene, Some(which)));
     }

@@ -20,9 +20,21 @@ pub const DEMO_MATERIALS: [MaterialKind; 4] =
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Output image.
+    /// Output image: the Cornell box ray traced with the demo SPMMs.
     #[arg(short, long, default_value = "demo.png")]
     pub output: PathBuf,
+    /// Also write a sheet of every material beside its SPMM (three lighting set-ups each).
+    #[arg(long, value_name = "FILE", default_value = "demo-materials.png")]
+    pub sheet: PathBuf,
+    /// Image size WxH of the render.
+    #[arg(long, value_name = "WxH", default_value = "512x512")]
+    pub image_size: String,
+    /// Frames to accumulate (default: 16 on a CPU adapter such as lavapipe, 256 on a GPU).
+    #[arg(long, value_name = "N")]
+    pub frames: Option<u32>,
+    /// Use the first GPU adapter whose name contains NAME.
+    #[arg(long, value_name = "NAME")]
+    pub adapter: Option<String>,
     /// Texels per side of the demo materials.
     #[arg(long, default_value_t = 64)]
     pub size: u32,
@@ -169,12 +181,52 @@ pub fn run(a: Args) -> Result<()> {
     }
     let scale = (192 / size.0.max(size.1)).max(1);
     let (w, h, px) = contact_sheet(&tiles, size.0, size.1, 3, scale, 4);
-    write_image(&a.output, w, h, &px, DEFAULT_EXPOSURE)?;
+    write_image(&a.sheet, w, h, &px, DEFAULT_EXPOSURE)?;
     eprintln!(
         "{}: each material as two rows (generated BTF above, its SPMM below): light at 0 and \
-         60 degrees seen from above, light at 75 degrees seen from 45 degrees; {:.1} s",
+         60 degrees seen from above, light at 75 degrees seen from 45 degrees",
+        a.sheet.display(),
+    );
+    render_cornell(&a, &cache)?;
+    eprintln!("demo done in {:.1} s", start.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// Ray traces the paper's Cornell box (Figure 3) with the demo SPMMs into `a.output`.
+fn render_cornell(a: &Args, cache: &Path) -> Result<()> {
+    use velvet_gpu::{MaterialCache, PreparedScene, Renderer, RendererOptions};
+    let (width, height) = crate::cmd::render::parse_size(&a.image_size)?;
+    let ctx = crate::cmd::render::gpu(a.adapter.clone())?;
+    let frames = a.frames.unwrap_or(match ctx.info.device_type {
+        velvet_gpu::wgpu::DeviceType::Cpu => 16,
+        _ => 256,
+    });
+    let render = velvet_scene::RenderSettings { width, height, frames, ..Default::default() };
+    let demo = crate::scenes::DemoCache { dir: cache.to_path_buf(), size: a.size };
+    let (scene, _) =
+        crate::scenes::load_scene("cornell", render, &demo, crate::scenes::DemoMaterials::Spmm)?;
+    let prepared = PreparedScene::new(scene, &mut MaterialCache::new())?;
+    let mut renderer = Renderer::for_scene(&ctx, &prepared, RendererOptions::default())?;
+    let t = Instant::now();
+    let cb = Callback::new("render");
+    let mut done = 0;
+    while done < frames {
+        let n = (frames - done).min(if ctx.info.device_type == velvet_gpu::wgpu::DeviceType::Cpu {
+            1
+        } else {
+            velvet_gpu::MAX_BATCH
+        });
+        renderer.render(n, false)?;
+        done += n;
+        cb.report(done as u64, frames as u64);
+    }
+    cb.finish();
+    let rgba = renderer.read_rgba8()?;
+    crate::display::write_png_rgba8(&a.output, width, height, &rgba)?;
+    eprintln!(
+        "{}: the Cornell box with the demo SPMMs, {width}x{height}, {frames} frames in {:.1} s",
         a.output.display(),
-        start.elapsed().as_secs_f64()
+        t.elapsed().as_secs_f64()
     );
     Ok(())
 }

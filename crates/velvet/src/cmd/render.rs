@@ -10,7 +10,7 @@ use velvet_gpu::{
 
 use crate::cmd::demo::default_cache_dir;
 use crate::display::{parse_pair, write_image, write_png_rgba8};
-use crate::scenes::{DemoCache, load_scene};
+use crate::scenes::{DemoCache, DemoMaterials, load_scene};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -44,8 +44,11 @@ pub struct Args {
     #[arg(long, value_name = "NAME")]
     pub adapter: Option<String>,
     /// Built-in scenes: keep the Lambertian placeholder materials instead of the demo SPMMs.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "raw_btf")]
     pub placeholders: bool,
+    /// Built-in scenes: render the raw generated BTFs (the ground truth) instead of their SPMMs.
+    #[arg(long)]
+    pub raw_btf: bool,
     /// Built-in scenes: texels per side of the demo materials.
     #[arg(long, default_value_t = 64)]
     pub material_size: u32,
@@ -80,7 +83,14 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(s) = &a.size {
         (defaults.width, defaults.height) = parse_size(s)?;
     }
-    let (mut scene, _) = load_scene(&a.scene, defaults, &cache, a.placeholders)?;
+    let which = if a.placeholders {
+        DemoMaterials::Placeholders
+    } else if a.raw_btf {
+        DemoMaterials::RawBtf
+    } else {
+        DemoMaterials::Spmm
+    };
+    let (mut scene, _) = load_scene(&a.scene, defaults, &cache, which)?;
     let r = &mut scene.render;
     if let Some(s) = &a.size {
         (r.width, r.height) = parse_size(s)?;
