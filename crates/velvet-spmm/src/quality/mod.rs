@@ -8,7 +8,9 @@
 //! * [`pca`]: global PCA and clustered PCA (LPCA) baselines sized to the SPMM's bytes.
 //! * [`plot`], [`strip`]: PNG charts and side-by-side image strips.
 //! * [`report`]: everything above written to a folder as `report.md`, `report.json` and PNGs.
+//! * [`flip`]: the LDR-FLIP image difference (Andersson et al. 2020) for comparing renders.
 
+pub mod flip;
 pub mod measure;
 pub mod metrics;
 pub mod pca;
