@@ -25,10 +25,12 @@ pub struct DemoCache {
 }
 
 impl DemoCache {
-    /// The SPMM and BTF files of `kind`, generated and fitted first if missing.
-    pub fn files(&self, kind: MaterialKind) -> Result<(PathBuf, PathBuf)> {
+    /// The SPMM and BTF files of `kind`; the one that is `needed` (the BTF with `raw`, else
+    /// the SPMM) is generated and fitted first if missing.
+    pub fn files(&self, kind: MaterialKind, raw: bool) -> Result<(PathBuf, PathBuf)> {
         let (btf, spmm) = demo_paths(kind, self.size, &self.dir);
-        if !(btf.is_file() && spmm.is_file()) {
+        let needed = if raw { &btf } else { &spmm };
+        if !needed.is_file() {
             std::fs::create_dir_all(&self.dir)
                 .with_context(|| format!("cannot create {}", self.dir.display()))?;
             eprintln!("building the {} demo material in {}", kind.name(), self.dir.display());
@@ -40,7 +42,7 @@ impl DemoCache {
     /// A scene material for `kind`: its SPMM (or, with `raw`, its BTF) at the material's
     /// physical tile size.
     pub fn material(&self, kind: MaterialKind, raw: bool) -> Result<Material> {
-        let (spmm, btf) = self.files(kind)?;
+        let (spmm, btf) = self.files(kind, raw)?;
         let tile_mm = velvet_btf::generate::GenerateOptions::for_material(kind).tile_mm;
         let mut m = if raw {
             Material::new(SceneMaterialKind::Btf { file: btf, tile_mm, rotation_deg: 0.0 })

@@ -130,7 +130,10 @@ pub fn run(a: Args) -> Result<()> {
             .with_context(|| format!("cannot write {}", exr.display()))?;
     }
     let per_frame = times.wall.as_secs_f64() * 1e3 / settings.frames as f64;
-    let gpu_ms = if times.trace_ms.is_empty() {
+    // A CPU adapter's timestamps (lavapipe) do not time the work: report wall clock only.
+    let gpu_ms = if times.trace_ms.is_empty()
+        || ctx.info.device_type == velvet_gpu::wgpu::DeviceType::Cpu
+    {
         String::new()
     } else {
         let mut v = times.trace_ms.clone();
