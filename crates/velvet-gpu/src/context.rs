@@ -130,7 +130,7 @@ impl GpuContext {
 
     /// Largest storage binding the heap is split for, bytes.
     pub fn max_binding_bytes(&self) -> u64 {
-        let device = self.limits.max_storage_buffer_binding_size as u64;
+        let device = self.limits.max_storage_buffer_binding_size;
         let device = device.min(self.limits.max_buffer_size);
         self.max_binding_override.map_or(device, |o| o.min(device))
     }

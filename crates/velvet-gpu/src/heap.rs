@@ -49,7 +49,7 @@ impl HeapBuilder {
             )));
         }
         self.words.try_reserve(extra).map_err(|_| {
-            GpuError::TooLarge(format!("{what}: cannot allocate {} MiB", extra * 4 >> 20))
+            GpuError::TooLarge(format!("{what}: cannot allocate {} MiB", (extra * 4) >> 20))
         })?;
         Ok(start as u32)
     }
@@ -130,9 +130,9 @@ impl HeapSplit {
             return Err(GpuError::TooLarge(format!(
                 "the materials need {} MiB of GPU memory, more than {} bindings of {} MiB this \
                  device allows; use fewer or smaller materials",
-                words as u64 * 4 >> 20,
+                (words as u64 * 4) >> 20,
                 HEAP_BINDINGS,
-                per * 4 >> 20
+                (per * 4) >> 20
             )));
         }
         Ok(HeapSplit { shift, slices: slices as u32 })
