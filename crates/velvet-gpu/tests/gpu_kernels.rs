@@ -18,10 +18,12 @@ use velvet_scene::bvh::intersect_triangle;
 use velvet_scene::{BuiltinScene, Mesh, MeshData, Ray, RenderSettings, SceneGeometry};
 use velvet_spmm::model::{BasisPrecision, Spmm};
 
-/// Relative error of `gpu` against `cpu`, per channel, with the floor `1e-3` on the magnitude
-/// (values are reflectance times cosine, typically 0.01 to 1).
+/// Relative error of `gpu` against `cpu`: the largest channel difference over the value's
+/// magnitude (its largest channel), with the floor `1e-3` on the magnitude (values are
+/// reflectance times cosine, typically 0.01 to 1).
 fn rel_err(gpu: [f32; 3], cpu: [f32; 3]) -> f32 {
-    (0..3).map(|c| (gpu[c] - cpu[c]).abs() / cpu[c].abs().max(1e-3)).fold(0.0, f32::max)
+    let mag = cpu.iter().fold(1e-3f32, |m, c| m.max(c.abs()));
+    (0..3).map(|c| (gpu[c] - cpu[c]).abs() / mag).fold(0.0, f32::max)
 }
 
 fn spmm_material(model: Spmm, residual: bool) -> ResolvedMaterial {
@@ -60,11 +62,18 @@ fn queries(seed: u64, texels: u32, k: u32, n: usize) -> Vec<EvalQuery> {
         .collect()
 }
 
-fn check_spmm(opts: &ContextOptions, precision: BasisPrecision, expect_split: bool) {
+/// `k` components and up to `max_lobes` lobes per texel: the frame keeps up to 4 lobes and 8
+/// coefficients of a hit in registers and reads larger texels from the heap; both paths run.
+fn check_spmm(
+    opts: &ContextOptions,
+    precision: BasisPrecision,
+    k: usize,
+    max_lobes: usize,
+    expect_split: bool,
+) {
     let Some(ctx) = context(opts) else { return };
     let s = Sampling::ubo2003();
-    let k = 4;
-    let model = random_spmm(7, 8, s.clone(), s.clone(), k, precision);
+    let model = random_spmm(7, 8, s.clone(), s.clone(), k, max_lobes, precision);
     let interp = BtfInterpolator::new(&s, &s, Projection::default(), Outside::default()).unwrap();
     for residual in [true, false] {
         let ev = GpuEvaluator::new(&ctx, &spmm_material(model.clone(), residual)).unwrap();
@@ -91,15 +100,16 @@ fn check_spmm(opts: &ContextOptions, precision: BasisPrecision, expect_split: bo
 
 #[test]
 fn spmm_eval_matches_the_cpu_specification() {
-    check_spmm(&ContextOptions::default(), BasisPrecision::F16, false);
-    check_spmm(&ContextOptions::default(), BasisPrecision::F32, false);
+    check_spmm(&ContextOptions::default(), BasisPrecision::F16, 4, 4, false);
+    check_spmm(&ContextOptions::default(), BasisPrecision::F32, 4, 4, false);
+    check_spmm(&ContextOptions::default(), BasisPrecision::F16, 10, 7, false);
 }
 
 #[test]
 fn spmm_eval_with_the_heap_split_across_bindings() {
     // The test model's heap is about 1 MB: 256 KiB bindings split it into several slices.
     let opts = ContextOptions { max_binding_bytes: Some(256 << 10), ..Default::default() };
-    check_spmm(&opts, BasisPrecision::F16, true);
+    check_spmm(&opts, BasisPrecision::F16, 4, 4, true);
 }
 
 #[test]

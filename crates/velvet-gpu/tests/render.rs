@@ -186,9 +186,10 @@ fn check_golden(name: &str) {
     let (a, b) = (to_rgb(&rgba), to_rgb(golden.as_raw()));
     let p = psnr(&a, &b, 1.0);
     assert!(p >= 40.0, "{name}: PSNR {p:.1} dB against {}", path.display());
-    let flip = velvet_spmm::quality::flip::flip(&b, &a, 64, 64, velvet_spmm::quality::flip::DEFAULT_PPD)
-        .unwrap()
-        .mean;
+    let flip =
+        velvet_spmm::quality::flip::flip(&b, &a, 64, 64, velvet_spmm::quality::flip::DEFAULT_PPD)
+            .unwrap()
+            .mean;
     assert!(flip <= 0.02, "{name}: mean FLIP {flip:.4} against {}", path.display());
 }
 

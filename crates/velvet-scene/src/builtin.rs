@@ -271,7 +271,9 @@ fn spheres(render: RenderSettings, count: u32) -> Result<Scene> {
         )));
     }
     let mut s = base_scene(camera, render);
-    let segments = if count <= 16 { 64 } else { 32 };
+    // The total triangle count stays about constant too (64 x 32 quads for one sphere), so the
+    // scene varies the number of materials, not the geometry's cost.
+    let segments = ((64.0 / (count as f32).sqrt()).round() as u32).max(12);
     for k in 0..n {
         let (row, col) = (k / cols, k % cols);
         let in_row = if row == rows - 1 { n - cols * (rows - 1) } else { cols };
@@ -287,7 +289,11 @@ fn spheres(render: RenderSettings, count: u32) -> Result<Scene> {
             if projected_sphere_area(m, l, depth) < target { a = m } else { b = m }
         }
         let slot = format!("spmm{k}");
-        s.meshes.push(sphere_at(centre, 0.5 * (a + b), &slot, segments));
+        // The tessellated silhouette is about an inscribed `segments`-gon: enlarge the radius so
+        // that its area is the circle's (n-gon area = (n / 2) r^2 sin(2 pi / n)).
+        let step = std::f32::consts::TAU / segments as f32;
+        let radius = 0.5 * (a + b) * (step / step.sin()).sqrt();
+        s.meshes.push(sphere_at(centre, radius, &slot, segments));
         let grey = 0.45 + 0.3 * (k as f32 / n.max(2) as f32);
         s.materials.insert(slot, Material::lambert(Vec3::splat(grey)));
     }

@@ -85,12 +85,12 @@ struct Shade {
     y: vec3f,         // material frame y
     wo: vec3f,        // view direction, material frame
     texel: u32,
-    tx: SpmmTexel,
-    vw: DirWeights,
+    spmm: SpmmHit,    // SPMM: everything every light needs (spmm.wgsl)
+    vw: DirWeights,   // raw BTF: the view direction's weights
+    lt: DirTable,     // raw BTF: the light table's header
 }
 
-fn make_shade(mat_id: u32, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f32, wo_world: vec3f) -> Shade {
-    let m = materials[mat_id];
+fn make_shade(m: Material, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f32, wo_world: vec3f) -> Shade {
     var sh: Shade;
     sh.m = m;
     sh.n = n;
@@ -100,8 +100,6 @@ fn make_shade(mat_id: u32, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f3
     sh.y = -s * t + c * b;
     sh.wo = vec3f(dot(wo_world, sh.x), dot(wo_world, sh.y), dot(wo_world, n));
     sh.texel = 0u;
-    sh.vw = DirWeights(vec3<u32>(0u), vec3f(0.0, 0.0, 1.0));
-    sh.tx = SpmmTexel(0u, 0u, 0u);
     if (m.kind == KIND_SPMM || m.kind == KIND_BTF) {
         // Texture-space metres to tiles, rotated with the pattern; v up, texel row 0 on top.
         let st = uv * (uv_scale * m.f0.w);
@@ -110,9 +108,11 @@ fn make_shade(mat_id: u32, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f3
         let tx = min(u32(fract(a) * f32(m.width)), m.width - 1u);
         let ty = min(u32((1.0 - fract(bb)) * f32(m.height)), m.height - 1u);
         sh.texel = ty * m.width + tx;
-        sh.vw = dir_weights(m.view_table, sh.wo);
         if (m.kind == KIND_SPMM) {
-            sh.tx = spmm_texel(m, sh.texel);
+            sh.spmm = spmm_hit(m, sh.texel, sh.wo);
+        } else {
+            sh.vw = dir_weights(m.view_table, sh.wo);
+            sh.lt = load_table(m.light_table);
         }
     }
     return sh;
@@ -146,10 +146,10 @@ fn shade_eval(sh: Shade, wi_world: vec3f) -> vec3f {
             return ggx_brdf(sh.m, wi, sh.wo) * wi.z;
         }
         case 3u: {
-            return spmm_eval(sh.m, sh.tx, sh.vw, wi, sh.wo, frame.components);
+            return spmm_eval_hit(sh.m, sh.spmm, wi, sh.wo, frame.components);
         }
         case 4u: {
-            return btf_eval(sh.m, sh.texel, sh.vw, wi);
+            return btf_eval(sh.m, sh.texel, sh.vw, sh.lt, wi);
         }
         default: {
             return vec3f(0.0);
@@ -222,10 +222,13 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         let uv_scale = w.x * va.uv_scale + w.y * vb.uv_scale + w.z * vc.uv_scale;
         let pos = ray.origin + hit.t * ray.dir;
         let offset = pos + ng * eps;
-        let sh = make_shade(tri.material, n, t, b, uv, uv_scale, wo_world);
+        let mat = materials[tri.material];
         let evals_before = n_evals;
-
-        if (sh.m.kind != KIND_MIRROR) {
+        let ao_on = (frame.flags & FRAME_AO) != 0u
+            && max(frame.ambient.x, max(frame.ambient.y, frame.ambient.z)) > 0.0;
+        // Shading work only where something consumes it (no lights and no AO: none).
+        if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
+            let sh = make_shade(mat, n, t, b, uv, uv_scale, wo_world);
             for (var li = 0u; li < frame.light_count; li++) {
                 let lt = lights[li];
                 let to_light = lt.position.xyz - offset;
@@ -244,7 +247,7 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                 radiance = radiance + throughput * lt.intensity.xyz * shade_eval(sh, wi) / d2;
             }
             let amb = frame.ambient.xyz;
-            if ((frame.flags & FRAME_AO) != 0u && max(amb.x, max(amb.y, amb.z)) > 0.0) {
+            if (ao_on) {
                 // Cosine-distributed direction about n (Malley's method).
                 let r = sqrt(ao_u.x);
                 let phi = 2.0 * PI * ao_u.y;
@@ -267,12 +270,12 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                 }
             }
         }
-        if (sh.m.kind == KIND_SPMM) {
+        if (mat.kind == KIND_SPMM) {
             n_spmm += n_evals - evals_before;
-        } else if (sh.m.kind == KIND_BTF) {
+        } else if (mat.kind == KIND_BTF) {
             n_btf += n_evals - evals_before;
         }
-        let mirror = sh.m.mirror.xyz;
+        let mirror = mat.mirror.xyz;
         if (depth == frame.specular_depth || max(mirror.x, max(mirror.y, mirror.z)) <= 0.0) {
             break;
         }

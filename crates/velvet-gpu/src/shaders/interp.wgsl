@@ -13,12 +13,39 @@ struct DirWeights {
     w: vec3f,
 }
 
+// A direction table's header, read once per hit and shared by every light.
+struct DirTable {
+    origin: vec2f,
+    inv_cell: vec2f,
+    res: vec2<u32>,
+    z_weight: f32,
+    records: u32,
+    starts: u32,
+    refs: u32,
+}
+
+fn load_table(table: u32) -> DirTable {
+    return DirTable(
+        vec2f(hf(table), hf(table + 1u)),
+        vec2f(hf(table + 4u), hf(table + 5u)),
+        vec2<u32>(hw(table + 6u), hw(table + 7u)),
+        hf(table + 8u),
+        hw(table + 9u),
+        hw(table + 10u),
+        hw(table + 11u),
+    );
+}
+
 // Interpolation weights of direction `d` (tangent frame, need not be unit) over the captured
 // directions of the table at heap word `table`.
 fn dir_weights(table: u32, d: vec3f) -> DirWeights {
+    return dir_weights_t(load_table(table), d);
+}
+
+fn dir_weights_t(t: DirTable, d: vec3f) -> DirWeights {
     var p = vec2f(0.0);
     if (d.z >= 0.0) {
-        p = d.xy / (length(d) + hf(table + 8u) * d.z);
+        p = d.xy / (length(d) + t.z_weight * d.z);
     } else {
         // Below the surface: the horizon at the same azimuth.
         let l = length(d.xy);
@@ -30,16 +57,13 @@ fn dir_weights(table: u32, d: vec3f) -> DirWeights {
     if (!(abs(p.x) <= 3.0e38 && abs(p.y) <= 3.0e38)) {
         p = vec2f(0.0);
     }
-    let origin = vec2f(hf(table), hf(table + 1u));
-    let inv_cell = vec2f(hf(table + 4u), hf(table + 5u));
-    let res = vec2<u32>(hw(table + 6u), hw(table + 7u));
-    let c = (p - origin) * inv_cell;
-    let cx = u32(clamp(i32(c.x), 0, i32(res.x) - 1));
-    let cy = u32(clamp(i32(c.y), 0, i32(res.y) - 1));
-    let cell = cy * res.x + cx;
-    let records = hw(table + 9u);
-    let starts = hw(table + 10u);
-    let refs = hw(table + 11u);
+    let c = (p - t.origin) * t.inv_cell;
+    let cx = u32(clamp(i32(c.x), 0, i32(t.res.x) - 1));
+    let cy = u32(clamp(i32(c.y), 0, i32(t.res.y) - 1));
+    let cell = cy * t.res.x + cx;
+    let records = t.records;
+    let starts = t.starts;
+    let refs = t.refs;
     let s = hw(starts + cell);
     let e = hw(starts + cell + 1u);
     var best_margin = -3.0e38;

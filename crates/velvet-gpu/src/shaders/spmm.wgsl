@@ -4,9 +4,11 @@
 // No bindings (reads the heap and the material table of heap.wgsl). The packed layout is
 // documented on `layout::GpuMaterial` and in docs/FORMATS.md ("GPU material heap").
 //
-// Light-independent work is split from the per-light work: `spmm_texel` (cluster, lobe count)
-// and `view_side` (the view direction's three interpolation weights) are computed once per hit
-// and shared by every light, the AO ray and the test kernel.
+// Light-independent work is split from the per-light work: `spmm_hit` reads once per hit what
+// every light needs (the texel's cluster and lobes with their weights, its residual
+// coefficients, the light table's header, the view direction's three interpolation weights);
+// `spmm_eval_hit` is the per-light part. The frame kernel, the AO ray and the test kernel all
+// go through these two functions.
 
 // Residual components: all of them.
 const ALL_COMPONENTS: u32 = 0xffffffffu;
@@ -21,17 +23,59 @@ fn spmm_texel(m: Material, t: u32) -> SpmmTexel {
     return SpmmTexel(t, hbyte(m.clusters, t), hbyte(m.counts, t));
 }
 
+// Lobes and coefficients kept in registers per hit (texels with more use the heap directly).
+const SHARED_LOBES: u32 = 4u;
+const SHARED_COEFFS: u32 = 8u;
+
+struct SpmmHit {
+    tx: SpmmTexel,
+    rec: array<u32, 4>,      // heap word of each lobe's dictionary record (count <= SHARED_LOBES)
+    w: array<vec3f, 4>,      // each lobe's RGB weight
+    coeff: array<f32, 8>,    // residual coefficients (components <= SHARED_COEFFS)
+    lt: DirTable,            // the light table's header
+    vw: DirWeights,          // the view direction's weights
+}
+
+fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
+    var h: SpmmHit;
+    h.tx = spmm_texel(m, t);
+    let first = hw(m.dict_offsets + h.tx.cluster);
+    let slot0 = t * m.max_lobes;
+    for (var j = 0u; j < SHARED_LOBES; j++) {
+        if (j < h.tx.count) {
+            let slot = slot0 + j;
+            h.rec[j] = m.dict + (first + hu16(m.indices, slot)) * 16u;
+            h.w[j] = hvec3(m.weights + slot * 3u);
+        }
+    }
+    let coeff_base = m.coeffs + t * m.components;
+    for (var c = 0u; c < SHARED_COEFFS; c++) {
+        if (c < m.components) {
+            h.coeff[c] = hf(coeff_base + c);
+        }
+    }
+    h.lt = load_table(m.light_table);
+    h.vw = dir_weights(m.view_table, wo);
+    return h;
+}
+
 // The analytic part: sum over the texel's lobes of weight * p(wi, wo), in stored order.
-fn spmm_analytic(m: Material, tx: SpmmTexel, wi: vec3f, wo: vec3f) -> vec3f {
+fn spmm_analytic(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f) -> vec3f {
     var out = vec3f(0.0);
-    let first = hw(m.dict_offsets + tx.cluster);
-    let slot0 = tx.index * m.max_lobes;
-    for (var j = 0u; j < tx.count; j++) {
+    if (h.tx.count <= SHARED_LOBES) {
+        for (var j = 0u; j < SHARED_LOBES; j++) {
+            if (j < h.tx.count) {
+                out = out + h.w[j] * lobe_eval(h.rec[j], wi, wo);
+            }
+        }
+        return out;
+    }
+    let first = hw(m.dict_offsets + h.tx.cluster);
+    let slot0 = h.tx.index * m.max_lobes;
+    for (var j = 0u; j < h.tx.count; j++) {
         let slot = slot0 + j;
         let rec = m.dict + (first + hu16(m.indices, slot)) * 16u;
-        let p = lobe_eval(rec, wi, wo);
-        let w = hvec3(m.weights + slot * 3u);
-        out = out + w * p;
+        out = out + hvec3(m.weights + slot * 3u) * lobe_eval(rec, wi, wo);
     }
     return out;
 }
@@ -47,26 +91,35 @@ fn basis_rgb(m: Material, pair_base: u32, k: u32) -> vec3f {
     return hvec3(pair_base + k * 4u);
 }
 
-// The residual interpolated with the 9 taps (view weights `vw`, light weights `lw`), with the
-// first `k` components (clamped to K); taps of weight 0 are skipped.
-fn spmm_residual(m: Material, tx: SpmmTexel, vw: DirWeights, lw: DirWeights, k_limit: u32) -> vec3f {
+// The residual interpolated with the 9 taps (view weights `h.vw`, light weights `lw`), with the
+// first `k_limit` components (clamped to K); taps of weight 0 are skipped.
+fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f {
     let kk = min(k_limit, m.components);
     let stride = select(4u, 2u, (m.flags & MAT_BASIS_F16) != 0u);
     let per_pair = (m.components + 1u) * stride;
     let pairs = m.n_views * m.n_lights;
-    let cluster_base = m.basis + tx.cluster * pairs * per_pair;
-    let coeff_base = m.coeffs + tx.index * m.components;
+    let cluster_base = m.basis + h.tx.cluster * pairs * per_pair;
+    let coeff_base = m.coeffs + h.tx.index * m.components;
+    let in_registers = m.components <= SHARED_COEFFS;
     var s = vec3f(0.0);
     for (var a = 0u; a < 3u; a++) {
         for (var b = 0u; b < 3u; b++) {
-            let w = vw.w[a] * lw.w[b];
+            let w = h.vw.w[a] * lw.w[b];
             if (w == 0.0) {
                 continue;
             }
-            let pair_base = cluster_base + (vw.ids[a] * m.n_lights + lw.ids[b]) * per_pair;
+            let pair_base = cluster_base + (h.vw.ids[a] * m.n_lights + lw.ids[b]) * per_pair;
             var r = basis_rgb(m, pair_base, 0u);
-            for (var c = 0u; c < kk; c++) {
-                r = r + hf(coeff_base + c) * basis_rgb(m, pair_base, c + 1u);
+            if (in_registers) {
+                for (var c = 0u; c < SHARED_COEFFS; c++) {
+                    if (c < kk) {
+                        r = r + h.coeff[c] * basis_rgb(m, pair_base, c + 1u);
+                    }
+                }
+            } else {
+                for (var c = 0u; c < kk; c++) {
+                    r = r + hf(coeff_base + c) * basis_rgb(m, pair_base, c + 1u);
+                }
             }
             s = s + w * r;
         }
@@ -74,26 +127,26 @@ fn spmm_residual(m: Material, tx: SpmmTexel, vw: DirWeights, lw: DirWeights, k_l
     return s;
 }
 
-// An SPMM at (wi, wo) given the view-side weights; `k_limit` residual components
-// (ALL_COMPONENTS for all); the material's MAT_RESIDUAL_OFF flag drops the residual.
-fn spmm_eval(m: Material, tx: SpmmTexel, vw: DirWeights, wi: vec3f, wo: vec3f, k_limit: u32) -> vec3f {
+// An SPMM at (wi, wo), the per-light part; `k_limit` residual components (ALL_COMPONENTS for
+// all); the material's MAT_RESIDUAL_OFF flag drops the residual.
+fn spmm_eval_hit(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f, k_limit: u32) -> vec3f {
     if (wi.z <= 0.0 || wo.z <= 0.0) {
         return vec3f(0.0);
     }
-    var out = spmm_analytic(m, tx, wi, wo);
+    var out = spmm_analytic(m, h, wi, wo);
     if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
-        let lw = dir_weights(m.light_table, wi);
-        out = out + spmm_residual(m, tx, vw, lw, k_limit);
+        let lw = dir_weights_t(h.lt, wi);
+        out = out + spmm_residual(m, h, lw, k_limit);
     }
     return out;
 }
 
 // A raw BTF (f16 RGB per texel and (view, light) pair) at (wi, wo) by 9-tap interpolation.
-fn btf_eval(m: Material, t: u32, vw: DirWeights, wi: vec3f) -> vec3f {
+fn btf_eval(m: Material, t: u32, vw: DirWeights, lt: DirTable, wi: vec3f) -> vec3f {
     if (wi.z <= 0.0) {
         return vec3f(0.0);
     }
-    let lw = dir_weights(m.light_table, wi);
+    let lw = dir_weights_t(lt, wi);
     let pairs = m.n_views * m.n_lights;
     let base = t * pairs * 3u;
     var s = vec3f(0.0);

@@ -25,13 +25,14 @@ fn spmm_eval_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let m = materials[0];
     let texel = bitcast<u32>(q.wi.w);
     let k = bitcast<u32>(q.wo.w);
-    let vw = dir_weights(m.view_table, q.wo.xyz);
     var v = vec3f(0.0);
     if (m.kind == KIND_SPMM) {
-        v = spmm_eval(m, spmm_texel(m, texel), vw, q.wi.xyz, q.wo.xyz, k);
+        let h = spmm_hit(m, texel, q.wo.xyz);
+        v = spmm_eval_hit(m, h, q.wi.xyz, q.wo.xyz, k);
     } else if (m.kind == KIND_BTF) {
         if (q.wo.z > 0.0) {
-            v = btf_eval(m, texel, vw, q.wi.xyz);
+            let vw = dir_weights(m.view_table, q.wo.xyz);
+            v = btf_eval(m, texel, vw, load_table(m.light_table), q.wi.xyz);
         }
     }
     results[i] = vec4f(v, 0.0);

@@ -46,13 +46,15 @@ pub fn random_lobe(rng: &mut Pcg64Mcg) -> Lobe {
     Lobe::with_tilt(model, params, rng.random_range(0.0..0.6), rng.random_range(0.0..TAU))
 }
 
-/// A random valid SPMM over `views` x `lights` with `k` components.
+/// A random valid SPMM over `views` x `lights` with `k` components and at most `max_lobes`
+/// lobes per texel.
 pub fn random_spmm(
     seed: u64,
     size: u32,
     views: Sampling,
     lights: Sampling,
     k: usize,
+    max_lobes: usize,
     precision: BasisPrecision,
 ) -> Spmm {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
@@ -60,7 +62,7 @@ pub fn random_spmm(
     let n_clusters = 3;
     let clusters: Vec<SpmmCluster> = (0..n_clusters)
         .map(|_| {
-            let n = rng.random_range(1..6);
+            let n = rng.random_range(1..max_lobes + 2);
             SpmmCluster {
                 lobes: (0..n).map(|_| random_lobe(&mut rng)).collect(),
                 mean: (0..vpt).map(|_| rng.random_range(-0.01..0.01)).collect(),
@@ -75,7 +77,7 @@ pub fn random_spmm(
     let mut lobe_weights = Vec::new();
     for &c in &cluster_ids {
         let dict = clusters[c as usize].lobes.len();
-        let m = rng.random_range(0..=dict.min(4));
+        let m = rng.random_range(0..=dict.min(max_lobes));
         lobe_counts.push(m as u8);
         for _ in 0..m {
             lobe_indices.push(rng.random_range(0..dict) as u16);
