@@ -496,10 +496,22 @@ impl OpCount {
 }
 
 /// Hand counts of the blocks of the SPMM evaluation (rules: [`OpCount`]). A block's count
-/// leaves out the calls it makes to `lobe_f`, `lobe_eval`, `basis_rgb`, `dir_weights`,
-/// `spmm_analytic` and `spmm_residual`, which [`SpmmEvalCost`] composes itself.
+/// leaves out the calls it makes to the functions [`SpmmEvalCost`] composes itself: `lobe_f`,
+/// `lobe_eval`, `basis_rgb`, `load_table`, `dir_weights`, `dir_weights_t`, `spmm_analytic` and
+/// `spmm_residual`.
+///
+/// The evaluation is split as in `spmm.wgsl`: `spmm_hit` reads once per hit what every light
+/// needs (texel, up to [`SHARED_LOBES`] lobe records and weights, up to [`SHARED_COEFFS`]
+/// residual coefficients, the light table's header, the view direction's weights);
+/// `spmm_eval_hit` is the per-light part. Texels with more lobes, or models with more
+/// components, read the rest from the heap per light (the `_HEAP` blocks).
 pub mod costs {
     use super::OpCount;
+
+    /// Lobes `spmm_hit` keeps per hit (`SHARED_LOBES` in `spmm.wgsl`).
+    pub const SHARED_LOBES: u32 = 4;
+    /// Residual coefficients `spmm_hit` keeps per hit (`SHARED_COEFFS` in `spmm.wgsl`).
+    pub const SHARED_COEFFS: u32 = 8;
 
     /// `lobe_f` in `lobes.wgsl`, per `switch` case (the lobe model id): lambertian,
     /// Oren-Nayar, Blinn-Phong, Ward, Cook-Torrance, Lafortune, Ashikhmin-Shirley. The shared
@@ -517,34 +529,50 @@ pub mod costs {
     /// `lobe_eval` without `lobe_f`: the frame (9 words), model and constants (6 words), two
     /// directions rotated into the lobe frame (6 dots) and the cosine factor.
     pub const LOBE_EVAL: OpCount = OpCount::new(31, 15);
-    /// `spmm_analytic` outside its loop: the cluster's first dictionary lobe.
-    pub const ANALYTIC_SETUP: OpCount = OpCount::new(0, 1);
-    /// `spmm_analytic` per lobe, without `lobe_eval`: index (u16), RGB weight, `out += w * p`.
-    pub const ANALYTIC_PER_LOBE: OpCount = OpCount::new(6, 4);
-    /// `dir_weights` before its loop for a direction above the horizon: projection, header (12
-    /// words), grid cell.
-    pub const DIR_SETUP: OpCount = OpCount::new(14, 12);
-    /// `dir_weights`: what the below-horizon branch of the projection adds (not on the
+    /// `spmm_analytic` per lobe of a texel with at most [`SHARED_LOBES`] lobes: `out += w * p`
+    /// with the weight from the hit.
+    pub const ANALYTIC_PER_LOBE: OpCount = OpCount::new(6, 0);
+    /// `spmm_analytic` per lobe of a texel with more lobes: index (u16), RGB weight, `out +=`.
+    pub const ANALYTIC_PER_LOBE_HEAP: OpCount = OpCount::new(6, 4);
+    /// `spmm_analytic` outside its loops: the cluster's first dictionary lobe (texels with more
+    /// than [`SHARED_LOBES`] lobes only).
+    pub const ANALYTIC_HEAP_SETUP: OpCount = OpCount::new(0, 1);
+    /// `load_table`: the 10 words of a direction table's 12-word header the lookup uses.
+    pub const LOAD_TABLE: OpCount = OpCount::new(0, 10);
+    /// `dir_weights_t` before its loop for a direction above the horizon: projection, grid
+    /// cell, the cell's candidate range (2 words).
+    pub const DIR_SETUP: OpCount = OpCount::new(14, 2);
+    /// `dir_weights_t`: what the below-horizon branch of the projection adds (not on the
     /// evaluation path: both directions are above the horizon there).
     pub const DIR_BELOW_HORIZON: OpCount = OpCount::new(6, 0);
-    /// `dir_weights` per candidate triangle of the grid cell: reference, 12-float record
-    /// reads, barycentric weights.
+    /// `dir_weights_t` per candidate triangle of the grid cell: reference, 11 record floats,
+    /// barycentric weights.
     pub const DIR_PER_CANDIDATE: OpCount = OpCount::new(12, 12);
-    /// `dir_weights` after its loop: the rounding fallback when no candidate contains the
+    /// `dir_weights_t` after its loop: the rounding fallback when no candidate contains the
     /// point (rare; not on the modelled path).
     pub const DIR_FALLBACK: OpCount = OpCount::new(5, 3);
     /// `spmm_residual` outside its loops (offsets only).
     pub const RESIDUAL_SETUP: OpCount = OpCount::new(0, 0);
     /// `spmm_residual` per (view, light) tap, without `basis_rgb`: tap weight, `s += w * r`.
     pub const RESIDUAL_PER_TAP: OpCount = OpCount::new(7, 0);
-    /// `spmm_residual` per tap and component, without `basis_rgb`: coefficient, `r += c * b`.
-    pub const RESIDUAL_PER_COMPONENT: OpCount = OpCount::new(6, 1);
+    /// `spmm_residual` per tap and component, without `basis_rgb`, coefficients from the hit
+    /// (K <= [`SHARED_COEFFS`]): `r += c * b`.
+    pub const RESIDUAL_PER_COMPONENT: OpCount = OpCount::new(6, 0);
+    /// The same with the coefficient read from the heap (K > [`SHARED_COEFFS`]).
+    pub const RESIDUAL_PER_COMPONENT_HEAP: OpCount = OpCount::new(6, 1);
     /// `basis_rgb` of an f16 basis (two words: RG, B_).
     pub const BASIS_F16: OpCount = OpCount::new(0, 2);
     /// `basis_rgb` of an f32 basis (three words).
     pub const BASIS_F32: OpCount = OpCount::new(0, 3);
-    /// `spmm_eval` itself: analytic + residual.
+    /// `spmm_eval_hit` itself: analytic + residual.
     pub const EVAL: OpCount = OpCount::new(3, 0);
+    /// `spmm_hit` outside its loops: the texel's cluster and lobe count, the cluster's first
+    /// dictionary lobe.
+    pub const HIT_SETUP: OpCount = OpCount::new(0, 3);
+    /// `spmm_hit` per kept lobe: dictionary index (u16) and RGB weight.
+    pub const HIT_PER_LOBE: OpCount = OpCount::new(0, 4);
+    /// `spmm_hit` per kept residual coefficient.
+    pub const HIT_PER_COEFF: OpCount = OpCount::new(0, 1);
     /// (view, light) taps of the residual: 3 view weights x 3 light weights (a tap of weight
     /// exactly 0 is skipped; inside a triangle none is).
     pub const TAPS: u32 = 9;
@@ -557,21 +585,27 @@ pub struct SpmmStats {
     pub lobes_per_texel: f64,
     /// Mean lobes per texel of each model (by id; sums to `lobes_per_texel`).
     pub lobe_mix: [f64; 7],
+    /// The part of `lobe_mix` from texels with more than [`costs::SHARED_LOBES`] lobes.
+    pub heap_lobe_mix: [f64; 7],
+    /// Fraction of texels with more than [`costs::SHARED_LOBES`] lobes.
+    pub heap_texels: f64,
+    /// Mean lobes per texel `spmm_hit` keeps (at most [`costs::SHARED_LOBES`] each).
+    pub hit_lobes: f64,
     /// Residual components K stored.
     pub components: u32,
     /// Whether the residual basis is f16.
     pub basis_f16: bool,
-    /// Mean candidate triangles `dir_weights` tests in the light table (see
+    /// Mean candidate triangles `dir_weights_t` tests in the light table (see
     /// [`mean_candidates`]).
     pub light_candidates: f64,
     /// The same for the view table.
     pub view_candidates: f64,
 }
 
-/// Mean number of candidate triangles the grid lookup of `table` (the loop of `dir_weights`)
-/// tests before it finds the containing one, over 4096 directions spread uniformly in solid
-/// angle over the upper hemisphere (a Fibonacci lattice). A direction whose triangle is not
-/// found among its cell's candidates counts all of them.
+/// Mean number of candidate triangles the grid lookup of `table` (the loop of
+/// `dir_weights_t`) tests before it finds the containing one, over 4096 directions spread
+/// uniformly in solid angle over the upper hemisphere (a Fibonacci lattice). A direction whose
+/// triangle is not found among its cell's candidates counts all of them.
 pub fn mean_candidates(table: &DirectionTable) -> f64 {
     const N: usize = 4096;
     let grid = table.grid();
@@ -609,20 +643,33 @@ impl SpmmStats {
     /// When a direction table cannot be built from the model's samplings.
     pub fn of(model: &Spmm) -> Result<SpmmStats> {
         let n = model.texel_count().max(1) as f64;
-        let mut mix = [0f64; 7];
+        let shared = costs::SHARED_LOBES as usize;
+        let (mut mix, mut heap_mix) = ([0f64; 7], [0f64; 7]);
+        let (mut heap_texels, mut hit_lobes) = (0usize, 0usize);
         for t in 0..model.texel_count() {
+            let count = model.lobe_count(t);
+            hit_lobes += count.min(shared);
+            if count > shared {
+                heap_texels += 1;
+            }
             for (lobe, _) in model.lobes_of(t) {
-                mix[(lobe.model.id() as usize).min(6)] += 1.0;
+                let m = (lobe.model.id() as usize).min(6);
+                mix[m] += 1.0;
+                if count > shared {
+                    heap_mix[m] += 1.0;
+                }
             }
         }
-        let mix = mix.map(|c| c / n);
         let table = |s| {
             DirectionTable::new(s, Projection::default(), Outside::default())
                 .map_err(|e| GpuError::Invalid(format!("direction table: {e}")))
         };
         Ok(SpmmStats {
-            lobes_per_texel: mix.iter().sum(),
-            lobe_mix: mix,
+            lobes_per_texel: mix.iter().sum::<f64>() / n,
+            lobe_mix: mix.map(|c| c / n),
+            heap_lobe_mix: heap_mix.map(|c| c / n),
+            heap_texels: heap_texels as f64 / n,
+            hit_lobes: hit_lobes as f64 / n,
             components: model.components() as u32,
             basis_f16: model.basis_precision() == BasisPrecision::F16,
             light_candidates: mean_candidates(&table(model.lights())?),
@@ -631,18 +678,23 @@ impl SpmmStats {
     }
 
     /// The mean of several models' statistics (costs are linear in them, so the cost of the
-    /// mean is the mean cost). `None` for an empty list.
+    /// mean is the mean cost while the models agree on K and basis precision). `None` for an
+    /// empty list.
     pub fn mean(all: &[SpmmStats]) -> Option<SpmmStats> {
         let n = all.len() as f64;
         let first = all.first()?;
         let avg = |f: &dyn Fn(&SpmmStats) -> f64| all.iter().map(f).sum::<f64>() / n;
-        let mut mix = [0f64; 7];
-        for (m, slot) in mix.iter_mut().enumerate() {
-            *slot = avg(&|s| s.lobe_mix[m]);
+        let (mut mix, mut heap_mix) = ([0f64; 7], [0f64; 7]);
+        for m in 0..7 {
+            mix[m] = avg(&|s| s.lobe_mix[m]);
+            heap_mix[m] = avg(&|s| s.heap_lobe_mix[m]);
         }
         Some(SpmmStats {
             lobes_per_texel: avg(&|s| s.lobes_per_texel),
             lobe_mix: mix,
+            heap_lobe_mix: heap_mix,
+            heap_texels: avg(&|s| s.heap_texels),
+            hit_lobes: avg(&|s| s.hit_lobes),
             components: (avg(&|s| s.components as f64)).round() as u32,
             basis_f16: first.basis_f16,
             light_candidates: avg(&|s| s.light_candidates),
@@ -651,20 +703,21 @@ impl SpmmStats {
     }
 }
 
-/// Flops and bytes of one SPMM evaluation (`spmm_eval` with the residual on), and of the
-/// light-independent work per hit that every evaluation at that hit shares.
+/// Flops and bytes of one SPMM evaluation (`spmm_eval_hit` with the residual on), and of the
+/// light-independent work per hit (`spmm_hit`) that every evaluation at that hit shares.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SpmmEvalCost {
     /// Flops per evaluation.
     pub flops: f64,
     /// Heap bytes read per evaluation (every word the WGSL reads, cached or not).
     pub bytes: f64,
-    /// Of `bytes`, what the dictionary lobes and direction tables (a few kB per material,
-    /// cache resident in practice) contribute.
+    /// Of `bytes`, what the dictionary lobe records and the light table's records contribute
+    /// (a few kB per material, cache resident in practice).
     pub table_bytes: f64,
     /// Flops per hit: the view-side `dir_weights`.
     pub hit_flops: f64,
-    /// Heap bytes per hit: texel cluster and lobe count, view-side `dir_weights`.
+    /// Heap bytes per hit: texel, kept lobes and coefficients, both tables' headers, the
+    /// view-side lookup.
     pub hit_bytes: f64,
 }
 
@@ -676,11 +729,18 @@ impl SpmmEvalCost {
         let k = components.map_or(stats.components, |c| c.min(stats.components)) as f64;
         let f = |c: OpCount| c.flops as f64;
         let w = |c: OpCount| c.words as f64;
-        let lobe_f: f64 = (0..7).map(|m| stats.lobe_mix[m] * f(LOBE_F[m])).sum();
-        let lobes = stats.lobes_per_texel;
-        let analytic_flops =
-            f(ANALYTIC_SETUP) + lobes * (f(ANALYTIC_PER_LOBE) + f(LOBE_EVAL)) + lobe_f;
-        let analytic_words = w(ANALYTIC_SETUP) + lobes * (w(ANALYTIC_PER_LOBE) + w(LOBE_EVAL));
+        // Analytic part: per lobe the lobe itself plus the loop of its path.
+        let (mut analytic_flops, mut analytic_words) =
+            (0.0, w(ANALYTIC_HEAP_SETUP) * stats.heap_texels);
+        for m in 0..7 {
+            let (all, heap) = (stats.lobe_mix[m], stats.heap_lobe_mix[m]);
+            let lobe = f(LOBE_EVAL) + f(LOBE_F[m]);
+            analytic_flops +=
+                all * lobe + (all - heap) * f(ANALYTIC_PER_LOBE) + heap * f(ANALYTIC_PER_LOBE_HEAP);
+            analytic_words += all * w(LOBE_EVAL)
+                + (all - heap) * w(ANALYTIC_PER_LOBE)
+                + heap * w(ANALYTIC_PER_LOBE_HEAP);
+        }
         let dir = |cands: f64| {
             (
                 f(DIR_SETUP) + cands * f(DIR_PER_CANDIDATE),
@@ -689,21 +749,29 @@ impl SpmmEvalCost {
         };
         let (light_flops, light_words) = dir(stats.light_candidates);
         let basis = if stats.basis_f16 { BASIS_F16 } else { BASIS_F32 };
+        let comp = if stats.components <= SHARED_COEFFS {
+            RESIDUAL_PER_COMPONENT
+        } else {
+            RESIDUAL_PER_COMPONENT_HEAP
+        };
         let taps = TAPS as f64;
-        let residual_flops = f(RESIDUAL_SETUP)
-            + taps * (f(RESIDUAL_PER_TAP) + f(basis) + k * (f(RESIDUAL_PER_COMPONENT) + f(basis)));
-        let residual_words = w(RESIDUAL_SETUP)
-            + taps * (w(RESIDUAL_PER_TAP) + w(basis) + k * (w(RESIDUAL_PER_COMPONENT) + w(basis)));
+        let residual_flops =
+            f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + f(basis) + k * (f(comp) + f(basis)));
+        let residual_words =
+            w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + w(basis) + k * (w(comp) + w(basis)));
         let (view_flops, view_words) = dir(stats.view_candidates);
-        // Dictionary lobe records (all of LOBE_EVAL's words) and the light table (all of
-        // dir_weights' reads).
-        let table_words = lobes * w(LOBE_EVAL) + light_words;
+        let kept_coeffs = stats.components.min(SHARED_COEFFS) as f64;
+        let hit_words = w(HIT_SETUP)
+            + stats.hit_lobes * w(HIT_PER_LOBE)
+            + kept_coeffs * w(HIT_PER_COEFF)
+            + 2.0 * w(LOAD_TABLE)
+            + view_words;
         SpmmEvalCost {
             flops: f(EVAL) + analytic_flops + light_flops + residual_flops,
             bytes: 4.0 * (w(EVAL) + analytic_words + light_words + residual_words),
-            table_bytes: 4.0 * table_words,
+            table_bytes: 4.0 * (stats.lobes_per_texel * w(LOBE_EVAL) + light_words),
             hit_flops: view_flops,
-            hit_bytes: 4.0 * (2.0 + view_words),
+            hit_bytes: 4.0 * hit_words,
         }
     }
 
@@ -715,8 +783,6 @@ impl SpmmEvalCost {
 
 #[cfg(test)]
 mod tests {
-    use std::collections::HashMap;
-
     use super::*;
     use crate::context::ContextOptions;
     use naga::valid::{Capabilities, ValidationFlags, Validator};
@@ -979,77 +1045,138 @@ mod tests {
         use costs::*;
         let src = crate::shaders::eval_module();
         let (module, info) = parse(&src);
-        let excluded =
-            ["lobe_f", "lobe_eval", "basis_rgb", "dir_weights", "spmm_analytic", "spmm_residual"];
+        let excluded = [
+            "lobe_f",
+            "lobe_eval",
+            "basis_rgb",
+            "load_table",
+            "dir_weights",
+            "dir_weights_t",
+            "spmm_analytic",
+            "spmm_residual",
+        ];
         let c = Counter { module: &module, info: &info, excluded: &excluded };
-        let mut seen = HashMap::new();
         for (name, want) in [("half_vec", 13), ("schlick", 7), ("fast_exp", 2), ("fast_pow", 3)] {
-            seen.insert(name, c.total(name).flops);
             assert_eq!(c.total(name), OpCount::new(want, 0), "{name}");
         }
         // lobe_f: one case per model id, in order, the last being `default`.
-        let cases = c.switch_cases("lobe_f");
-        assert_eq!(cases, LOBE_F.to_vec(), "lobe_f cases");
+        assert_eq!(c.switch_cases("lobe_f"), LOBE_F.to_vec(), "lobe_f cases");
         assert_eq!(c.total("lobe_eval"), LOBE_EVAL);
+        assert_eq!(c.total("load_table"), LOAD_TABLE);
+
+        let hit = c.loops("spmm_hit");
+        assert_eq!(hit.len(), 2, "spmm_hit: lobe and coefficient loops");
+        assert_eq!((hit[0], hit[1]), (HIT_PER_LOBE, HIT_PER_COEFF), "spmm_hit loops");
+        assert_eq!(sub(c.total("spmm_hit"), sum(&hit)), HIT_SETUP, "spmm_hit outside its loops");
+
         let analytic = c.loops("spmm_analytic");
-        assert_eq!(analytic.len(), 1);
-        assert_eq!(analytic[0], ANALYTIC_PER_LOBE, "spmm_analytic loop");
-        assert_eq!(sub(c.total("spmm_analytic"), analytic[0]), ANALYTIC_SETUP);
-        let dir = c.loops("dir_weights");
+        assert_eq!(analytic.len(), 2, "spmm_analytic: kept-lobe and heap loops");
+        assert_eq!(analytic[0], ANALYTIC_PER_LOBE, "spmm_analytic kept-lobe loop");
+        assert_eq!(analytic[1], ANALYTIC_PER_LOBE_HEAP, "spmm_analytic heap loop");
+        assert_eq!(sub(c.total("spmm_analytic"), sum(&analytic)), ANALYTIC_HEAP_SETUP);
+
+        let dir = c.loops("dir_weights_t");
         assert_eq!(dir.len(), 1);
-        assert_eq!(dir[0], DIR_PER_CANDIDATE, "dir_weights loop");
+        assert_eq!(dir[0], DIR_PER_CANDIDATE, "dir_weights_t loop");
         assert_eq!(
-            c.total("dir_weights"),
+            c.total("dir_weights_t"),
             sum(&[DIR_SETUP, DIR_BELOW_HORIZON, DIR_PER_CANDIDATE, DIR_FALLBACK]),
-            "dir_weights total"
+            "dir_weights_t total"
         );
         assert_eq!(c.total("basis_rgb"), sum(&[BASIS_F16, BASIS_F32]), "basis_rgb both branches");
+
         let res = c.loops("spmm_residual");
-        assert_eq!(res.len(), 3, "spmm_residual: view, light, component loops");
-        assert_eq!(res[2], RESIDUAL_PER_COMPONENT, "component loop");
-        assert_eq!(sub(res[1], res[2]), RESIDUAL_PER_TAP, "light loop without the components");
+        assert_eq!(res.len(), 4, "spmm_residual: view, light, kept and heap component loops");
+        assert_eq!(res[2], RESIDUAL_PER_COMPONENT, "kept-coefficient loop");
+        assert_eq!(res[3], RESIDUAL_PER_COMPONENT_HEAP, "heap-coefficient loop");
+        assert_eq!(sub(res[1], sum(&res[2..])), RESIDUAL_PER_TAP, "light loop less components");
         assert_eq!(sub(res[0], res[1]), OpCount::default(), "view loop adds nothing");
         assert_eq!(sub(c.total("spmm_residual"), res[0]), RESIDUAL_SETUP);
-        assert_eq!(c.total("spmm_eval"), EVAL);
+        assert_eq!(c.total("spmm_eval_hit"), EVAL);
+
+        // The per-hit limits are the shader's.
+        let konst = |name: &str| -> u32 {
+            let line = crate::shaders::SPMM
+                .lines()
+                .find(|l| l.starts_with(&format!("const {name}:")))
+                .unwrap_or_else(|| panic!("no const {name} in spmm.wgsl"));
+            line.split('=')
+                .nth(1)
+                .unwrap()
+                .trim()
+                .trim_end_matches(';')
+                .trim_end_matches('u')
+                .parse()
+                .unwrap()
+        };
+        assert_eq!(konst("SHARED_LOBES"), SHARED_LOBES);
+        assert_eq!(konst("SHARED_COEFFS"), SHARED_COEFFS);
+    }
+
+    fn stats(mix: [f64; 7], components: u32) -> SpmmStats {
+        let lobes: f64 = mix.iter().sum();
+        SpmmStats {
+            lobes_per_texel: lobes,
+            lobe_mix: mix,
+            heap_lobe_mix: [0.0; 7],
+            heap_texels: 0.0,
+            hit_lobes: lobes,
+            components,
+            basis_f16: true,
+            light_candidates: 1.0,
+            view_candidates: 2.0,
+        }
     }
 
     #[test]
     fn eval_cost_composes_the_blocks() {
-        // One Lambertian lobe, no residual components, one candidate per lookup, f16 basis.
+        // One Lambertian lobe, no residual components, one light-side candidate, f16 basis.
         let mut mix = [0.0; 7];
         mix[0] = 1.0;
-        let s = SpmmStats {
-            lobes_per_texel: 1.0,
-            lobe_mix: mix,
-            components: 0,
-            basis_f16: true,
-            light_candidates: 1.0,
-            view_candidates: 2.0,
-        };
+        let s = stats(mix, 0);
         let c = SpmmEvalCost::of(&s, None);
-        // eval 3 + analytic (0 + 6 + 31 + 0) + dir (14 + 12) + 9 taps x (7 + 0).
+        // eval 3 + analytic (6 + 31 + 0) + light lookup (14 + 12) + 9 taps x (7 + 0).
         assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 63.0);
-        // words: analytic 1 + 4 + 15, dir 12 + 12, taps 9 x 2.
-        assert_eq!(c.bytes, 4.0 * (20.0 + 24.0 + 18.0));
-        assert_eq!(c.table_bytes, 4.0 * (15.0 + 24.0));
+        // words: analytic 15, light lookup 2 + 12, taps 9 x 2.
+        assert_eq!(c.bytes, 4.0 * (15.0 + 14.0 + 18.0));
+        assert_eq!(c.table_bytes, 4.0 * (15.0 + 14.0));
+        // Per hit: view lookup (14 + 2 x 12) flops; texel 3 + lobe 4 + two headers 20 + view
+        // lookup 2 + 2 x 12 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
-        assert_eq!(c.hit_bytes, 4.0 * (2.0 + 12.0 + 24.0));
-        // Each component adds 9 x (6 + 0) flops and 9 x (1 + 2) words; the limit clamps to K.
-        let s4 = SpmmStats { components: 4, ..s.clone() };
+        assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 26.0));
+        // Each component adds 9 x 6 flops and 9 x 2 words per evaluation and a coefficient
+        // per hit; the limit clamps to K.
+        let s4 = stats(mix, 4);
         let c4 = SpmmEvalCost::of(&s4, None);
         assert_eq!(c4.flops - c.flops, 4.0 * 54.0);
-        assert_eq!(c4.bytes - c.bytes, 4.0 * 4.0 * 27.0);
+        assert_eq!(c4.bytes - c.bytes, 4.0 * 4.0 * 18.0);
+        assert_eq!(c4.hit_bytes - c.hit_bytes, 4.0 * 4.0);
         assert_eq!(SpmmEvalCost::of(&s4, Some(9)), c4);
-        assert_eq!(SpmmEvalCost::of(&s4, Some(0)), c);
+        assert_eq!(SpmmEvalCost::of(&s4, Some(0)).flops, c.flops);
+        // More components than the hit keeps: each reads its coefficient per tap.
+        let s10 = stats(mix, 10);
+        let c10 = SpmmEvalCost::of(&s10, None);
+        assert_eq!(c10.bytes - c.bytes, 4.0 * 10.0 * 27.0);
+        assert_eq!(c10.hit_bytes - c.hit_bytes, 4.0 * 8.0);
+        // A texel with more lobes than the hit keeps reads them per light.
+        let mut six = stats([6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0);
+        six.heap_lobe_mix = six.lobe_mix;
+        six.heap_texels = 1.0;
+        six.hit_lobes = 4.0;
+        let c6 = SpmmEvalCost::of(&six, None);
+        assert_eq!(c6.bytes - c.bytes, 4.0 * (1.0 + 5.0 * 15.0 + 6.0 * 4.0));
+        assert_eq!(c6.flops - c.flops, 5.0 * 37.0);
+        assert_eq!(c6.hit_bytes - c.hit_bytes, 4.0 * 3.0 * 4.0);
         // The mean of two statistics costs the mean of their costs.
         let mut mix6 = [0.0; 7];
         mix6[6] = 3.0;
-        let t = SpmmStats { lobes_per_texel: 3.0, lobe_mix: mix6, components: 0, ..s.clone() };
+        let t = stats(mix6, 0);
         let m = SpmmStats::mean(&[s.clone(), t.clone()]).unwrap();
         let (a, b, cm) =
             (SpmmEvalCost::of(&s, None), SpmmEvalCost::of(&t, None), SpmmEvalCost::of(&m, None));
         assert!((cm.flops - 0.5 * (a.flops + b.flops)).abs() < 1e-9);
         assert!((cm.bytes - 0.5 * (a.bytes + b.bytes)).abs() < 1e-9);
+        assert!((cm.hit_bytes - 0.5 * (a.hit_bytes + b.hit_bytes)).abs() < 1e-9);
         assert!(SpmmStats::mean(&[]).is_none());
     }
 

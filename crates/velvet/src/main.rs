@@ -1,5 +1,6 @@
 //! `velvet`: the command-line program.
 
+mod bench;
 mod cmd;
 mod display;
 mod progress;
@@ -40,9 +41,28 @@ enum Command {
     Render(cmd::render::Args),
     /// Build the demo materials (cached) and show them: originals beside their SPMMs.
     Demo(cmd::demo::Args),
+    /// Benchmark the GPU renderer: frame time against lights, SPMMs, SPMM coverage, size,
+    /// residual components and features, plus roofline micro-benchmarks.
+    Bench(cmd::bench::Args),
+    /// Open the interactive viewer: progressive ray tracing in a window, with panels for the
+    /// camera, lights, rendering, materials, SPMM editing and compare mode.
+    View(cmd::view::Args),
+}
+
+/// Mesa's Vulkan device-selection layer probes for a Wayland display and prints an error line
+/// when the session has none (a headless machine); its documented switch `NODEVICE_SELECT=1`
+/// turns the probe off. Only set there, before any thread exists.
+#[expect(unsafe_code, reason = "set_var before any other thread is started")]
+fn quiet_headless_vulkan() {
+    let unset = |k: &str| std::env::var_os(k).is_none_or(|v| v.is_empty());
+    if unset("XDG_RUNTIME_DIR") && unset("WAYLAND_DISPLAY") && unset("NODEVICE_SELECT") {
+        // SAFETY: called first thing in `main`, while the process is single-threaded.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
 }
 
 fn main() -> ExitCode {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     if let Some(n) = cli.threads
         && let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global()
@@ -60,6 +80,8 @@ fn main() -> ExitCode {
         Command::Report(a) => cmd::report::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Demo(a) => cmd::demo::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
+        Command::View(a) => cmd::view::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,5 +1,6 @@
 //! One module per subcommand: its arguments and its `run`.
 
+pub mod bench;
 pub mod demo;
 pub mod export;
 pub mod fit;
@@ -9,6 +10,7 @@ pub mod info;
 pub mod render;
 pub mod report;
 pub mod sample;
+pub mod view;
 
 use std::path::Path;
 

@@ -1,0 +1,220 @@
+//! `velvet bench`: frame time against the number of point lights, of distinct SPMMs, of rays
+//! that evaluate an SPMM (Silva & Santos 2012, Figures 4-5), image size, residual components
+//! and shading features, plus roofline micro-benchmarks; on any adapter.
+//!
+//! Each point: warm-up frames, then timed frames submitted in batches. GPU time per frame comes
+//! from timestamps around the frame pass (wall clock per batch where the adapter has none),
+//! wall-clock time per frame is batch time / frames; one counting frame gives the rays and SPMM
+//! evaluations, divided by the median GPU frame time for the rates.
+
+pub mod compare;
+pub mod derived;
+pub mod output;
+pub mod plots;
+pub mod record;
+pub mod roofline;
+pub mod sweeps;
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use velvet_gpu::GpuContext;
+
+use crate::scenes::DemoCache;
+use record::{Adapter, Record, Settings};
+
+/// A sweep.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sweep {
+    Lights,
+    Spmms,
+    Coverage,
+    Resolution,
+    Components,
+    Features,
+    Roofline,
+}
+
+impl Sweep {
+    /// Every sweep, in the order `all` runs them.
+    pub const ALL: [Sweep; 7] = [
+        Sweep::Lights,
+        Sweep::Spmms,
+        Sweep::Coverage,
+        Sweep::Resolution,
+        Sweep::Components,
+        Sweep::Features,
+        Sweep::Roofline,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Sweep::Lights => "lights",
+            Sweep::Spmms => "spmms",
+            Sweep::Coverage => "coverage",
+            Sweep::Resolution => "resolution",
+            Sweep::Components => "components",
+            Sweep::Features => "features",
+            Sweep::Roofline => "roofline",
+        }
+    }
+
+    /// A comma-separated list of sweep names, or `all`.
+    pub fn parse_list(s: &str) -> Result<Vec<Sweep>> {
+        let mut out = Vec::new();
+        for name in s.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+            if name == "all" {
+                out.extend(Sweep::ALL);
+                continue;
+            }
+            let Some(w) = Sweep::ALL.iter().find(|w| w.name() == name) else {
+                let names: Vec<&str> = Sweep::ALL.iter().map(|w| w.name()).collect();
+                bail!("--sweep: unknown sweep `{name}` (one of: {}, all)", names.join(", "));
+            };
+            out.push(*w);
+        }
+        if out.is_empty() {
+            bail!("--sweep: no sweep named");
+        }
+        // Keep the first mention of each, in the canonical order.
+        Ok(Sweep::ALL.iter().copied().filter(|w| out.contains(w)).collect())
+    }
+}
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub sweeps: Vec<Sweep>,
+    /// Image sizes of every sweep but `resolution`.
+    pub sizes: Vec<(u32, u32)>,
+    pub frames: u32,
+    pub warmup: u32,
+    pub batch: u32,
+    pub scenes: Vec<String>,
+    pub light_counts: Vec<u32>,
+    pub spmm_counts: Vec<u32>,
+    /// Percent.
+    pub coverages: Vec<f64>,
+    pub resolutions: Vec<(u32, u32)>,
+    pub placeholders: bool,
+    pub demo: DemoCache,
+    pub stream_mib: u64,
+    pub eval_queries: u32,
+    /// The heap's binding size cap, MiB, if lowered from the device's limit.
+    pub max_binding_mib: Option<u64>,
+    pub output: PathBuf,
+}
+
+/// Runs the sweeps on `ctx`, prints the table and writes the record, CSV and charts into
+/// `opts.output`.
+///
+/// A CPU adapter's timestamps are not used: on Mesa lavapipe they came out hundreds to
+/// thousands of times below the wall-clock frame time (they do not time the dispatches), so
+/// there, as on adapters without timestamps, every time is wall clock.
+pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
+    std::fs::create_dir_all(&opts.output)
+        .with_context(|| format!("cannot create {}", opts.output.display()))?;
+    // The tree as the run starts (the closest this binary knows to what it was built from).
+    let (git_commit, git_dirty) = output::git_state();
+    let date_utc = output::now_utc();
+    let mut ctx = ctx.clone();
+    let mut note = None;
+    if ctx.timestamps && ctx.info.device_type == velvet_gpu::wgpu::DeviceType::Cpu {
+        ctx.timestamps = false;
+        note = Some(format!(
+            "{} is a CPU adapter, whose timestamps do not time the dispatches (on lavapipe they \
+             read hundreds to thousands of times below the wall-clock frame time): every GPU \
+             time is wall clock per batch of frames",
+            ctx.info.name
+        ));
+    } else if !ctx.timestamps {
+        note = Some(format!(
+            "{} has no GPU timestamps: every GPU time is wall clock per batch of frames",
+            ctx.info.name
+        ));
+    }
+    let ctx = &ctx;
+    let mut runner = sweeps::Runner::new(ctx, opts);
+    if let Some(n) = note {
+        eprintln!("note: {n}");
+        runner.notes.push(n);
+    }
+    output::print_header(ctx.timestamps);
+    let mut roofline = None;
+    for &sweep in &opts.sweeps {
+        match sweep {
+            Sweep::Resolution => runner.resolution()?,
+            Sweep::Roofline => roofline = Some(roofline::roofline(&mut runner, opts.sizes[0])?),
+            _ => {
+                for &size in &opts.sizes {
+                    match sweep {
+                        Sweep::Lights => runner.lights(size)?,
+                        Sweep::Spmms => runner.spmms(size)?,
+                        Sweep::Coverage => runner.coverage(size)?,
+                        Sweep::Components => runner.components(size)?,
+                        Sweep::Features => runner.features(size)?,
+                        Sweep::Resolution | Sweep::Roofline => unreachable!("handled above"),
+                    }
+                }
+            }
+        }
+    }
+    if opts.placeholders {
+        runner.notes.push("--placeholders: Lambertian materials, no SPMM".into());
+    }
+    let derived = derived::derive(&runner.points);
+    output::print_derived(&derived);
+    if let Some(r) = &roofline {
+        output::print_roofline(r);
+    }
+    let i = &ctx.info;
+    let record = Record {
+        velvet_version: env!("CARGO_PKG_VERSION").into(),
+        git_commit,
+        git_dirty,
+        date_utc,
+        command_line: std::env::args().collect(),
+        adapter: Adapter {
+            name: i.name.clone(),
+            backend: format!("{:?}", i.backend),
+            device_type: format!("{:?}", i.device_type),
+            driver: i.driver.clone(),
+            driver_info: i.driver_info.clone(),
+            timestamps: ctx.timestamps,
+            max_storage_binding_bytes: ctx.max_binding_bytes(),
+        },
+        settings: Settings {
+            sweeps: opts.sweeps.iter().map(|s| s.name().to_string()).collect(),
+            sizes: opts.sizes.iter().map(|&(w, h)| [w, h]).collect(),
+            frames: opts.frames,
+            warmup: opts.warmup,
+            batch: opts.batch,
+            scenes: opts.scenes.clone(),
+            light_counts: opts.light_counts.clone(),
+            spmm_counts: opts.spmm_counts.clone(),
+            coverages: opts.coverages.clone(),
+            resolutions: opts.resolutions.iter().map(|&(w, h)| [w, h]).collect(),
+            placeholders: opts.placeholders,
+            material_size: opts.demo.size,
+            stream_mib: opts.stream_mib,
+            eval_queries: opts.eval_queries,
+            max_binding_mib: opts.max_binding_mib,
+        },
+        notes: runner.notes,
+        points: runner.points,
+        derived,
+        roofline,
+    };
+    output::write_record(&opts.output, &record)?;
+    let plots = plots::write_plots(&opts.output, &record.points)?;
+    eprintln!(
+        "wrote {} points to {} (bench.json, bench.csv{})",
+        record.points.len(),
+        opts.output.display(),
+        plots
+            .iter()
+            .filter_map(|p| p.file_name().map(|n| format!(", {}", n.to_string_lossy())))
+            .collect::<String>()
+    );
+    Ok(record)
+}

@@ -1,0 +1,161 @@
+//! `velvet bench`: the GPU scalability benchmarks (see [`crate::bench`]).
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use velvet_gpu::{ContextOptions, GpuContext};
+
+use crate::bench::{self, Options, Sweep};
+use crate::cmd::demo::default_cache_dir;
+use crate::cmd::render::{gpu, parse_size};
+use crate::scenes::DemoCache;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Sweeps, comma-separated: lights, spmms, coverage, resolution, components, features,
+    /// roofline, or all.
+    #[arg(long, default_value = "all", value_name = "LIST")]
+    pub sweep: String,
+    /// Image sizes WxH of every sweep but resolution, comma-separated.
+    #[arg(long, default_value = "512x512", value_name = "WxH[,WxH...]")]
+    pub size: String,
+    /// Timed frames per point.
+    #[arg(long, default_value_t = 32, value_name = "N")]
+    pub frames: u32,
+    /// Untimed frames before each point.
+    #[arg(long, default_value_t = 8, value_name = "N")]
+    pub warmup: u32,
+    /// Frames per submission (one wall-clock sample each).
+    #[arg(long, default_value_t = 8, value_name = "N")]
+    pub batch: u32,
+    /// Use the first GPU adapter whose name contains NAME (see `velvet info --adapters`).
+    #[arg(long, value_name = "NAME")]
+    pub adapter: Option<String>,
+    /// Output folder: bench.json, bench.csv and the charts.
+    #[arg(short, long, default_value = "bench-out")]
+    pub output: PathBuf,
+    /// Lambertian placeholder materials instead of the demo SPMMs (quick tests).
+    #[arg(long)]
+    pub placeholders: bool,
+    /// Texels per side of the demo materials.
+    #[arg(long, default_value_t = 64)]
+    pub material_size: u32,
+    /// Cache folder of the demo materials (default as for `velvet demo`).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Scenes of the lights and features sweeps: built-in names or scene files.
+    #[arg(long, default_value = "cornell,plane,spheres:4,drape", value_name = "LIST")]
+    pub scenes: String,
+    /// Point-light counts of the lights sweep (include 0 and 1 for the scaling figure).
+    #[arg(long, default_value = "0,1,2,4,8,16", value_name = "LIST")]
+    pub lights: String,
+    /// Sphere counts of the spmms sweep, 1..=16 (include 1 for the spread figure).
+    #[arg(long, default_value = "1,2,4,8,16", value_name = "LIST")]
+    pub spmms: String,
+    /// Nominal SPMM coverages of the coverage sweep, percent.
+    #[arg(long, default_value = "0,10,25,50,75,100", value_name = "LIST")]
+    pub coverage: String,
+    /// Image sizes of the resolution sweep.
+    #[arg(
+        long,
+        default_value = "256x256,512x512,1024x1024,1920x1080,2560x1440,3840x2160",
+        value_name = "LIST"
+    )]
+    pub resolutions: String,
+    /// Streaming-read buffer of the roofline sweep, MiB (capped by the device's binding
+    /// limit).
+    #[arg(long, default_value_t = 1024, value_name = "MIB")]
+    pub stream_mib: u64,
+    /// Queries per dispatch of the roofline sweep's evaluation-kernel measurement.
+    #[arg(long, default_value_t = 1 << 20, value_name = "N")]
+    pub eval_queries: u32,
+    /// Split the material heap into storage bindings of at most MIB MiB (default: the
+    /// device's limit), to measure the multi-binding path.
+    #[arg(long, value_name = "MIB")]
+    pub max_binding_mib: Option<u64>,
+    /// Compare two records instead of measuring: B / A point by point.
+    #[arg(long, num_args = 2, value_names = ["A.json", "B.json"])]
+    pub compare: Option<Vec<PathBuf>>,
+}
+
+fn list<T: std::str::FromStr>(s: &str, what: &str) -> Result<Vec<T>> {
+    let v: Vec<T> = s
+        .split(',')
+        .map(str::trim)
+        .filter(|x| !x.is_empty())
+        .map(|x| x.parse().map_err(|_| anyhow::anyhow!("{what}: `{x}` is not a valid value")))
+        .collect::<Result<_>>()?;
+    if v.is_empty() {
+        bail!("{what}: the list is empty");
+    }
+    Ok(v)
+}
+
+fn sizes(s: &str, what: &str) -> Result<Vec<(u32, u32)>> {
+    let v: Vec<(u32, u32)> =
+        list::<String>(s, what)?.iter().map(|x| parse_size(x)).collect::<Result<_>>()?;
+    Ok(v)
+}
+
+/// The benchmark options of `a`.
+pub fn options(a: &Args) -> Result<Options> {
+    if a.frames == 0 || a.batch == 0 {
+        bail!("--frames and --batch must be at least 1");
+    }
+    let spmm_counts: Vec<u32> = list(&a.spmms, "--spmms")?;
+    if let Some(n) = spmm_counts.iter().find(|n| !(1..=16).contains(*n)) {
+        bail!("--spmms: {n} is outside 1..=16");
+    }
+    let coverages: Vec<f64> = list(&a.coverage, "--coverage")?;
+    if let Some(c) = coverages.iter().find(|c| !(0.0..=100.0).contains(*c)) {
+        bail!("--coverage: {c} is outside 0..=100 percent");
+    }
+    let light_counts: Vec<u32> = list(&a.lights, "--lights")?;
+    if let Some(n) = light_counts.iter().find(|n| **n > 1024) {
+        bail!("--lights: {n} lights is more than 1024");
+    }
+    Ok(Options {
+        sweeps: Sweep::parse_list(&a.sweep)?,
+        sizes: sizes(&a.size, "--size")?,
+        frames: a.frames,
+        warmup: a.warmup,
+        batch: a.batch,
+        scenes: list(&a.scenes, "--scenes")?,
+        light_counts,
+        spmm_counts,
+        coverages,
+        resolutions: sizes(&a.resolutions, "--resolutions")?,
+        placeholders: a.placeholders,
+        demo: DemoCache {
+            dir: a.cache.clone().unwrap_or_else(default_cache_dir),
+            size: a.material_size,
+        },
+        stream_mib: a.stream_mib.max(1),
+        eval_queries: a.eval_queries.clamp(1, 65_535 * 64),
+        max_binding_mib: a.max_binding_mib,
+        output: a.output.clone(),
+    })
+}
+
+pub fn run(a: Args) -> Result<()> {
+    if let Some(files) = &a.compare {
+        return bench::compare::run(&files[0], &files[1]);
+    }
+    let opts = options(&a)?;
+    let ctx = match a.max_binding_mib {
+        None => gpu(a.adapter.clone())?,
+        Some(mib) => {
+            if mib == 0 {
+                bail!("--max-binding-mib must be at least 1");
+            }
+            let ctx = GpuContext::new(&ContextOptions {
+                adapter: a.adapter.clone(),
+                max_binding_bytes: Some(mib << 20),
+            })?;
+            eprintln!("adapter: {}", ctx.describe());
+            ctx
+        }
+    };
+    bench::run(&ctx, &opts)?;
+    Ok(())
+}

@@ -1,0 +1,238 @@
+//! End-to-end tests of `velvet bench`: a tiny run on whatever adapter there is (lavapipe in CI)
+//! and `--compare` of two records.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::{Value, json};
+
+fn velvet(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_velvet"))
+        .args(args)
+        .current_dir(dir)
+        .env("VELVET_CACHE", dir.join("cache"))
+        .output()
+        .expect("run velvet")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The light counts of the default lights sweep and the scenes it runs.
+const LIGHTS: [u64; 6] = [0, 1, 2, 4, 8, 16];
+const SCENES: [&str; 4] = ["cornell", "plane", "spheres:4", "drape"];
+
+#[test]
+fn tiny_bench_writes_csv_json_and_charts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let args = [
+        "bench",
+        "--placeholders",
+        "--size",
+        "32x32",
+        "--frames",
+        "2",
+        "--warmup",
+        "1",
+        "--sweep",
+        "lights,features",
+        "-o",
+        "out",
+    ];
+    let out = velvet(&args, d);
+    let stderr = text(&out.stderr);
+    if !out.status.success() && stderr.contains("no GPU adapter") {
+        if std::env::var_os("CI").is_some() {
+            panic!("CI is set and no GPU adapter is usable:\n{stderr}");
+        }
+        eprintln!("skipping GPU test: {stderr}");
+        return;
+    }
+    assert!(out.status.success(), "velvet bench failed:\n{}\n{stderr}", text(&out.stdout));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("light scaling") && stdout.contains("direct+specular+ao"), "{stdout}");
+
+    // The record: every point measured, with counts that fit its configuration.
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
+    assert_eq!(json["settings"]["sweeps"], json!(["lights", "features"]));
+    assert_eq!(json["command_line"][1], "bench");
+    assert!(json["adapter"]["name"].as_str().is_some_and(|n| !n.is_empty()));
+    assert!(json["date_utc"].as_str().is_some_and(|t| t.len() == 20 && t.ends_with('Z')));
+    let points = json["points"].as_array().unwrap();
+    assert_eq!(points.len(), SCENES.len() * (LIGHTS.len() + 3));
+    for p in points {
+        assert!(p["skipped"].is_null(), "{p}");
+        let ms = p["gpu_ms"]["median"].as_f64().unwrap();
+        assert!(ms > 0.0 && ms.is_finite(), "{p}");
+        assert!(p["gpu_ms"]["min"].as_f64().unwrap() <= ms);
+        assert!(p["gpu_ms"]["max"].as_f64().unwrap() >= ms);
+        let c = &p["counts"];
+        assert_eq!(c["primary"], 32 * 32, "{p}");
+        let sum: u64 =
+            ["primary", "shadow", "ao", "specular"].iter().map(|k| c[k].as_u64().unwrap()).sum();
+        assert_eq!(c["rays"].as_u64().unwrap(), sum);
+        assert_eq!(c["spmm_evals"], 0, "placeholders have no SPMM");
+        assert!(p["rays_per_s"].as_f64().unwrap() > 0.0);
+    }
+    for scene in SCENES {
+        let shadow = |n: u64| {
+            points
+                .iter()
+                .find(|p| {
+                    p["sweep"] == "lights" && p["scene"] == scene && p["params"]["lights"] == n
+                })
+                .unwrap_or_else(|| panic!("{scene}: no {n}-light point"))["counts"]["shadow"]
+                .as_u64()
+                .unwrap()
+        };
+        // No light, no shadow ray; more lights, more shadow rays (every scene has lit
+        // surfaces).
+        assert_eq!(shadow(0), 0, "{scene}");
+        for w in LIGHTS.windows(2).skip(1) {
+            assert!(shadow(w[1]) > shadow(w[0]), "{scene}: {} vs {} lights", w[1], w[0]);
+        }
+        let direct = points
+            .iter()
+            .find(|p| p["sweep"] == "features" && p["scene"] == scene && p["label"] == "direct")
+            .unwrap();
+        assert_eq!(direct["counts"]["ao"], 0);
+        assert_eq!(direct["counts"]["specular"], 0);
+        assert_eq!(direct["ambient_occlusion"], false);
+    }
+    let scaling = json["derived"]["light_scaling"].as_array().unwrap();
+    assert_eq!(scaling.len(), SCENES.len());
+    for s in scaling {
+        assert_eq!(s["steps"].as_array().unwrap().len(), LIGHTS.len() - 2, "{s}");
+    }
+
+    // The CSV: a header and one row per point, all rows as wide as the header.
+    let csv = std::fs::read_to_string(d.join("out/bench.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), points.len() + 1);
+    let header: Vec<&str> = lines[0].split(',').collect();
+    assert_eq!(header[..3], ["sweep", "scene", "label"]);
+    let median = header.iter().position(|h| *h == "gpu_ms_median").unwrap();
+    for l in &lines[1..] {
+        // Quoted fields (notes) may hold commas; these rows have none before the counts.
+        let f: Vec<&str> = l.split(',').collect();
+        assert!(f.len() >= header.len(), "{l}");
+        assert!(f[median].parse::<f64>().unwrap() > 0.0, "{l}");
+    }
+
+    // The chart of the lights sweep (features has none).
+    let png = image::open(d.join("out/lights.png")).expect("lights.png is an image");
+    assert_eq!((png.width(), png.height()), (800, 500));
+    assert!(!d.join("out/spmms.png").exists());
+    // No temporary file is left behind.
+    for e in std::fs::read_dir(d.join("out")).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(!name.starts_with(".velvet-"), "{name}");
+    }
+}
+
+/// A point of a record as `velvet bench` writes it.
+fn point(sweep: &str, scene: &str, params: Value, ms: f64, rays_per_s: f64) -> Value {
+    let spread = json!({ "median": ms, "min": ms, "q1": ms, "q3": ms, "max": ms, "n": 1 });
+    json!({
+        "sweep": sweep, "scene": scene, "label": "p", "params": params,
+        "width": 64, "height": 64, "specular_depth": 2, "ambient_occlusion": true,
+        "components": null, "frames": 1, "warmup": 0, "timing": "gpu-timestamps",
+        "gpu_ms": spread, "wall_ms": spread, "counts": null,
+        "rays_per_s": rays_per_s, "spmm_evals_per_s": null, "material_bytes": null,
+    })
+}
+
+fn record(adapter: &str, points: Vec<Value>) -> Value {
+    json!({
+        "velvet_version": "0.1.0", "git_commit": "0123456789abcdef", "git_dirty": false,
+        "date_utc": "2026-12-13T00:00:00Z", "command_line": ["velvet", "bench"],
+        "adapter": {
+            "name": adapter, "backend": "Vulkan", "device_type": "DiscreteGpu", "driver": "d",
+            "driver_info": "", "timestamps": true, "max_storage_binding_bytes": 1u64 << 30,
+        },
+        "settings": {
+            "sweeps": ["lights"], "sizes": [[64, 64]], "frames": 1, "warmup": 0, "batch": 1,
+            "scenes": ["cornell"], "light_counts": [0, 1], "spmm_counts": [1],
+            "coverages": [0.0], "resolutions": [[64, 64]], "placeholders": false,
+            "material_size": 64, "stream_mib": 1, "eval_queries": 1,
+        },
+        "notes": [], "points": points,
+        "derived": { "light_scaling": [], "spmm_spread": [], "coverage": [] },
+        "roofline": null,
+    })
+}
+
+#[test]
+fn compare_gives_ratios_of_matched_points_and_lists_the_rest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let a = record(
+        "card A",
+        vec![
+            point("lights", "cornell", json!({ "lights": 0 }), 2.0, 4e9),
+            point("lights", "cornell", json!({ "lights": 1 }), 4.0, 2e9),
+            point("features", "plane", json!({ "features": "direct" }), 1.0, 1e9),
+        ],
+    );
+    let b = record(
+        "card B",
+        vec![
+            // Same points in another order, twice as slow and half the rays per second.
+            point("lights", "cornell", json!({ "lights": 1 }), 8.0, 1e9),
+            point("lights", "cornell", json!({ "lights": 0 }), 4.0, 2e9),
+            point("lights", "cornell", json!({ "lights": 16 }), 9.0, 1e9),
+        ],
+    );
+    std::fs::write(d.join("a.json"), a.to_string()).unwrap();
+    std::fs::write(d.join("b.json"), b.to_string()).unwrap();
+    let out = velvet(&["bench", "--compare", "a.json", "b.json"], d);
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", text(&out.stderr));
+    assert!(stdout.contains("card A") && stdout.contains("card B"), "{stdout}");
+    let row = |needle: &str| -> Vec<String> {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(needle))
+            .unwrap_or_else(|| panic!("no row `{needle}` in\n{stdout}"));
+        line.split_whitespace().map(String::from).collect()
+    };
+    // Columns: key words..., A ms, B ms, B/A ms, B/A rays/s.
+    for needle in ["lights cornell [lights=0] 64x64", "lights cornell [lights=1] 64x64"] {
+        let r = row(needle);
+        let n = r.len();
+        assert_eq!(r[n - 2].parse::<f64>().unwrap(), 2.0, "{needle}: {r:?}");
+        assert_eq!(r[n - 1].parse::<f64>().unwrap(), 0.5, "{needle}: {r:?}");
+    }
+    assert!(stdout.contains("2 matched points; geometric mean B/A of GPU ms: 2.00"), "{stdout}");
+    let only_a = stdout.split("only in A:").nth(1).expect("an only-in-A list");
+    assert!(only_a.contains("features plane [features=direct] 64x64"), "{stdout}");
+    let only_b = stdout.split("only in B:").nth(1).expect("an only-in-B list");
+    assert!(only_b.contains("lights cornell [lights=16] 64x64"), "{stdout}");
+
+    // A file that is not a record is refused with its name.
+    std::fs::write(d.join("bad.json"), "{\"points\": 3}").unwrap();
+    let out = velvet(&["bench", "--compare", "a.json", "bad.json"], d);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("bad.json"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn bad_options_are_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (args, needle) in [
+        (vec!["bench", "--sweep", "lights,nope"], "nope"),
+        (vec!["bench", "--spmms", "1,17"], "--spmms"),
+        (vec!["bench", "--coverage", "120"], "--coverage"),
+        (vec!["bench", "--size", "0x10"], "--size"),
+        (vec!["bench", "--frames", "0"], "--frames"),
+    ] {
+        let out = velvet(&args, d);
+        assert!(!out.status.success(), "{args:?} should fail");
+        let e = text(&out.stderr);
+        assert!(e.contains(needle) && !e.contains("panicked"), "{args:?}: {e}");
+    }
+}
