@@ -95,7 +95,7 @@ pub fn print_derived(d: &Derived) {
     if !d.light_scaling.is_empty() {
         println!("\nlight scaling: cost of each added light / shading cost of the first light");
         println!(
-            "  = (T(n) - T(m)) / (n - m) / (T(1) - T(0)), T(0) = no light (primary rays only)"
+            "  = (T(n) - T(m)) / (n - m) / (T(1) - T(0)), T(0) = no light (primary rays only, no shading), direct lighting only"
         );
         for l in &d.light_scaling {
             let steps: Vec<String> = l

@@ -289,11 +289,16 @@ impl<'a> Runner<'a> {
     }
 
     /// Frame time against the number of point lights, per scene: 0 (primary rays only) and
-    /// the requested counts, placed by [`lights_around`].
+    /// the requested counts, placed by [`lights_around`]. Direct lighting only (no AO, no
+    /// specular rays): with no light the frame does no shading work at all, so T(1) - T(0) is
+    /// the whole shading cost of the first light, light-independent work included, and each
+    /// added light shows what it costs on top.
     pub fn lights(&mut self, size: (u32, u32)) -> Result<()> {
         let opts = self.opts;
         for spec in &opts.scenes {
-            let scene = self.scene(spec, size)?;
+            let mut scene = self.scene(spec, size)?;
+            scene.render.ambient_occlusion = false;
+            scene.render.specular_depth = 0;
             let existing = scene.lights.clone();
             let prepared = self.prepare(scene)?;
             let (lo, hi) = prepared.geometry.bounds;
@@ -311,8 +316,9 @@ impl<'a> Runner<'a> {
             }
         }
         self.note(
-            "lights sweep: light j starts from the scene's light j mod e (e lights); later \
-             rounds sit on a spiral around it; whole rounds keep the scene's total intensity"
+            "lights sweep: direct lighting only (no AO, no specular rays; with no light no \
+             shading work is done); light j starts from the scene's light j mod e (e lights); \
+             later rounds sit on a spiral around it; whole rounds keep the scene's total intensity"
                 .into(),
         );
         Ok(())
