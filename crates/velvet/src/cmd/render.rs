@@ -131,15 +131,14 @@ pub fn run(a: Args) -> Result<()> {
     }
     let per_frame = times.wall.as_secs_f64() * 1e3 / settings.frames as f64;
     // A CPU adapter's timestamps (lavapipe) do not time the work: report wall clock only.
-    let gpu_ms = if times.trace_ms.is_empty()
-        || ctx.info.device_type == velvet_gpu::wgpu::DeviceType::Cpu
-    {
-        String::new()
-    } else {
-        let mut v = times.trace_ms.clone();
-        v.sort_by(f64::total_cmp);
-        format!(", GPU trace median {:.3} ms", v[v.len() / 2])
-    };
+    let gpu_ms =
+        if times.trace_ms.is_empty() || ctx.info.device_type == velvet_gpu::wgpu::DeviceType::Cpu {
+            String::new()
+        } else {
+            let mut v = times.trace_ms.clone();
+            v.sort_by(f64::total_cmp);
+            format!(", GPU trace median {:.3} ms", v[v.len() / 2])
+        };
     eprintln!(
         "{}x{}, {} frames in {:.2} s ({per_frame:.2} ms per frame{gpu_ms}; setup {:.2} s), \
          {} triangles, {} MiB of materials -> {}",
