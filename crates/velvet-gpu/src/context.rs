@@ -144,3 +144,22 @@ impl GpuContext {
         )
     }
 }
+
+/// For tests: a context with `opts`, or `None` (after printing why) on a machine with no
+/// usable adapter. When the environment variable `CI` is set a missing adapter panics instead,
+/// so a GPU test never skips silently in CI.
+///
+/// # Panics
+/// Under `CI`, when no adapter is usable.
+pub fn context_or_skip(opts: &ContextOptions) -> Option<GpuContext> {
+    match GpuContext::new(opts) {
+        Ok(c) => Some(c),
+        Err(e) if std::env::var_os("CI").is_some() => {
+            panic!("CI is set and no GPU adapter is usable: {e}")
+        }
+        Err(e) => {
+            eprintln!("skipping GPU test: {e}");
+            None
+        }
+    }
+}

@@ -133,8 +133,11 @@ pub(crate) fn read_buffer(
     map_read(device, &staging)
 }
 
-/// Maps a MAP_READ buffer and returns its bytes (blocking).
-pub(crate) fn map_read(device: &wgpu::Device, buffer: &wgpu::Buffer) -> Result<Vec<u8>> {
+/// Maps a MAP_READ buffer, returns a copy of its bytes and unmaps it (blocking).
+///
+/// # Errors
+/// On a device failure or when the buffer cannot be mapped.
+pub fn map_read(device: &wgpu::Device, buffer: &wgpu::Buffer) -> Result<Vec<u8>> {
     let slice = buffer.slice(..);
     let (tx, rx) = std::sync::mpsc::channel();
     slice.map_async(wgpu::MapMode::Read, move |r| {

@@ -20,9 +20,10 @@ pub mod renderer;
 pub mod shaders;
 pub mod tonemap;
 
-pub use context::{ContextOptions, GpuContext, NO_ADAPTER_HELP, list_adapters};
+pub use context::{ContextOptions, GpuContext, NO_ADAPTER_HELP, context_or_skip, list_adapters};
 pub use error::{GpuError, Result};
 pub use eval::{EvalQuery, GpuEvaluator, GpuHit, GpuTracer};
+pub use gpu_util::map_read;
 pub use layout::{ALL_COMPONENTS, GpuMaterial, GpuRayCounters};
 pub use material::{
     MaterialCache, MaterialData, ResolvedMaterial, pack_materials, resolve_materials,

@@ -788,16 +788,7 @@ mod tests {
     use naga::valid::{Capabilities, ValidationFlags, Validator};
 
     fn context() -> Option<GpuContext> {
-        match GpuContext::new(&ContextOptions::default()) {
-            Ok(c) => Some(c),
-            Err(e) if std::env::var_os("CI").is_some() => {
-                panic!("CI is set and no GPU adapter is usable: {e}")
-            }
-            Err(e) => {
-                eprintln!("skipping GPU test: {e}");
-                None
-            }
-        }
+        crate::context::context_or_skip(&ContextOptions::default())
     }
 
     fn parse(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {

@@ -750,20 +750,7 @@ impl Capture {
 
     /// Waits for the copy and writes it as PNG (after submission).
     fn write(&self, device: &wgpu::Device, path: &Path) -> Result<()> {
-        let slice = self.buffer.slice(..);
-        let (tx, rx) = mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| GpuError::Device(format!("waiting for the GPU: {e}")))?;
-        rx.recv()
-            .map_err(|_| GpuError::Device("buffer mapping was dropped".into()))?
-            .map_err(|e| GpuError::Device(format!("mapping a buffer: {e}")))?;
-        let data = slice
-            .get_mapped_range()
-            .map_err(|e| GpuError::Device(format!("reading a mapped buffer: {e}")))?;
+        let data = velvet_gpu::map_read(device, &self.buffer)?;
         let mut rgba = Vec::with_capacity((self.width * self.height * 4) as usize);
         for y in 0..self.height as usize {
             let row = &data[y * self.row_bytes as usize..][..self.width as usize * 4];
@@ -775,8 +762,6 @@ impl Capture {
                 }
             }
         }
-        drop(data);
-        self.buffer.unmap();
         write_png(path, self.width, self.height, &rgba)
     }
 }

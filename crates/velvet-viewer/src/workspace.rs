@@ -949,16 +949,7 @@ mod tests {
 
     /// The GPU, or `None` (skip) outside CI when there is none.
     fn context() -> Option<GpuContext> {
-        match GpuContext::new(&ContextOptions::default()) {
-            Ok(c) => Some(c),
-            Err(e) if std::env::var_os("CI").is_some() => {
-                panic!("CI is set and no GPU adapter is usable: {e}")
-            }
-            Err(e) => {
-                eprintln!("skipping GPU test: {e}");
-                None
-            }
-        }
+        velvet_gpu::context_or_skip(&ContextOptions::default())
     }
 
     const SIZE: (u32, u32) = (32, 24);

@@ -14,16 +14,7 @@ use velvet_spmm::model::{BasisPrecision, Spmm, SpmmCluster, SpmmMeta, SpmmParts}
 /// A GPU context, or `None` (with a message) when the machine has no adapter. Under `CI` a
 /// missing adapter fails the test instead.
 pub fn context(opts: &ContextOptions) -> Option<GpuContext> {
-    match GpuContext::new(opts) {
-        Ok(c) => Some(c),
-        Err(e) if std::env::var_os("CI").is_some() => {
-            panic!("CI is set and no GPU adapter is usable: {e}")
-        }
-        Err(e) => {
-            eprintln!("skipping GPU test: {e}");
-            None
-        }
-    }
+    velvet_gpu::context_or_skip(opts)
 }
 
 /// A direction on the upper hemisphere, uniform in solid angle.

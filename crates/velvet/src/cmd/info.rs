@@ -10,13 +10,24 @@ use velvet_btf::{BtfMeta, Sampling};
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// A .vbtf, .spmm, or Bonn file / archive / folder.
-    pub file: PathBuf,
+    #[arg(required_unless_present = "adapters")]
+    pub file: Option<PathBuf>,
+    /// List the GPU adapters this machine offers (names for `--adapter`) instead.
+    #[arg(long)]
+    pub adapters: bool,
     /// Skip the pass over the values (value range, non-finite count).
     #[arg(long)]
     pub no_stats: bool,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// [`Args`] with the file present.
+struct ResolvedArgs {
+    file: PathBuf,
+    no_stats: bool,
+    json: bool,
 }
 
 fn sampling_line(s: &Sampling) -> String {
@@ -111,7 +122,7 @@ fn print_btf_header(path: &Path, b: &BtfSummary<'_>) {
     }
 }
 
-fn info_vbtf(a: &Args) -> Result<()> {
+fn info_vbtf(a: &ResolvedArgs) -> Result<()> {
     let h: VbtfHeader = velvet_btf::vbtf::read_header(&a.file)?;
     let stats = if a.no_stats { None } else { Some(vbtf_stats(&a.file)?) };
     if a.json {
@@ -150,7 +161,7 @@ fn info_vbtf(a: &Args) -> Result<()> {
     Ok(())
 }
 
-fn info_spmm(a: &Args) -> Result<()> {
+fn info_spmm(a: &ResolvedArgs) -> Result<()> {
     let spmm = velvet_spmm::format::read(&a.file)?;
     let texels = spmm.texel_count();
     let lobes: usize = (0..texels).map(|t| spmm.lobe_count(t)).sum();
@@ -212,7 +223,7 @@ fn info_spmm(a: &Args) -> Result<()> {
     Ok(())
 }
 
-fn info_bonn(a: &Args) -> Result<()> {
+fn info_bonn(a: &ResolvedArgs) -> Result<()> {
     let format = bonn::detect(&a.file)?;
     let btf = bonn::open(&a.file, &bonn::ImportOptions::default())
         .with_context(|| format!("cannot read {}", a.file.display()))?;
@@ -246,6 +257,21 @@ fn info_bonn(a: &Args) -> Result<()> {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    if a.adapters {
+        let list = velvet_gpu::list_adapters();
+        if list.is_empty() {
+            anyhow::bail!("{}", velvet_gpu::NO_ADAPTER_HELP);
+        }
+        for i in list {
+            println!(
+                "{} ({:?}, {:?}, driver {} {})",
+                i.name, i.backend, i.device_type, i.driver, i.driver_info
+            );
+        }
+        return Ok(());
+    }
+    let file = a.file.clone().expect("clap requires a file without --adapters");
+    let a = ResolvedArgs { file, no_stats: a.no_stats, json: a.json };
     if super::is_vbtf(&a.file) {
         info_vbtf(&a)
     } else if super::is_spmm(&a.file) {
