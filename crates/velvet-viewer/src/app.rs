@@ -500,7 +500,7 @@ impl App {
         };
         if let Some(f) = &frame {
             let view = f.texture.create_view(&wgpu::TextureViewDescriptor::default());
-            draw_interface(&g.egui_renderer, &mut enc, &view, &jobs, &screen);
+            draw_interface(&g.egui_renderer, &mut enc, &view, &jobs, &screen, None);
         }
         let capture = (act.screenshot_ui
             || (opts.screenshot_ui && scripted_due(opts, g) && !self.done))
@@ -614,7 +614,11 @@ fn write_view(ws: &Workspace, path: &Path) -> Result<()> {
     write_png(path, w, h, &rgba)
 }
 
-fn register(r: &mut egui_wgpu::Renderer, device: &wgpu::Device, tex: &wgpu::Texture) -> TextureId {
+pub(crate) fn register(
+    r: &mut egui_wgpu::Renderer,
+    device: &wgpu::Device,
+    tex: &wgpu::Texture,
+) -> TextureId {
     let view = tex.create_view(&wgpu::TextureViewDescriptor::default());
     r.register_native_texture(device, &view, wgpu::FilterMode::Nearest)
 }
@@ -659,12 +663,14 @@ fn update_textures(g: &mut Gfx) {
     }
 }
 
-fn draw_interface(
+/// The interface's render pass into `view` (cleared first), with `timestamps` if given.
+pub(crate) fn draw_interface(
     r: &egui_wgpu::Renderer,
     enc: &mut wgpu::CommandEncoder,
     view: &wgpu::TextureView,
     jobs: &[egui::ClippedPrimitive],
     screen: &egui_wgpu::ScreenDescriptor,
+    timestamps: Option<wgpu::RenderPassTimestampWrites<'_>>,
 ) {
     let pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
         label: Some("velvet interface"),
@@ -678,7 +684,7 @@ fn draw_interface(
             depth_slice: None,
         })],
         depth_stencil_attachment: None,
-        timestamp_writes: None,
+        timestamp_writes: timestamps,
         occlusion_query_set: None,
         multiview_mask: None,
     });
@@ -715,7 +721,7 @@ impl Capture {
             view_formats: &[],
         });
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
-        draw_interface(&g.egui_renderer, enc, &view, jobs, screen);
+        draw_interface(&g.egui_renderer, enc, &view, jobs, screen, None);
         let row_bytes = (width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
             * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
         let buffer = device.create_buffer(&wgpu::BufferDescriptor {

@@ -12,6 +12,7 @@
 pub mod camera;
 pub mod edit;
 pub mod error;
+pub mod headless;
 pub mod settings;
 
 mod app;

@@ -236,3 +236,52 @@ fn bad_options_are_refused_by_name() {
         assert!(e.contains(needle) && !e.contains("panicked"), "{args:?}: {e}");
     }
 }
+
+#[test]
+fn viewer_sweep_times_the_interface_off_screen() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let args = [
+        "bench",
+        "--placeholders",
+        "--size",
+        "48x32",
+        "--frames",
+        "2",
+        "--warmup",
+        "1",
+        "--sweep",
+        "viewer",
+        "-o",
+        "out",
+    ];
+    let out = velvet(&args, d);
+    let stderr = text(&out.stderr);
+    if !out.status.success() && stderr.contains("no GPU adapter") {
+        if std::env::var_os("CI").is_some() {
+            panic!("CI is set and no GPU adapter is usable:\n{stderr}");
+        }
+        eprintln!("skipping GPU test: {stderr}");
+        return;
+    }
+    assert!(out.status.success(), "velvet bench failed:\n{}\n{stderr}", text(&out.stdout));
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
+    let points = json["points"].as_array().unwrap();
+    // Three interface modes at 1 and 16 frames per redraw.
+    assert_eq!(points.len(), 6, "{points:?}");
+    for p in points {
+        assert_eq!(p["sweep"], "viewer");
+        assert_eq!((p["width"].as_u64(), p["height"].as_u64()), (Some(48), Some(32)));
+        let ms = p["wall_ms"]["median"].as_f64().unwrap();
+        assert!(ms > 0.0 && ms.is_finite(), "{p}");
+        let per_redraw = p["extra"]["frames_per_redraw"].as_f64().unwrap();
+        assert!(per_redraw == 1.0 || per_redraw == 16.0, "{p}");
+        let redraw = p["extra"]["redraw_ms"].as_f64().unwrap();
+        assert!(redraw >= ms && redraw.is_finite(), "{p}");
+        let frames_only = p["params"]["interface"] == "frames only";
+        // The interface's CPU time exists exactly where there is an interface.
+        assert_eq!(p["extra"]["ui_cpu_ms"].as_f64().is_some_and(|t| t > 0.0), !frames_only, "{p}");
+        assert_eq!(p["extra"]["vs_frames_only"].is_number(), !frames_only, "{p}");
+    }
+}

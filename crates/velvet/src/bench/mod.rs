@@ -32,18 +32,20 @@ pub enum Sweep {
     Resolution,
     Components,
     Features,
+    Viewer,
     Roofline,
 }
 
 impl Sweep {
     /// Every sweep, in the order `all` runs them.
-    pub const ALL: [Sweep; 7] = [
+    pub const ALL: [Sweep; 8] = [
         Sweep::Lights,
         Sweep::Spmms,
         Sweep::Coverage,
         Sweep::Resolution,
         Sweep::Components,
         Sweep::Features,
+        Sweep::Viewer,
         Sweep::Roofline,
     ];
 
@@ -55,6 +57,7 @@ impl Sweep {
             Sweep::Resolution => "resolution",
             Sweep::Components => "components",
             Sweep::Features => "features",
+            Sweep::Viewer => "viewer",
             Sweep::Roofline => "roofline",
         }
     }
@@ -153,6 +156,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
                         Sweep::Coverage => runner.coverage(size)?,
                         Sweep::Components => runner.components(size)?,
                         Sweep::Features => runner.features(size)?,
+                        Sweep::Viewer => runner.viewer(size)?,
                         Sweep::Resolution | Sweep::Roofline => unreachable!("handled above"),
                     }
                 }

@@ -15,6 +15,9 @@ use velvet_scene::{
     Transform,
 };
 
+use velvet_viewer::LoadedScene;
+use velvet_viewer::headless::{self, HeadlessOptions, Interface};
+
 use crate::bench::Options;
 use crate::bench::output::print_point;
 use crate::bench::record::{Counts, Point, Spread};
@@ -548,6 +551,88 @@ impl<'a> Runner<'a> {
                 r.set_settings(RenderSettings { ambient_occlusion: ao, specular_depth: d, ..s })?;
                 let base = Base::new("features", spec, name.into(), &[("features", json!(name))]);
                 self.measure(&mut r, base)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The viewer's redraw off screen (`velvet_viewer::headless`) on the Cornell box: frames
+    /// only (the `velvet render` loop), the viewer with its interface hidden, and with every
+    /// panel open; 1 frame per redraw (the camera moving) and 16 (the image converging).
+    /// Wall-clock time per frame; the interface's CPU time per redraw (egui pass,
+    /// tessellation, upload) and its render pass's GPU time in `extra`.
+    pub fn viewer(&mut self, size: (u32, u32)) -> Result<()> {
+        let o = self.opts;
+        let scene = self.scene("cornell", size)?;
+        let prepared = self.prepare(scene.clone())?;
+        for frames_per_redraw in [1u32, 16] {
+            let mut base_ms = None;
+            for mode in Interface::ALL {
+                let loaded =
+                    LoadedScene { spec: "cornell".into(), scene: scene.clone(), raw_twin: None };
+                let hopts = HeadlessOptions {
+                    size,
+                    frames_per_redraw,
+                    warmup: o.warmup.max(4),
+                    redraws: o.frames.max(8),
+                    interface: mode,
+                    seed: 1,
+                };
+                let t = headless::measure(self.ctx, loaded, prepared.clone(), &hopts)?;
+                let per_frame: Vec<f64> =
+                    t.redraw_ms.iter().map(|ms| ms / frames_per_redraw as f64).collect();
+                let wall = Spread::of(&per_frame);
+                let median = |v: &[f64]| Spread::of(v).map(|s| s.median);
+                let mut extra = BTreeMap::new();
+                extra.insert("frames_per_redraw".to_string(), frames_per_redraw as f64);
+                if let Some(m) = median(&t.redraw_ms) {
+                    extra.insert("redraw_ms".to_string(), m);
+                }
+                if let Some(m) = median(&t.ui_cpu_ms) {
+                    extra.insert("ui_cpu_ms".to_string(), m);
+                }
+                if let Some(m) = median(&t.ui_gpu_ms) {
+                    extra.insert("ui_gpu_ms".to_string(), m);
+                }
+                let frame_ms = wall.as_ref().map(|w| w.median);
+                if mode == Interface::Off {
+                    base_ms = frame_ms;
+                } else if let (Some(b), Some(f)) = (base_ms, frame_ms)
+                    && b > 0.0
+                {
+                    extra.insert("vs_frames_only".to_string(), f / b);
+                }
+                let s = scene.render;
+                let p = Point {
+                    sweep: "viewer".into(),
+                    scene: "cornell".into(),
+                    label: format!("{}, {frames_per_redraw}/redraw", mode.name()),
+                    params: [
+                        ("interface".to_string(), json!(mode.name())),
+                        ("frames_per_redraw".to_string(), json!(frames_per_redraw)),
+                    ]
+                    .into_iter()
+                    .collect(),
+                    width: size.0,
+                    height: size.1,
+                    specular_depth: s.specular_depth,
+                    ambient_occlusion: s.ambient_occlusion,
+                    components: s.residual_components,
+                    frames: t.redraw_ms.len() as u32 * frames_per_redraw,
+                    warmup: hopts.warmup * frames_per_redraw,
+                    timing: "wall-clock".into(),
+                    gpu_ms: None,
+                    wall_ms: wall,
+                    counts: None,
+                    rays_per_s: None,
+                    spmm_evals_per_s: None,
+                    material_bytes: None,
+                    extra,
+                    note: None,
+                    skipped: None,
+                };
+                print_point(&p);
+                self.points.push(p);
             }
         }
         Ok(())

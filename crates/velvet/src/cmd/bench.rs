@@ -13,7 +13,7 @@ use crate::scenes::DemoCache;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Sweeps, comma-separated: lights, spmms, coverage, resolution, components, features,
-    /// roofline, or all.
+    /// viewer, roofline, or all.
     #[arg(long, default_value = "all", value_name = "LIST")]
     pub sweep: String,
     /// Image sizes WxH of every sweep but resolution, comma-separated.
