@@ -34,9 +34,10 @@ pub(crate) fn uniform_entry(binding: u32, dynamic: bool) -> wgpu::BindGroupLayou
     }
 }
 
-/// Layout of bind group 0 (heap slices + material table), as `heap.wgsl` declares it.
+/// Layout of bind group 0 (heap slices, material table, the first slice as 16-byte words), as
+/// `heap.wgsl` declares it.
 pub(crate) fn heap_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
-    let entries: Vec<_> = (0..=HEAP_BINDINGS as u32).map(|b| storage_entry(b, true)).collect();
+    let entries: Vec<_> = (0..=HEAP_BINDINGS as u32 + 1).map(|b| storage_entry(b, true)).collect();
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("velvet heap"),
         entries: &entries,
@@ -59,6 +60,10 @@ pub(crate) fn heap_bind_group(
     entries.push(wgpu::BindGroupEntry {
         binding: HEAP_BINDINGS as u32,
         resource: materials.as_entire_binding(),
+    });
+    entries.push(wgpu::BindGroupEntry {
+        binding: HEAP_BINDINGS as u32 + 1,
+        resource: heap.buffers()[0].as_entire_binding(),
     });
     device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("velvet heap"),

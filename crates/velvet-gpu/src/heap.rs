@@ -98,6 +98,14 @@ impl HeapBuilder {
         Ok(at)
     }
 
+    /// Appends zero words until the length is a multiple of `n` words; returns the new length
+    /// (the offset of what comes next).
+    pub fn align(&mut self, n: usize, what: &str) -> Result<u32> {
+        let pad = self.words.len().next_multiple_of(n.max(1)) - self.words.len();
+        self.push_zeros(pad, what)?;
+        Ok(self.words.len() as u32)
+    }
+
     /// Appends `n` zero words.
     pub fn push_zeros(&mut self, n: usize, what: &str) -> Result<u32> {
         let at = self.reserve(n, what)?;
@@ -121,7 +129,8 @@ impl HeapSplit {
     /// # Errors
     /// [`GpuError::TooLarge`] when more than [`HEAP_BINDINGS`] slices would be needed.
     pub fn new(words: usize, max_binding_bytes: u64) -> Result<HeapSplit> {
-        let max_words = (max_binding_bytes / 4).max(1);
+        // At least 4 words per slice: `hw4` reads 4-word-aligned quadruples within one slice.
+        let max_words = (max_binding_bytes / 4).max(4);
         // Largest power of two not above the limit, at most 2^31 (so that shifts stay in u32).
         let shift = (63 - max_words.leading_zeros()).min(31);
         let per = 1u64 << shift;
@@ -165,15 +174,18 @@ impl Heap {
             let lo = (s * per).min(words.len());
             let hi = ((s + 1) * per).min(words.len());
             let chunk: &[u32] =
-                if s < split.slices as usize && hi > lo { &words[lo..hi] } else { &[0] };
+                if s < split.slices as usize && hi > lo { &words[lo..hi] } else { &[0; 4] };
+            // A multiple of 16 bytes: the last quadruple is readable as one vec4 (zero padded).
+            let size = (chunk.len().next_multiple_of(4) * 4) as u64;
             let buffer = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("velvet heap slice"),
-                size: (chunk.len() * 4) as u64,
+                size,
                 usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: true,
             });
+            // The padding stays zero (a buffer mapped at creation starts zeroed).
             buffer
-                .slice(..)
+                .slice(..(chunk.len() * 4) as u64)
                 .get_mapped_range_mut()
                 .map_err(|e| GpuError::Device(format!("mapping a heap slice: {e}")))?
                 .copy_from_slice(bytemuck::cast_slice(chunk));

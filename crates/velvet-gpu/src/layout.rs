@@ -18,12 +18,14 @@
 //! | residual coefficients | texel | K x f32 | `coeffs` |
 //! | first dictionary lobe | cluster | u32 | `dict_offsets` |
 //! | dictionary lobe | lobe | [`LOBE_WORDS`] words: model, kernel constants, frame | `dict` |
-//! | residual basis | cluster x (view, light) pair x (K + 1) | RGBA f16 (2 words) or f32 (4 words), mean first | `basis` |
+//! | residual basis | cluster x (view, light) pair | the pair's K + 1 RGB vectors, mean first: f16 packed 3 halves per vector, or RGBA f32 (4 words per vector); each pair padded to [`basis_pair_words`] | `basis` |
 //! | direction tables | view, light | [`TABLE_WORDS`]-word header, 16-float records, compact grid | `view_table`, `light_table` |
 //!
 //! Like the paper, lobe slots have a fixed stride per texel (the model's largest lobe count)
 //! and the per-texel count says how many are used. The basis is ordered so that the K + 1
-//! vectors a (view, light) tap needs are contiguous. A raw BTF material (`btf`) stores its table
+//! vectors a (view, light) tap needs are contiguous. Dictionary lobes, direction-table records
+//! and basis pairs start at multiples of 4 words, so that the shaders read them 16 bytes at a
+//! time (`hw4`). A raw BTF material (`btf`) stores its table
 //! as f16 RGB per texel and pair (`btf`) and its direction tables.
 
 use bytemuck::{Pod, Zeroable};
@@ -33,6 +35,14 @@ pub const LOBE_WORDS: usize = 16;
 
 /// Heap words of a direction-table header (`interp.wgsl`).
 pub const TABLE_WORDS: usize = 12;
+
+/// Heap words of one (view, light) pair of a residual basis with `k1` = K + 1 vectors: f16
+/// packs 3 halves per vector, f32 stores RGBA (4 words per vector); rounded up to a multiple
+/// of 4 words (`spmm.wgsl` computes the same).
+pub const fn basis_pair_words(k1: usize, f16: bool) -> usize {
+    let words = if f16 { (3 * k1).div_ceil(2) } else { 4 * k1 };
+    words.next_multiple_of(4)
+}
 
 /// Storage bindings the heap can be split across (`heap.wgsl`).
 pub const HEAP_BINDINGS: usize = 8;

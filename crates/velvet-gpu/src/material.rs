@@ -16,6 +16,7 @@ use crate::error::{GpuError, Result};
 use crate::heap::HeapBuilder;
 use crate::layout::{
     GpuMaterial, LOBE_WORDS, MAT_BASIS_F16, MAT_RESIDUAL_OFF, MaterialKindId, TABLE_WORDS,
+    basis_pair_words,
 };
 
 /// What a material slot renders with, files loaded.
@@ -161,6 +162,7 @@ pub fn pack_table(heap: &mut HeapBuilder, table: &DirectionTable) -> Result<u32>
     let header = heap.push_zeros(TABLE_WORDS, "direction table")?;
     let records: Vec<f32> = table.triangles().iter().flatten().copied().collect();
     debug_assert_eq!(records.len() % RECORD_LEN, 0);
+    heap.align(4, "direction table")?;
     let rec = heap.push_f32s(&records, "direction table")?;
     let starts = heap.push_u32s(table.cell_starts(), "direction table")?;
     let refs = heap.push_u32s(table.cell_refs(), "direction table")?;
@@ -252,29 +254,40 @@ fn pack_spmm(
     g.coeffs = heap.push_f32s(m.all_coefficients(), &what)?;
     g.dict_offsets = heap.push_u32s(&m.dictionary_offsets()[..m.n_clusters()], &what)?;
     let dict: Vec<u32> = m.dictionary().iter().flat_map(lobe_words).collect();
+    heap.align(4, &what)?;
     g.dict = heap.push_u32s(&dict, &what)?;
-    // Basis reordered to [cluster][pair][k][rgba]: the K + 1 vectors of a tap are contiguous.
+    // Basis reordered to [cluster][pair][k][rgb]: the K + 1 vectors of a tap are contiguous,
+    // each pair padded to a multiple of 4 words.
     let k1 = m.components() + 1;
     let pairs = m.views().len() * m.lights().len();
     let f16_basis = m.basis_precision() == BasisPrecision::F16;
-    let per = if f16_basis { 2 } else { 4 };
-    let total = m.n_clusters() * pairs * k1 * per;
+    let per = basis_pair_words(k1, f16_basis);
+    let total = m.n_clusters() * pairs * per;
+    heap.align(4, &what)?;
     g.basis = heap.push_zeros(total, &what)?;
     {
         let words = &mut heap.words_mut()[g.basis as usize..g.basis as usize + total];
+        let mut halves = vec![f16::ZERO; 2 * per];
         for c in 0..m.n_clusters() {
-            for k in 0..k1 {
-                let v = if k == 0 { m.cluster_mean(c) } else { m.cluster_component(c, k - 1) };
-                for p in 0..pairs {
-                    let rgb = [v[p * 3], v[p * 3 + 1], v[p * 3 + 2]];
-                    let at = ((c * pairs + p) * k1 + k) * per;
-                    if f16_basis {
-                        let h = rgb.map(f16::from_f32);
-                        words[at] = h[0].to_bits() as u32 | (h[1].to_bits() as u32) << 16;
-                        words[at + 1] = h[2].to_bits() as u32;
-                    } else {
+            let vectors: Vec<&[f32]> = (0..k1)
+                .map(|k| if k == 0 { m.cluster_mean(c) } else { m.cluster_component(c, k - 1) })
+                .collect();
+            for p in 0..pairs {
+                let at = (c * pairs + p) * per;
+                if f16_basis {
+                    for (k, v) in vectors.iter().enumerate() {
                         for ch in 0..3 {
-                            words[at + ch] = rgb[ch].to_bits();
+                            halves[3 * k + ch] = f16::from_f32(v[p * 3 + ch]);
+                        }
+                    }
+                    for (i, w) in words[at..at + per].iter_mut().enumerate() {
+                        *w = halves[2 * i].to_bits() as u32
+                            | (halves[2 * i + 1].to_bits() as u32) << 16;
+                    }
+                } else {
+                    for (k, v) in vectors.iter().enumerate() {
+                        for ch in 0..3 {
+                            words[at + 4 * k + ch] = v[p * 3 + ch].to_bits();
                         }
                     }
                 }

@@ -481,8 +481,9 @@ pub fn fma_calibrated(ctx: &GpuContext, target_ms: f64, reps: u32) -> Result<Fma
 /// `dot` of n components 2n - 1; `length` of n components 2n (squares, sums, square root);
 /// `sqrt`, `exp2`, `log2` one; `fma` two per component. Negation, comparisons, `min`, `max`,
 /// `clamp`, `abs`, `select`, conversions, `unpack2x16float` and integer arithmetic count
-/// nothing. Every call of `hw` (one word of the material heap, `heap.wgsl`) reads 4 bytes;
-/// the helpers built on it (`hf`, `hvec3`, `hbyte`, `hu16`, `hhalf`) count their `hw` calls.
+/// nothing. Every call of `hw` (one word of the material heap, `heap.wgsl`) reads 4 bytes and
+/// every call of `hw4` (four aligned words in one load) 16; the helpers built on them (`hf`,
+/// `hvec3`, `hbyte`, `hu16`, `hhalf`, `hf4`) count their calls.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct OpCount {
     pub flops: u32,
@@ -497,8 +498,8 @@ impl OpCount {
 
 /// Hand counts of the blocks of the SPMM evaluation (rules: [`OpCount`]). A block's count
 /// leaves out the calls it makes to the functions [`SpmmEvalCost`] composes itself: `lobe_f`,
-/// `lobe_eval`, `basis_rgb`, `load_table`, `dir_weights`, `dir_weights_t`, `spmm_analytic` and
-/// `spmm_residual`.
+/// `lobe_eval`, `basis_rgb`, `tap_f16`, `tap_f32`, `load_table`, `dir_weights`,
+/// `dir_weights_t`, `spmm_analytic` and `spmm_residual`.
 ///
 /// The evaluation is split as in `spmm.wgsl`: `spmm_hit` reads once per hit what every light
 /// needs (texel, up to [`SHARED_LOBES`] lobe records and weights, up to [`SHARED_COEFFS`]
@@ -526,9 +527,10 @@ pub mod costs {
         OpCount::new(10, 0),
         OpCount::new(36, 0),
     ];
-    /// `lobe_eval` without `lobe_f`: the frame (9 words), model and constants (6 words), two
-    /// directions rotated into the lobe frame (6 dots) and the cosine factor.
-    pub const LOBE_EVAL: OpCount = OpCount::new(31, 15);
+    /// `lobe_eval` without `lobe_f`: the 16-word record in four 16-byte loads (model,
+    /// constants, frame), two directions rotated into the lobe frame (6 dots) and the cosine
+    /// factor.
+    pub const LOBE_EVAL: OpCount = OpCount::new(31, 16);
     /// `spmm_analytic` per lobe of a texel with at most [`SHARED_LOBES`] lobes: `out += w * p`
     /// with the weight from the hit.
     pub const ANALYTIC_PER_LOBE: OpCount = OpCount::new(6, 0);
@@ -545,25 +547,32 @@ pub mod costs {
     /// `dir_weights_t`: what the below-horizon branch of the projection adds (not on the
     /// evaluation path: both directions are above the horizon there).
     pub const DIR_BELOW_HORIZON: OpCount = OpCount::new(6, 0);
-    /// `dir_weights_t` per candidate triangle of the grid cell: reference, 11 record floats,
-    /// barycentric weights.
-    pub const DIR_PER_CANDIDATE: OpCount = OpCount::new(12, 12);
+    /// `dir_weights_t` per candidate triangle of the grid cell: reference, the 16-float record
+    /// in four 16-byte loads, barycentric weights.
+    pub const DIR_PER_CANDIDATE: OpCount = OpCount::new(12, 17);
     /// `dir_weights_t` after its loop: the rounding fallback when no candidate contains the
     /// point (rare; not on the modelled path).
     pub const DIR_FALLBACK: OpCount = OpCount::new(5, 3);
     /// `spmm_residual` outside its loops (offsets only).
     pub const RESIDUAL_SETUP: OpCount = OpCount::new(0, 0);
-    /// `spmm_residual` per (view, light) tap, without `basis_rgb`: tap weight, `s += w * r`.
+    /// `spmm_residual` per coefficient copied from the hit into the tap weights.
+    pub const RESIDUAL_PER_KEPT_COEFF: OpCount = OpCount::new(0, 0);
+    /// `spmm_residual` per (view, light) tap, without the tap functions and the heap
+    /// component loop: tap weight, `s += w * r`.
     pub const RESIDUAL_PER_TAP: OpCount = OpCount::new(7, 0);
-    /// `spmm_residual` per tap and component, without `basis_rgb`, coefficients from the hit
-    /// (K <= [`SHARED_COEFFS`]): `r += c * b`.
-    pub const RESIDUAL_PER_COMPONENT: OpCount = OpCount::new(6, 0);
-    /// The same with the coefficient read from the heap (K > [`SHARED_COEFFS`]).
+    /// `spmm_residual` per tap and component with the coefficient read from the heap
+    /// (K > [`SHARED_COEFFS`]), without `basis_rgb`: `r += c * b`.
     pub const RESIDUAL_PER_COMPONENT_HEAP: OpCount = OpCount::new(6, 1);
-    /// `basis_rgb` of an f16 basis (two words: RG, B_).
-    pub const BASIS_F16: OpCount = OpCount::new(0, 2);
+    /// `basis_rgb` of an f16 basis (three halves, one word each).
+    pub const BASIS_F16: OpCount = OpCount::new(0, 3);
     /// `basis_rgb` of an f32 basis (three words).
     pub const BASIS_F32: OpCount = OpCount::new(0, 3);
+    /// `tap_f16` per 16-byte load of the pair.
+    pub const TAP_F16_PER_LOAD: OpCount = OpCount::new(0, 4);
+    /// `tap_f16` per word of the pair used: two halves, `s[ch] += a * h` each.
+    pub const TAP_F16_PER_WORD: OpCount = OpCount::new(4, 0);
+    /// `tap_f32` per vector: one 16-byte load, `s += a * v`.
+    pub const TAP_F32_PER_VECTOR: OpCount = OpCount::new(6, 4);
     /// `spmm_eval_hit` itself: analytic + residual.
     pub const EVAL: OpCount = OpCount::new(3, 0);
     /// `spmm_hit` outside its loops: the texel's cluster and lobe count, the cluster's first
@@ -748,17 +757,32 @@ impl SpmmEvalCost {
             )
         };
         let (light_flops, light_words) = dir(stats.light_candidates);
-        let basis = if stats.basis_f16 { BASIS_F16 } else { BASIS_F32 };
-        let comp = if stats.components <= SHARED_COEFFS {
-            RESIDUAL_PER_COMPONENT
+        // Per tap: the vectors 0..=k from registers-held coefficients (K <= SHARED_COEFFS), or
+        // word by word with the coefficients from the heap.
+        let (tap_flops, tap_words) = if stats.components <= SHARED_COEFFS {
+            if stats.basis_f16 {
+                let words = (3.0 * (k + 1.0) / 2.0).ceil();
+                let loads = (words / 4.0).ceil();
+                (
+                    words * f(TAP_F16_PER_WORD),
+                    loads * w(TAP_F16_PER_LOAD) + words * w(TAP_F16_PER_WORD),
+                )
+            } else {
+                ((k + 1.0) * f(TAP_F32_PER_VECTOR), (k + 1.0) * w(TAP_F32_PER_VECTOR))
+            }
         } else {
-            RESIDUAL_PER_COMPONENT_HEAP
+            let basis = if stats.basis_f16 { BASIS_F16 } else { BASIS_F32 };
+            let comp = RESIDUAL_PER_COMPONENT_HEAP;
+            (f(basis) + k * (f(comp) + f(basis)), w(basis) + k * (w(comp) + w(basis)))
         };
         let taps = TAPS as f64;
-        let residual_flops =
-            f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + f(basis) + k * (f(comp) + f(basis)));
-        let residual_words =
-            w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + w(basis) + k * (w(comp) + w(basis)));
+        let kept = stats.components.min(SHARED_COEFFS) as f64;
+        let residual_flops = f(RESIDUAL_SETUP)
+            + kept * f(RESIDUAL_PER_KEPT_COEFF)
+            + taps * (f(RESIDUAL_PER_TAP) + tap_flops);
+        let residual_words = w(RESIDUAL_SETUP)
+            + kept * w(RESIDUAL_PER_KEPT_COEFF)
+            + taps * (w(RESIDUAL_PER_TAP) + tap_words);
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs = stats.components.min(SHARED_COEFFS) as f64;
         let hit_words = w(HIT_SETUP)
@@ -962,6 +986,8 @@ mod tests {
                         let name = self.module.functions[*function].name.as_deref().unwrap_or("");
                         if name == "hw" {
                             add(OpCount::new(0, 1));
+                        } else if name == "hw4" {
+                            add(OpCount::new(0, 4));
                         } else if !self.excluded.contains(&name) {
                             add(self.total(name));
                         }
@@ -1040,6 +1066,8 @@ mod tests {
             "lobe_f",
             "lobe_eval",
             "basis_rgb",
+            "tap_f16",
+            "tap_f32",
             "load_table",
             "dir_weights",
             "dir_weights_t",
@@ -1075,14 +1103,19 @@ mod tests {
             "dir_weights_t total"
         );
         assert_eq!(c.total("basis_rgb"), sum(&[BASIS_F16, BASIS_F32]), "basis_rgb both branches");
+        let tap16 = c.loops("tap_f16");
+        assert_eq!(tap16, vec![TAP_F16_PER_LOAD, TAP_F16_PER_WORD], "tap_f16 loops");
+        assert_eq!(c.total("tap_f16"), sum(&tap16), "tap_f16 outside its loops");
+        assert_eq!(c.loops("tap_f32"), vec![TAP_F32_PER_VECTOR], "tap_f32 loop");
+        assert_eq!(c.total("tap_f32"), TAP_F32_PER_VECTOR, "tap_f32 outside its loop");
 
         let res = c.loops("spmm_residual");
-        assert_eq!(res.len(), 4, "spmm_residual: view, light, kept and heap component loops");
-        assert_eq!(res[2], RESIDUAL_PER_COMPONENT, "kept-coefficient loop");
+        assert_eq!(res.len(), 4, "spmm_residual: coefficient, view, light, heap component loops");
+        assert_eq!(res[0], RESIDUAL_PER_KEPT_COEFF, "coefficient loop");
         assert_eq!(res[3], RESIDUAL_PER_COMPONENT_HEAP, "heap-coefficient loop");
-        assert_eq!(sub(res[1], sum(&res[2..])), RESIDUAL_PER_TAP, "light loop less components");
-        assert_eq!(sub(res[0], res[1]), OpCount::default(), "view loop adds nothing");
-        assert_eq!(sub(c.total("spmm_residual"), res[0]), RESIDUAL_SETUP);
+        assert_eq!(sub(res[2], res[3]), RESIDUAL_PER_TAP, "light loop less components");
+        assert_eq!(sub(res[1], res[2]), OpCount::default(), "view loop adds nothing");
+        assert_eq!(sub(c.total("spmm_residual"), sum(&res[..2])), RESIDUAL_SETUP);
         assert_eq!(c.total("spmm_eval_hit"), EVAL);
 
         // The per-hit limits are the shader's.
@@ -1126,28 +1159,30 @@ mod tests {
         mix[0] = 1.0;
         let s = stats(mix, 0);
         let c = SpmmEvalCost::of(&s, None);
-        // eval 3 + analytic (6 + 31 + 0) + light lookup (14 + 12) + 9 taps x (7 + 0).
-        assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 63.0);
-        // words: analytic 15, light lookup 2 + 12, taps 9 x 2.
-        assert_eq!(c.bytes, 4.0 * (15.0 + 14.0 + 18.0));
-        assert_eq!(c.table_bytes, 4.0 * (15.0 + 14.0));
+        // eval 3 + analytic (6 + 31 + 0) + light lookup (14 + 12) + 9 taps x (7 + the mean's
+        // 3 halves in 2 words x 4).
+        assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 9.0 * 15.0);
+        // words: analytic 16, light lookup 2 + 17, taps 9 x one 16-byte load.
+        assert_eq!(c.bytes, 4.0 * (16.0 + 19.0 + 36.0));
+        assert_eq!(c.table_bytes, 4.0 * (16.0 + 19.0));
         // Per hit: view lookup (14 + 2 x 12) flops; texel 3 + lobe 4 + two headers 20 + view
-        // lookup 2 + 2 x 12 words.
+        // lookup 2 + 2 x 17 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
-        assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 26.0));
-        // Each component adds 9 x 6 flops and 9 x 2 words per evaluation and a coefficient
-        // per hit; the limit clamps to K.
+        assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 36.0));
+        // Four components: 15 halves in 8 words (32 flops, two loads) per tap instead of 2
+        // words (8 flops, one load), and a coefficient per hit; the limit clamps to K.
         let s4 = stats(mix, 4);
         let c4 = SpmmEvalCost::of(&s4, None);
-        assert_eq!(c4.flops - c.flops, 4.0 * 54.0);
-        assert_eq!(c4.bytes - c.bytes, 4.0 * 4.0 * 18.0);
+        assert_eq!(c4.flops - c.flops, 9.0 * 24.0);
+        assert_eq!(c4.bytes - c.bytes, 4.0 * 9.0 * 4.0);
         assert_eq!(c4.hit_bytes - c.hit_bytes, 4.0 * 4.0);
         assert_eq!(SpmmEvalCost::of(&s4, Some(9)), c4);
         assert_eq!(SpmmEvalCost::of(&s4, Some(0)).flops, c.flops);
-        // More components than the hit keeps: each reads its coefficient per tap.
+        // More components than the hit keeps: word by word, each component reading its
+        // coefficient per tap (3 + 10 x (1 + 3) words per tap instead of one 4-word load).
         let s10 = stats(mix, 10);
         let c10 = SpmmEvalCost::of(&s10, None);
-        assert_eq!(c10.bytes - c.bytes, 4.0 * 10.0 * 27.0);
+        assert_eq!(c10.bytes - c.bytes, 4.0 * 9.0 * (43.0 - 4.0));
         assert_eq!(c10.hit_bytes - c.hit_bytes, 4.0 * 8.0);
         // A texel with more lobes than the hit keeps reads them per light.
         let mut six = stats([6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0);
@@ -1155,7 +1190,7 @@ mod tests {
         six.heap_texels = 1.0;
         six.hit_lobes = 4.0;
         let c6 = SpmmEvalCost::of(&six, None);
-        assert_eq!(c6.bytes - c.bytes, 4.0 * (1.0 + 5.0 * 15.0 + 6.0 * 4.0));
+        assert_eq!(c6.bytes - c.bytes, 4.0 * (1.0 + 5.0 * 16.0 + 6.0 * 4.0));
         assert_eq!(c6.flops - c.flops, 5.0 * 37.0);
         assert_eq!(c6.hit_bytes - c.hit_bytes, 4.0 * 3.0 * 4.0);
         // The mean of two statistics costs the mean of their costs.

@@ -5,6 +5,8 @@
 //          into slices of 2^HEAP_SHIFT words each (`crate::heap::Heap`); unused slices are bound
 //          to a one-word dummy buffer.
 //   8      materials: array<Material>, read-only storage (Rust mirror: `layout::GpuMaterial`).
+//   9      heap_v4: heap0 again, as array<vec4<u32>>, for 16-byte loads (`hw4`) of the records
+//          the layout aligns to 4 words; used only when the heap is one slice.
 //
 // Pipeline constants (overrides): HEAP_SHIFT (log2 of words per slice), HEAP_SLICES (1..=8).
 // Every offset stored in a Material or a table header is a word index into the logical heap.
@@ -64,6 +66,7 @@ struct Material {
 @group(0) @binding(6) var<storage, read> heap6: array<u32>;
 @group(0) @binding(7) var<storage, read> heap7: array<u32>;
 @group(0) @binding(8) var<storage, read> materials: array<Material>;
+@group(0) @binding(9) var<storage, read> heap_v4: array<vec4<u32>>;
 
 // Word `i` of the logical heap.
 fn hw(i: u32) -> u32 {
@@ -81,6 +84,19 @@ fn hw(i: u32) -> u32 {
         case 6u: { return heap6[j]; }
         default: { return heap7[j]; }
     }
+}
+
+// Words `i..i + 4` of the logical heap in one load; `i` must be a multiple of 4 (slices hold a
+// multiple of 4 words, so the four never straddle two).
+fn hw4(i: u32) -> vec4<u32> {
+    if (HEAP_SLICES == 1u) {
+        return heap_v4[i >> 2u];
+    }
+    return vec4<u32>(hw(i), hw(i + 1u), hw(i + 2u), hw(i + 3u));
+}
+
+fn hf4(i: u32) -> vec4f {
+    return bitcast<vec4f>(hw4(i));
 }
 
 fn hf(i: u32) -> f32 {

@@ -70,15 +70,20 @@ fn dir_weights_t(t: DirTable, d: vec3f) -> DirWeights {
     var best_rec = 0u;
     var best_w = vec3f(0.0, 0.0, 1.0);
     for (var i = s; i < e; i++) {
+        // A record is 16 floats at a multiple of 4 words: four 16-byte loads.
         let r = records + hw(refs + i) * 16u;
-        let dx = p.x - hf(r + 4u);
-        let dy = p.y - hf(r + 5u);
-        let l1 = hf(r) * dx + hf(r + 1u) * dy;
-        let l2 = hf(r + 2u) * dx + hf(r + 3u) * dy;
-        let w1 = hf(r + 13u) * l1;
-        let w2 = hf(r + 14u) * l2;
+        let t_inv = hf4(r);
+        let q1 = hf4(r + 4u);
+        let q2 = hf4(r + 8u);
+        let q3 = hf4(r + 12u);
+        let dx = p.x - q1.x;
+        let dy = p.y - q1.y;
+        let l1 = t_inv.x * dx + t_inv.y * dy;
+        let l2 = t_inv.z * dx + t_inv.w * dy;
+        let w1 = q3.y * l1;
+        let w2 = q3.z * l2;
         let w3 = 1.0 - w1 - w2;
-        let ids = vec3<u32>(u32(hf(r + 6u)), u32(hf(r + 7u)), u32(hf(r + 8u)));
+        let ids = vec3<u32>(u32(q1.z), u32(q1.w), u32(q2.x));
         if (l1 >= 0.0 && l2 >= 0.0 && w3 >= 0.0) {
             return DirWeights(ids, vec3f(w1, w2, w3));
         }

@@ -1,6 +1,6 @@
 // lobes.wgsl: the seven SPMM lobe families, the GPU twin of `velvet_brdf::lobe`.
 //
-// No bindings. A dictionary lobe is 16 heap words (`layout::LOBE_WORDS`):
+// No bindings. A dictionary lobe is 16 heap words (`layout::LOBE_WORDS`), 4-word aligned:
 //   0      model id (`velvet_brdf::LobeModel::id`)
 //   1..6   the kernel constants (`LobeModel::kernel_constants`)
 //   6..9   the lobe frame's x axis, 9..12 its y axis, 12..15 its z axis (the lobe normal), all in
@@ -106,16 +106,21 @@ fn lobe_f(model: u32, c0: f32, c1: f32, c2: f32, c3: f32, c4: f32, wi: vec3f, wo
 }
 
 // The rotated lobe p(wi, wo) = f(R wi, R wo) max(0, n . wi) of the dictionary lobe at heap
-// word `rec`; wi, wo in the texel frame.
+// word `rec` (a multiple of 4: four 16-byte loads); wi, wo in the texel frame.
 fn lobe_eval(rec: u32, wi: vec3f, wo: vec3f) -> f32 {
-    let fx = hvec3(rec + 6u);
-    let fy = hvec3(rec + 9u);
-    let fz = hvec3(rec + 12u);
+    let q0 = hw4(rec);
+    let q1 = hf4(rec + 4u);
+    let q2 = hf4(rec + 8u);
+    let q3 = hf4(rec + 12u);
+    let fx = vec3f(q1.z, q1.w, q2.x);
+    let fy = q2.yzw;
+    let fz = q3.xyz;
     let li = vec3f(dot(fx, wi), dot(fy, wi), dot(fz, wi));
     let lo = vec3f(dot(fx, wo), dot(fy, wo), dot(fz, wo));
     if (li.z <= 0.0 || lo.z <= 0.0) {
         return 0.0;
     }
-    let f = lobe_f(hw(rec), hf(rec + 1u), hf(rec + 2u), hf(rec + 3u), hf(rec + 4u), hf(rec + 5u), li, lo);
+    let c = bitcast<vec3f>(q0.yzw);
+    let f = lobe_f(q0.x, c.x, c.y, c.z, q1.x, q1.y, li, lo);
     return f * li.z;
 }

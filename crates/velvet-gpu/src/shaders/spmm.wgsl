@@ -80,43 +80,97 @@ fn spmm_analytic(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f) -> vec3f {
     return out;
 }
 
-// RGB of basis vector `k` (0 = mean) of the cluster basis at heap word `pair_base`.
+// Heap words of one (view, light) pair of the cluster basis (`layout::basis_pair_words`): f16
+// packs the K + 1 RGB vectors 3 halves each, f32 stores them RGBA; a multiple of 4 words.
+fn basis_pair_words(m: Material) -> u32 {
+    let k1 = m.components + 1u;
+    var words = 4u * k1;
+    if ((m.flags & MAT_BASIS_F16) != 0u) {
+        words = (3u * k1 + 1u) / 2u;
+    }
+    return (words + 3u) & ~3u;
+}
+
+// RGB of basis vector `k` (0 = mean) of the pair at heap word `pair_base`, word by word (the
+// path of models with more than SHARED_COEFFS components).
 fn basis_rgb(m: Material, pair_base: u32, k: u32) -> vec3f {
     if ((m.flags & MAT_BASIS_F16) != 0u) {
-        let i = pair_base + k * 2u;
-        let rg = unpack2x16float(hw(i));
-        let ba = unpack2x16float(hw(i + 1u));
-        return vec3f(rg.x, rg.y, ba.x);
+        let j = 3u * k;
+        return vec3f(hhalf(pair_base, j), hhalf(pair_base, j + 1u), hhalf(pair_base, j + 2u));
     }
     return hvec3(pair_base + k * 4u);
+}
+
+// One tap of an f16 basis: sum over vectors k <= kk of a[k] * vector k (a[0] = 1, the mean;
+// a[k] = 0 beyond kk), the pair's words read 16 bytes at a time. kk <= SHARED_COEFFS: at most
+// 27 halves, 14 words, 4 loads.
+fn tap_f16(pair_base: u32, a: array<f32, 10>, kk: u32) -> vec3f {
+    let n_words = (3u * (kk + 1u) + 1u) / 2u;
+    var q: array<vec4<u32>, 4>;
+    for (var i = 0u; i < 4u; i++) {
+        if (4u * i < n_words) {
+            q[i] = hw4(pair_base + 4u * i);
+        }
+    }
+    // Half j of the pair is channel j % 3 of vector j / 3.
+    var s = vec3f(0.0);
+    for (var w = 0u; w < 14u; w++) {
+        if (w < n_words) {
+            let v = unpack2x16float(q[w / 4u][w % 4u]);
+            let j = 2u * w;
+            s[j % 3u] += a[j / 3u] * v.x;
+            s[(j + 1u) % 3u] += a[(j + 1u) / 3u] * v.y;
+        }
+    }
+    return s;
+}
+
+// One tap of an f32 basis: as `tap_f16`, one 16-byte load per vector.
+fn tap_f32(pair_base: u32, a: array<f32, 10>, kk: u32) -> vec3f {
+    var s = vec3f(0.0);
+    for (var k = 0u; k <= SHARED_COEFFS; k++) {
+        if (k <= kk) {
+            s += a[k] * hf4(pair_base + 4u * k).xyz;
+        }
+    }
+    return s;
 }
 
 // The residual interpolated with the 9 taps (view weights `h.vw`, light weights `lw`), with the
 // first `k_limit` components (clamped to K); taps of weight 0 are skipped.
 fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f {
     let kk = min(k_limit, m.components);
-    let stride = select(4u, 2u, (m.flags & MAT_BASIS_F16) != 0u);
-    let per_pair = (m.components + 1u) * stride;
+    let f16_basis = (m.flags & MAT_BASIS_F16) != 0u;
+    let per_pair = basis_pair_words(m);
     let pairs = m.n_views * m.n_lights;
     let cluster_base = m.basis + h.tx.cluster * pairs * per_pair;
     let coeff_base = m.coeffs + h.tx.index * m.components;
     let in_registers = m.components <= SHARED_COEFFS;
+    // The mean's weight and the kept coefficients; zero beyond kk.
+    var a: array<f32, 10>;
+    a[0] = 1.0;
+    for (var c = 0u; c < SHARED_COEFFS; c++) {
+        if (c < kk) {
+            a[c + 1u] = h.coeff[c];
+        }
+    }
     var s = vec3f(0.0);
-    for (var a = 0u; a < 3u; a++) {
-        for (var b = 0u; b < 3u; b++) {
-            let w = h.vw.w[a] * lw.w[b];
+    for (var va = 0u; va < 3u; va++) {
+        for (var lb = 0u; lb < 3u; lb++) {
+            let w = h.vw.w[va] * lw.w[lb];
             if (w == 0.0) {
                 continue;
             }
-            let pair_base = cluster_base + (h.vw.ids[a] * m.n_lights + lw.ids[b]) * per_pair;
-            var r = basis_rgb(m, pair_base, 0u);
+            let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
+            var r: vec3f;
             if (in_registers) {
-                for (var c = 0u; c < SHARED_COEFFS; c++) {
-                    if (c < kk) {
-                        r = r + h.coeff[c] * basis_rgb(m, pair_base, c + 1u);
-                    }
+                if (f16_basis) {
+                    r = tap_f16(pair_base, a, kk);
+                } else {
+                    r = tap_f32(pair_base, a, kk);
                 }
             } else {
+                r = basis_rgb(m, pair_base, 0u);
                 for (var c = 0u; c < kk; c++) {
                     r = r + hf(coeff_base + c) * basis_rgb(m, pair_base, c + 1u);
                 }
