@@ -84,6 +84,26 @@ impl Sweep {
     }
 }
 
+/// Where the lights sweep puts its n lights ([`sweeps::lights_around`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LightLayout {
+    /// All around the scene's first (key) light: every added light reaches about the pixels
+    /// the first one does, so each step measures what one more light of the same kind costs.
+    Key,
+    /// Around each of the scene's lights in turn (light j from light j mod e): the steps also
+    /// measure how many pixels each scene light reaches.
+    Scene,
+}
+
+impl LightLayout {
+    pub fn name(self) -> &'static str {
+        match self {
+            LightLayout::Key => "key",
+            LightLayout::Scene => "scene",
+        }
+    }
+}
+
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct Options {
@@ -95,6 +115,7 @@ pub struct Options {
     pub batch: u32,
     pub scenes: Vec<String>,
     pub light_counts: Vec<u32>,
+    pub light_layout: LightLayout,
     pub spmm_counts: Vec<u32>,
     /// Percent.
     pub coverages: Vec<f64>,
@@ -195,6 +216,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             batch: opts.batch,
             scenes: opts.scenes.clone(),
             light_counts: opts.light_counts.clone(),
+            light_layout: opts.light_layout.name().into(),
             spmm_counts: opts.spmm_counts.clone(),
             coverages: opts.coverages.clone(),
             resolutions: opts.resolutions.iter().map(|&(w, h)| [w, h]).collect(),

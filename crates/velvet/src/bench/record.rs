@@ -169,6 +169,10 @@ pub struct Settings {
     pub batch: u32,
     pub scenes: Vec<String>,
     pub light_counts: Vec<u32>,
+    /// Where the lights sweep puts its lights: `key` (all around the scene's first light) or
+    /// `scene` (around each of the scene's lights in turn; records without this field).
+    #[serde(default = "scene_layout")]
+    pub light_layout: String,
     pub spmm_counts: Vec<u32>,
     /// Nominal SPMM coverage of the coverage sweep, percent.
     pub coverages: Vec<f64>,
@@ -184,6 +188,10 @@ pub struct Settings {
     /// `--max-binding-mib`: the heap's binding size cap, if lowered.
     #[serde(default)]
     pub max_binding_mib: Option<u64>,
+}
+
+fn scene_layout() -> String {
+    "scene".into()
 }
 
 /// One step of the light-scaling figure.

@@ -18,9 +18,9 @@ use velvet_scene::{
 use velvet_viewer::LoadedScene;
 use velvet_viewer::headless::{self, HeadlessOptions, Interface};
 
-use crate::bench::Options;
 use crate::bench::output::print_point;
 use crate::bench::record::{Counts, Point, Spread};
+use crate::bench::{LightLayout, Options};
 use crate::cmd::demo::DEMO_MATERIALS;
 use crate::scenes::{DemoMaterials, load_scene};
 
@@ -302,7 +302,10 @@ impl<'a> Runner<'a> {
             let mut scene = self.scene(spec, size)?;
             scene.render.ambient_occlusion = false;
             scene.render.specular_depth = 0;
-            let existing = scene.lights.clone();
+            let existing = match opts.light_layout {
+                LightLayout::Key => scene.lights[..scene.lights.len().min(1)].to_vec(),
+                LightLayout::Scene => scene.lights.clone(),
+            };
             let prepared = self.prepare(scene)?;
             let (lo, hi) = prepared.geometry.bounds;
             let centre = 0.5 * (lo + hi);
@@ -318,12 +321,21 @@ impl<'a> Runner<'a> {
                 self.measure(&mut r, base)?;
             }
         }
-        self.note(
+        let layout = match opts.light_layout {
+            LightLayout::Key => {
+                "every light starts from the scene's first light: the first sits there, the \
+                 others on a spiral around it, with 1/n of its intensity each"
+            }
+            LightLayout::Scene => {
+                "light j starts from the scene's light j mod e (e lights); later rounds sit on \
+                 a spiral around it; whole rounds keep the scene's total intensity"
+            }
+        };
+        self.note(format!(
             "lights sweep: direct lighting only (no AO, no specular rays; with no light no \
-             shading work is done); light j starts from the scene's light j mod e (e lights); \
-             later rounds sit on a spiral around it; whole rounds keep the scene's total intensity"
-                .into(),
-        );
+             shading work is done); layout `{}`: {layout}",
+            opts.light_layout.name()
+        ));
         Ok(())
     }
 

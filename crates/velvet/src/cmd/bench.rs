@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use velvet_gpu::{ContextOptions, GpuContext};
 
-use crate::bench::{self, Options, Sweep};
+use crate::bench::{self, LightLayout, Options, Sweep};
 use crate::cmd::demo::default_cache_dir;
 use crate::cmd::render::{gpu, parse_size};
 use crate::scenes::DemoCache;
@@ -49,6 +49,11 @@ pub struct Args {
     /// Point-light counts of the lights sweep (include 0 and 1 for the scaling figure).
     #[arg(long, default_value = "0,1,2,4,8,16", value_name = "LIST")]
     pub lights: String,
+    /// Where the lights sweep puts its lights: `key` (all on a small spiral around the scene's
+    /// first light, so that every added light reaches about the same pixels as the first) or
+    /// `scene` (around each of the scene's lights in turn).
+    #[arg(long, default_value = "key", value_name = "key|scene")]
+    pub light_layout: String,
     /// Sphere counts of the spmms sweep, 1..=16 (include 1 for the spread figure).
     #[arg(long, default_value = "1,2,4,8,16", value_name = "LIST")]
     pub spmms: String,
@@ -114,6 +119,11 @@ pub fn options(a: &Args) -> Result<Options> {
     if let Some(n) = light_counts.iter().find(|n| **n > 1024) {
         bail!("--lights: {n} lights is more than 1024");
     }
+    let light_layout = match a.light_layout.as_str() {
+        "key" => LightLayout::Key,
+        "scene" => LightLayout::Scene,
+        other => bail!("--light-layout: `{other}` is neither `key` nor `scene`"),
+    };
     Ok(Options {
         sweeps: Sweep::parse_list(&a.sweep)?,
         sizes: sizes(&a.size, "--size")?,
@@ -122,6 +132,7 @@ pub fn options(a: &Args) -> Result<Options> {
         batch: a.batch,
         scenes: list(&a.scenes, "--scenes")?,
         light_counts,
+        light_layout,
         spmm_counts,
         coverages,
         resolutions: sizes(&a.resolutions, "--resolutions")?,
