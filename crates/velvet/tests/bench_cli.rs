@@ -229,6 +229,7 @@ fn bad_options_are_refused_by_name() {
         (vec!["bench", "--coverage", "120"], "--coverage"),
         (vec!["bench", "--size", "0x10"], "--size"),
         (vec!["bench", "--frames", "0"], "--frames"),
+        (vec!["bench", "--light-layout", "ring"], "--light-layout"),
     ] {
         let out = velvet(&args, d);
         assert!(!out.status.success(), "{args:?} should fail");
