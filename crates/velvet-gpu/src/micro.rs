@@ -555,8 +555,6 @@ pub mod costs {
     pub const DIR_FALLBACK: OpCount = OpCount::new(5, 3);
     /// `spmm_residual` outside its loops (offsets only).
     pub const RESIDUAL_SETUP: OpCount = OpCount::new(0, 0);
-    /// `spmm_residual` per coefficient copied from the hit into the tap weights.
-    pub const RESIDUAL_PER_KEPT_COEFF: OpCount = OpCount::new(0, 0);
     /// `spmm_residual` per (view, light) tap, without the tap functions and the heap
     /// component loop: tap weight, `s += w * r`.
     pub const RESIDUAL_PER_TAP: OpCount = OpCount::new(7, 0);
@@ -567,10 +565,15 @@ pub mod costs {
     pub const BASIS_F16: OpCount = OpCount::new(0, 3);
     /// `basis_rgb` of an f32 basis (three words).
     pub const BASIS_F32: OpCount = OpCount::new(0, 3);
-    /// `tap_f16` per 16-byte load of the pair.
+    /// `tap_f16` per 16-byte load of the pair (four words).
     pub const TAP_F16_PER_LOAD: OpCount = OpCount::new(0, 4);
-    /// `tap_f16` per word of the pair used: two halves, `s[ch] += a * h` each.
-    pub const TAP_F16_PER_WORD: OpCount = OpCount::new(4, 0);
+    /// `tap_f16` per half it combines (`s.c += a * h`; the halves of a load past vector
+    /// [`SHARED_COEFFS`] are not combined).
+    pub const TAP_F16_PER_HALF: OpCount = OpCount::new(2, 0);
+    /// Halves `tap_f16` can combine: 3 x ([`SHARED_COEFFS`] + 1).
+    pub const TAP_F16_HALVES: u32 = 27;
+    /// Loads `tap_f16` can make.
+    pub const TAP_F16_LOADS: u32 = 4;
     /// `tap_f32` per vector: one 16-byte load, `s += a * v`.
     pub const TAP_F32_PER_VECTOR: OpCount = OpCount::new(6, 4);
     /// `spmm_eval_hit` itself: analytic + residual.
@@ -761,12 +764,10 @@ impl SpmmEvalCost {
         // word by word with the coefficients from the heap.
         let (tap_flops, tap_words) = if stats.components <= SHARED_COEFFS {
             if stats.basis_f16 {
-                let words = (3.0 * (k + 1.0) / 2.0).ceil();
-                let loads = (words / 4.0).ceil();
-                (
-                    words * f(TAP_F16_PER_WORD),
-                    loads * w(TAP_F16_PER_LOAD) + words * w(TAP_F16_PER_WORD),
-                )
+                // Whole loads: every half of a load is combined (with weight 0 beyond k).
+                let loads = ((3.0 * (k + 1.0) / 2.0).ceil() / 4.0).ceil();
+                let halves = (8.0 * loads).min(TAP_F16_HALVES as f64);
+                (halves * f(TAP_F16_PER_HALF), loads * w(TAP_F16_PER_LOAD))
             } else {
                 ((k + 1.0) * f(TAP_F32_PER_VECTOR), (k + 1.0) * w(TAP_F32_PER_VECTOR))
             }
@@ -776,13 +777,8 @@ impl SpmmEvalCost {
             (f(basis) + k * (f(comp) + f(basis)), w(basis) + k * (w(comp) + w(basis)))
         };
         let taps = TAPS as f64;
-        let kept = stats.components.min(SHARED_COEFFS) as f64;
-        let residual_flops = f(RESIDUAL_SETUP)
-            + kept * f(RESIDUAL_PER_KEPT_COEFF)
-            + taps * (f(RESIDUAL_PER_TAP) + tap_flops);
-        let residual_words = w(RESIDUAL_SETUP)
-            + kept * w(RESIDUAL_PER_KEPT_COEFF)
-            + taps * (w(RESIDUAL_PER_TAP) + tap_words);
+        let residual_flops = f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + tap_flops);
+        let residual_words = w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + tap_words);
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs = stats.components.min(SHARED_COEFFS) as f64;
         let hit_words = w(HIT_SETUP)
@@ -1103,19 +1099,25 @@ mod tests {
             "dir_weights_t total"
         );
         assert_eq!(c.total("basis_rgb"), sum(&[BASIS_F16, BASIS_F32]), "basis_rgb both branches");
-        let tap16 = c.loops("tap_f16");
-        assert_eq!(tap16, vec![TAP_F16_PER_LOAD, TAP_F16_PER_WORD], "tap_f16 loops");
-        assert_eq!(c.total("tap_f16"), sum(&tap16), "tap_f16 outside its loops");
-        assert_eq!(c.loops("tap_f32"), vec![TAP_F32_PER_VECTOR], "tap_f32 loop");
-        assert_eq!(c.total("tap_f32"), TAP_F32_PER_VECTOR, "tap_f32 outside its loop");
+        // The taps are written out without loops: every load and every half once.
+        assert!(c.loops("tap_f16").is_empty() && c.loops("tap_f32").is_empty());
+        let all_f16 = OpCount::new(
+            TAP_F16_HALVES * TAP_F16_PER_HALF.flops,
+            TAP_F16_LOADS * TAP_F16_PER_LOAD.words,
+        );
+        assert_eq!(c.total("tap_f16"), all_f16, "tap_f16");
+        let all_f32 = OpCount::new(
+            (SHARED_COEFFS + 1) * TAP_F32_PER_VECTOR.flops,
+            (SHARED_COEFFS + 1) * TAP_F32_PER_VECTOR.words,
+        );
+        assert_eq!(c.total("tap_f32"), all_f32, "tap_f32");
 
         let res = c.loops("spmm_residual");
-        assert_eq!(res.len(), 4, "spmm_residual: coefficient, view, light, heap component loops");
-        assert_eq!(res[0], RESIDUAL_PER_KEPT_COEFF, "coefficient loop");
-        assert_eq!(res[3], RESIDUAL_PER_COMPONENT_HEAP, "heap-coefficient loop");
-        assert_eq!(sub(res[2], res[3]), RESIDUAL_PER_TAP, "light loop less components");
-        assert_eq!(sub(res[1], res[2]), OpCount::default(), "view loop adds nothing");
-        assert_eq!(sub(c.total("spmm_residual"), sum(&res[..2])), RESIDUAL_SETUP);
+        assert_eq!(res.len(), 3, "spmm_residual: view, light, heap component loops");
+        assert_eq!(res[2], RESIDUAL_PER_COMPONENT_HEAP, "heap-coefficient loop");
+        assert_eq!(sub(res[1], res[2]), RESIDUAL_PER_TAP, "light loop less components");
+        assert_eq!(sub(res[0], res[1]), OpCount::default(), "view loop adds nothing");
+        assert_eq!(sub(c.total("spmm_residual"), res[0]), RESIDUAL_SETUP);
         assert_eq!(c.total("spmm_eval_hit"), EVAL);
 
         // The per-hit limits are the shader's.
@@ -1159,9 +1161,9 @@ mod tests {
         mix[0] = 1.0;
         let s = stats(mix, 0);
         let c = SpmmEvalCost::of(&s, None);
-        // eval 3 + analytic (6 + 31 + 0) + light lookup (14 + 12) + 9 taps x (7 + the mean's
-        // 3 halves in 2 words x 4).
-        assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 9.0 * 15.0);
+        // eval 3 + analytic (6 + 31 + 0) + light lookup (14 + 12) + 9 taps x (7 + one load's
+        // 8 halves x 2).
+        assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 9.0 * 23.0);
         // words: analytic 16, light lookup 2 + 17, taps 9 x one 16-byte load.
         assert_eq!(c.bytes, 4.0 * (16.0 + 19.0 + 36.0));
         assert_eq!(c.table_bytes, 4.0 * (16.0 + 19.0));
@@ -1169,11 +1171,11 @@ mod tests {
         // lookup 2 + 2 x 17 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
         assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 36.0));
-        // Four components: 15 halves in 8 words (32 flops, two loads) per tap instead of 2
-        // words (8 flops, one load), and a coefficient per hit; the limit clamps to K.
+        // Four components: 15 halves in two loads (16 halves, 32 flops) per tap instead of one
+        // (16 flops), and a coefficient per hit; the limit clamps to K.
         let s4 = stats(mix, 4);
         let c4 = SpmmEvalCost::of(&s4, None);
-        assert_eq!(c4.flops - c.flops, 9.0 * 24.0);
+        assert_eq!(c4.flops - c.flops, 9.0 * 16.0);
         assert_eq!(c4.bytes - c.bytes, 4.0 * 9.0 * 4.0);
         assert_eq!(c4.hit_bytes - c.hit_bytes, 4.0 * 4.0);
         assert_eq!(SpmmEvalCost::of(&s4, Some(9)), c4);

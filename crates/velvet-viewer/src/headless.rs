@@ -68,8 +68,9 @@ pub struct HeadlessTimes {
     /// Wall-clock milliseconds per redraw in the steady state (time between the ends of
     /// successive redraws, two submissions in flight), one sample per timed redraw.
     pub redraw_ms: Vec<f64>,
-    /// CPU milliseconds of the interface per redraw: egui's pass, tessellation and the upload
-    /// of its vertices and textures (empty for [`Interface::Off`]).
+    /// CPU milliseconds of the interface per redraw: egui's pass, tessellation, the upload of
+    /// its vertices and textures and the recording of its render pass (empty for
+    /// [`Interface::Off`]; the frames' own recording is not included).
     pub ui_cpu_ms: Vec<f64>,
     /// GPU milliseconds of the interface's render pass, from timestamps, one sample per redraw
     /// of a second, serial run (empty without timestamps or for [`Interface::Off`]).
@@ -128,19 +129,21 @@ pub fn measure(
         let mut extra = Vec::new();
         let t0 = Instant::now();
         let jobs = egui.as_mut().map(|e| e.pass(&mut ws, (w, h)));
+        let pass_s = t0.elapsed().as_secs_f64();
         ws.sync()?;
         ws.encode(&mut enc, frames);
         if let (Some(e), Some((jobs, screen, deltas))) = (&mut egui, &jobs) {
+            let t1 = Instant::now();
             for (id, d) in &deltas.set {
                 for delta in d {
                     e.renderer.update_texture(&device, &queue, *id, delta);
                 }
             }
             extra = e.renderer.update_buffers(&device, &queue, &mut enc, jobs, screen);
-            if timed {
-                out.ui_cpu_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-            }
             e.draw(&mut enc, jobs, screen, false);
+            if timed {
+                out.ui_cpu_ms.push((pass_s + t1.elapsed().as_secs_f64()) * 1e3);
+            }
         }
         in_flight.push_back(queue.submit(extra.into_iter().chain([enc.finish()])));
         if let (Some(e), Some((_, _, deltas))) = (&mut egui, &jobs) {

@@ -101,37 +101,99 @@ fn basis_rgb(m: Material, pair_base: u32, k: u32) -> vec3f {
     return hvec3(pair_base + k * 4u);
 }
 
-// One tap of an f16 basis: sum over vectors k <= kk of a[k] * vector k (a[0] = 1, the mean;
-// a[k] = 0 beyond kk), the pair's words read 16 bytes at a time. kk <= SHARED_COEFFS: at most
-// 27 halves, 14 words, 4 loads.
-fn tap_f16(pair_base: u32, a: array<f32, 10>, kk: u32) -> vec3f {
-    let n_words = (3u * (kk + 1u) + 1u) / 2u;
-    var q: array<vec4<u32>, 4>;
-    for (var i = 0u; i < 4u; i++) {
-        if (4u * i < n_words) {
-            q[i] = hw4(pair_base + 4u * i);
-        }
-    }
-    // Half j of the pair is channel j % 3 of vector j / 3.
+// One tap of an f16 basis: sum over vectors k <= kk of a_k * vector k, where a_0 = 1 (the
+// mean) and a_1..a_8 = `ca`, `cb` (zero beyond kk), for K <= SHARED_COEFFS. The pair's words
+// are read 16 bytes at a time, only as many loads as kk needs (ceil(ceil(3 (kk + 1) / 2) / 4));
+// half j of the pair is channel j % 3 of vector j / 3. Written out in full (no arrays, no
+// dynamic indices) so that everything stays in registers.
+fn tap_f16(pair_base: u32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
+    let loads = ((3u * (kk + 1u) + 1u) / 2u + 3u) / 4u;
     var s = vec3f(0.0);
-    for (var w = 0u; w < 14u; w++) {
-        if (w < n_words) {
-            let v = unpack2x16float(q[w / 4u][w % 4u]);
-            let j = 2u * w;
-            s[j % 3u] += a[j / 3u] * v.x;
-            s[(j + 1u) % 3u] += a[(j + 1u) / 3u] * v.y;
-        }
+    if (loads > 0u) {
+        let q = hw4(pair_base + 0u);
+        let v0 = unpack2x16float(q.x);
+        s.x += 1.0 * v0.x;
+        s.y += 1.0 * v0.y;
+        let v1 = unpack2x16float(q.y);
+        s.z += 1.0 * v1.x;
+        s.x += ca.x * v1.y;
+        let v2 = unpack2x16float(q.z);
+        s.y += ca.x * v2.x;
+        s.z += ca.x * v2.y;
+        let v3 = unpack2x16float(q.w);
+        s.x += ca.y * v3.x;
+        s.y += ca.y * v3.y;
+    }
+    if (loads > 1u) {
+        let q = hw4(pair_base + 4u);
+        let v0 = unpack2x16float(q.x);
+        s.z += ca.y * v0.x;
+        s.x += ca.z * v0.y;
+        let v1 = unpack2x16float(q.y);
+        s.y += ca.z * v1.x;
+        s.z += ca.z * v1.y;
+        let v2 = unpack2x16float(q.z);
+        s.x += ca.w * v2.x;
+        s.y += ca.w * v2.y;
+        let v3 = unpack2x16float(q.w);
+        s.z += ca.w * v3.x;
+        s.x += cb.x * v3.y;
+    }
+    if (loads > 2u) {
+        let q = hw4(pair_base + 8u);
+        let v0 = unpack2x16float(q.x);
+        s.y += cb.x * v0.x;
+        s.z += cb.x * v0.y;
+        let v1 = unpack2x16float(q.y);
+        s.x += cb.y * v1.x;
+        s.y += cb.y * v1.y;
+        let v2 = unpack2x16float(q.z);
+        s.z += cb.y * v2.x;
+        s.x += cb.z * v2.y;
+        let v3 = unpack2x16float(q.w);
+        s.y += cb.z * v3.x;
+        s.z += cb.z * v3.y;
+    }
+    if (loads > 3u) {
+        let q = hw4(pair_base + 12u);
+        let v0 = unpack2x16float(q.x);
+        s.x += cb.w * v0.x;
+        s.y += cb.w * v0.y;
+        let v1 = unpack2x16float(q.y);
+        s.z += cb.w * v1.x;
     }
     return s;
 }
 
-// One tap of an f32 basis: as `tap_f16`, one 16-byte load per vector.
-fn tap_f32(pair_base: u32, a: array<f32, 10>, kk: u32) -> vec3f {
+// One tap of an f32 basis: as `tap_f16`, one 16-byte load (RGBA) per vector k <= kk.
+fn tap_f32(pair_base: u32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
     var s = vec3f(0.0);
-    for (var k = 0u; k <= SHARED_COEFFS; k++) {
-        if (k <= kk) {
-            s += a[k] * hf4(pair_base + 4u * k).xyz;
-        }
+    if (kk >= 0u) {
+        s += 1.0 * hf4(pair_base + 0u).xyz;
+    }
+    if (kk >= 1u) {
+        s += ca.x * hf4(pair_base + 4u).xyz;
+    }
+    if (kk >= 2u) {
+        s += ca.y * hf4(pair_base + 8u).xyz;
+    }
+    if (kk >= 3u) {
+        s += ca.z * hf4(pair_base + 12u).xyz;
+    }
+    if (kk >= 4u) {
+        s += ca.w * hf4(pair_base + 16u).xyz;
+    }
+    if (kk >= 5u) {
+        s += cb.x * hf4(pair_base + 20u).xyz;
+    }
+    if (kk >= 6u) {
+        s += cb.y * hf4(pair_base + 24u).xyz;
+    }
+    if (kk >= 7u) {
+        s += cb.z * hf4(pair_base + 28u).xyz;
+    }
+    if (kk >= 8u) {
+        s += cb.w * hf4(pair_base + 32u).xyz;
     }
     return s;
 }
@@ -146,14 +208,19 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
     let cluster_base = m.basis + h.tx.cluster * pairs * per_pair;
     let coeff_base = m.coeffs + h.tx.index * m.components;
     let in_registers = m.components <= SHARED_COEFFS;
-    // The mean's weight and the kept coefficients; zero beyond kk.
-    var a: array<f32, 10>;
-    a[0] = 1.0;
-    for (var c = 0u; c < SHARED_COEFFS; c++) {
-        if (c < kk) {
-            a[c + 1u] = h.coeff[c];
-        }
-    }
+    // The kept coefficients as the taps' weights of vectors 1..=8; zero beyond kk.
+    let ca = vec4f(
+        select(0.0, h.coeff[0], kk >= 1u),
+        select(0.0, h.coeff[1], kk >= 2u),
+        select(0.0, h.coeff[2], kk >= 3u),
+        select(0.0, h.coeff[3], kk >= 4u),
+    );
+    let cb = vec4f(
+        select(0.0, h.coeff[4], kk >= 5u),
+        select(0.0, h.coeff[5], kk >= 6u),
+        select(0.0, h.coeff[6], kk >= 7u),
+        select(0.0, h.coeff[7], kk >= 8u),
+    );
     var s = vec3f(0.0);
     for (var va = 0u; va < 3u; va++) {
         for (var lb = 0u; lb < 3u; lb++) {
@@ -165,9 +232,9 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
             var r: vec3f;
             if (in_registers) {
                 if (f16_basis) {
-                    r = tap_f16(pair_base, a, kk);
+                    r = tap_f16(pair_base, ca, cb, kk);
                 } else {
-                    r = tap_f32(pair_base, a, kk);
+                    r = tap_f32(pair_base, ca, cb, kk);
                 }
             } else {
                 r = basis_rgb(m, pair_base, 0u);
