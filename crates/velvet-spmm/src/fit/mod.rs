@@ -3,9 +3,11 @@
 //!
 //! Stages ([`fit`]):
 //!
-//! 1. **features**: every texel's ABRDF at [`FitOptions::feature_pairs`] evenly spaced captured
-//!    (view, light) pairs (RGB), projected on the leading [`FitOptions::feature_dims`]
-//!    principal components of a seeded subsample of at most 4096 texels.
+//! 1. **features**: every texel's ABRDF at [`FitOptions::feature_pairs`] captured (view, light)
+//!    pairs spread over the grid ([`spread_pairs`]; by default all of them, since a glossy
+//!    texel's highlight lies at the few pairs near the mirror configuration), RGB, projected on
+//!    the leading [`FitOptions::feature_dims`] principal components of a seeded subsample of at
+//!    most 4096 texels. Rows are read from the BTF as needed.
 //! 2. **clustering** (two levels): k-means (k-means++ seeding, [`FitOptions::kmeans_restarts`]
 //!    seeded restarts) on a seeded subsample of at most [`FitOptions::kmeans_sample`] texels,
 //!    then all texels are assigned to the nearest centroid and Lloyd iterations continue on the
@@ -24,11 +26,28 @@
 //! 5. **texels**: every texel picks at most [`FitOptions::max_lobes`] lobes of its cluster's
 //!    dictionary by greedy non-negative orthogonal matching pursuit on the dictionary's Gram
 //!    matrix (the best few candidates by correlation with the residual are each tried with a
-//!    full per-channel NNLS, the best is kept; stop when the squared error falls by less than
-//!    [`FitOptions::min_gain`] of the texel's energy); RGB weights by NNLS per channel.
+//!    full NNLS, the best is kept; stop when the squared error falls by less than
+//!    [`FitOptions::min_gain`] of the texel's energy), then swaps of one chosen lobe for another
+//!    while the error falls; RGB weights by NNLS.
 //! 6. **residual**: per cluster, eps = B - analytic over the captured grid; mean and
 //!    [`FitOptions::components`] principal components by subspace iteration ([`pca`]), rounded
-//!    to the basis precision; per-texel coefficients by least squares against the rounded basis.
+//!    to the basis precision.
+//! 7. **refinement** ([`FitOptions::rounds`]): every texel's lobes are selected again, this time
+//!    jointly with the residual basis (lobe weights and residual coefficients minimise the
+//!    error with all components together), in its own cluster and in the
+//!    [`FitOptions::reassign_candidates`] - 1 nearest others; it keeps the best fit (its previous
+//!    one included), so texels move to the cluster that represents them best, as in local PCA
+//!    (Mueller et al. 2003); the changed clusters' residual bases are recomputed.
+//! 8. **sharp** ([`FitOptions::sharp_lattice_deg`]): against the texel less its residual part,
+//!    every sharp lobe the texel uses (one whose energy lies within 10 degrees of its normal)
+//!    moves its normal, within [`FitOptions::sharp_reach_deg`], to the point of a fine lattice
+//!    of normals that explains the texel best, and sharp lobes are added (or replace the
+//!    weakest) at the normals of the largest peaks left unexplained; changes are kept only
+//!    where the texel's error falls (`sharp`). Per cluster the
+//!    [`FitOptions::sharp_max_lobes`] moved lobes proposed by the most texels join the
+//!    dictionary; texels whose proposal needs another keep their lobes. The changed clusters'
+//!    residual bases are recomputed.
+//! 9. **coefficients**: per texel by least squares against its cluster's rounded basis.
 
 pub mod blasso;
 pub mod candidates;
@@ -36,6 +55,9 @@ pub mod kmeans;
 pub mod linalg;
 pub mod pca;
 pub mod refine;
+mod residual;
+mod sharp;
+mod texel;
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -51,6 +73,12 @@ use crate::model::{
 };
 use candidates::{Candidates, Grid};
 use refine::{RefineOptions, fit_representative};
+use residual::{ResidualBasis, ResidualOptions};
+use sharp::{AimedLobe, AimedLobes, SharpOptions};
+use texel::{JointTerms, fit_texel};
+
+/// One texel's lobes: indices into its cluster's dictionary with their RGB weights.
+type TexelLobes = Vec<(u16, [f32; 3])>;
 
 /// Rec. 709 luminance weights (linear RGB), the channel representatives are fitted on.
 pub const LUMINANCE: [f32; 3] = [0.2126, 0.7152, 0.0722];
@@ -68,7 +96,8 @@ pub struct FitOptions {
     pub max_lobes: usize,
     /// Most lobes BLasso selects for one representative. Default 6.
     pub representative_lobes: usize,
-    /// Residual principal components kept per cluster. Default 4.
+    /// Residual principal components kept per cluster. Default 5 (at 256 x 256 texels and 32
+    /// clusters of an 81 x 81 direction BTF the file stays within 1:100 of the 8-bit table).
     pub components: usize,
     /// Storage of the residual bases. Default f16 (its rounding error, about 5e-4 relative,
     /// is far below the fit error).
@@ -77,7 +106,9 @@ pub struct FitOptions {
     pub seed: u64,
     /// Dimensions of the clustering features. Default 24.
     pub feature_dims: usize,
-    /// Captured (view, light) pairs sampled for the clustering features. Default 729.
+    /// Captured (view, light) pairs the clustering features look at, spread evenly
+    /// ([`spread_pairs`]); all pairs when the BTF has fewer. Default 8192 (all 6561 pairs of
+    /// UBO2003: a glossy texel's highlight lies at few pairs, which a subset misses).
     pub feature_pairs: usize,
     /// Texels the first clustering level runs on. Default 8192.
     pub kmeans_sample: usize,
@@ -103,6 +134,28 @@ pub struct FitOptions {
     /// A texel adds a lobe only if its squared error falls by at least this fraction of the
     /// texel's energy. Default 1e-4.
     pub min_gain: f64,
+    /// Rounds of refinement after the first residual fit. In each, every texel's lobes are
+    /// refitted jointly with its cluster's residual basis (lobe weights and residual
+    /// coefficients minimising the error together), and also to each of the
+    /// [`FitOptions::reassign_candidates`] - 1 nearest other clusters; the texel keeps whichever
+    /// represents it with the least error (its previous fit included), and the residual bases
+    /// of the clusters that changed are recomputed (texels reassigned as in local PCA, Mueller
+    /// et al. 2003). Default 2.
+    pub rounds: usize,
+    /// Clusters a texel is fitted to in each refinement round: its own and the nearest others
+    /// by feature centroid (1: its own only). Default 2.
+    pub reassign_candidates: usize,
+    /// Lattice step of the normals sharp lobes are aimed at, degrees (slope space; see
+    /// [`FitOptions::sharp_reach_deg`]); 0 turns the aiming off. Default 0.4.
+    pub sharp_lattice_deg: f32,
+    /// After the refinement rounds, every sharp lobe a texel uses (one whose energy lies
+    /// within 10 degrees of its normal) may move its normal by up to this angle, degrees, to
+    /// the lattice point that explains the texel best; the moved lobes join the cluster's
+    /// dictionary. Default 4.
+    pub sharp_reach_deg: f32,
+    /// Most aimed lobes added to one cluster's dictionary: those proposed by the most texels.
+    /// Default 96 (about 160 kB for 32 clusters).
+    pub sharp_max_lobes: usize,
     /// Subspace iterations of the residual PCA. Default 3.
     pub pca_iters: usize,
     /// Extra columns of the residual PCA's subspace. Default 8.
@@ -116,11 +169,11 @@ impl Default for FitOptions {
             representatives: 4,
             max_lobes: 4,
             representative_lobes: 6,
-            components: 4,
+            components: 5,
             basis_precision: BasisPrecision::F16,
             seed: 1,
             feature_dims: 24,
-            feature_pairs: 729,
+            feature_pairs: 8192,
             kmeans_sample: 8192,
             kmeans_restarts: 3,
             kmeans_iters: 25,
@@ -132,6 +185,11 @@ impl Default for FitOptions {
             refine_sweeps: 2,
             family_search: 2,
             min_gain: 1e-4,
+            rounds: 2,
+            reassign_candidates: 2,
+            sharp_lattice_deg: 0.4,
+            sharp_reach_deg: 4.0,
+            sharp_max_lobes: 96,
             pca_iters: 3,
             pca_oversample: 8,
         }
@@ -174,6 +232,17 @@ impl FitOptions {
                 self.tilt_step_deg, self.tilt_rings
             ));
         }
+        if self.reassign_candidates == 0 {
+            return bad("reassign_candidates must be at least 1 (the texel's own cluster)".into());
+        }
+        if !(0.0..=5.0).contains(&self.sharp_lattice_deg)
+            || !(0.0..=20.0).contains(&self.sharp_reach_deg)
+        {
+            return bad(format!(
+                "sharp_lattice_deg = {} (need [0, 5]) or sharp_reach_deg = {} (need [0, 20])",
+                self.sharp_lattice_deg, self.sharp_reach_deg
+            ));
+        }
         if !(0.0..1.0).contains(&self.min_gain) {
             return bad(format!("min_gain = {} (need [0, 1))", self.min_gain));
         }
@@ -202,7 +271,8 @@ struct DictTable {
     lobes: Vec<Lobe>,
     /// Pair-major `pairs x L`: lobe `j` at pair `p` is `cols[p * L + j]`.
     cols: Vec<f32>,
-    /// `L x L` Gram matrix, f64.
+    /// `L x L` Gram matrix, f64; empty for a table from [`DictTable::extended`], which serves
+    /// evaluation only.
     gram: Vec<f64>,
 }
 
@@ -237,6 +307,31 @@ impl DictTable {
             }
         }
         DictTable { lobes, cols, gram }
+    }
+
+    /// This table with `extra` lobes appended (their columns over `grid`), without a Gram
+    /// matrix: for [`DictTable::analytic`] and [`DictTable::correlate`] only.
+    fn extended(&self, grid: &Grid, extra: &[Lobe]) -> DictTable {
+        let (l0, pairs) = (self.len(), grid.pairs());
+        let l = l0 + extra.len();
+        let extra_cols: Vec<Vec<f32>> = extra
+            .par_iter()
+            .map(|lobe| {
+                let mut c = vec![0f32; pairs];
+                grid.column(lobe, &mut c);
+                c
+            })
+            .collect();
+        let mut cols = vec![0f32; pairs * l];
+        for (p, row) in cols.chunks_exact_mut(l).enumerate() {
+            row[..l0].copy_from_slice(&self.cols[p * l0..(p + 1) * l0]);
+            for (x, c) in row[l0..].iter_mut().zip(&extra_cols) {
+                *x = c[p];
+            }
+        }
+        let mut lobes = self.lobes.clone();
+        lobes.extend_from_slice(extra);
+        DictTable { lobes, cols, gram: Vec::new() }
     }
 
     fn len(&self) -> usize {
@@ -283,98 +378,6 @@ impl DictTable {
     }
 }
 
-/// Sub-Gram and per-channel correlations of the columns in `set`, and the NNLS weights per
-/// channel with the resulting total squared error `sum_ch |b_ch - D w_ch|^2`.
-fn nnls_rgb(dict: &DictTable, c: &[f64], bb: &[f64; 3], set: &[usize]) -> (f64, Vec<[f64; 3]>) {
-    let n = set.len();
-    let l = dict.len();
-    let mut g = vec![0f64; n * n];
-    for (a, &i) in set.iter().enumerate() {
-        for (b, &j) in set.iter().enumerate() {
-            g[a * n + b] = dict.gram[i * l + j];
-        }
-    }
-    let mut w = vec![[0f64; 3]; n];
-    let mut loss = 0.0;
-    for ch in 0..3 {
-        let cs: Vec<f64> = set.iter().map(|&i| c[i * 3 + ch]).collect();
-        let wc = linalg::nnls_gram(&g, &cs, n);
-        loss += (bb[ch] + 2.0 * linalg::gram_objective(&g, &cs, n, &wc)).max(0.0);
-        for (k, &x) in wc.iter().enumerate() {
-            w[k][ch] = x;
-        }
-    }
-    (loss, w)
-}
-
-/// Greedy non-negative selection of at most `max_lobes` dictionary lobes for one texel.
-fn fit_texel(dict: &DictTable, b: &[f32], max_lobes: usize, min_gain: f64) -> Vec<(u16, [f32; 3])> {
-    let l = dict.len();
-    if l == 0 {
-        return Vec::new();
-    }
-    let c = dict.correlate(b);
-    let mut bb = [0f64; 3];
-    for p in b.chunks_exact(3) {
-        for ch in 0..3 {
-            bb[ch] += p[ch] as f64 * p[ch] as f64;
-        }
-    }
-    let energy = bb[0] + bb[1] + bb[2];
-    let mut set: Vec<usize> = Vec::new();
-    let mut w: Vec<[f64; 3]> = Vec::new();
-    let mut loss = energy;
-    const TRIES: usize = 3;
-    while set.len() < max_lobes.min(l) {
-        // Residual correlation rho = c - G w per channel, score = sum_ch max(0, rho)^2 / G_jj.
-        let mut scored: Vec<(f64, usize)> = Vec::with_capacity(l);
-        for j in 0..l {
-            let gjj = dict.gram[j * l + j];
-            if set.contains(&j) || gjj <= 0.0 {
-                continue;
-            }
-            let mut s = 0.0;
-            for ch in 0..3 {
-                let mut rho = c[j * 3 + ch];
-                for (k, &i) in set.iter().enumerate() {
-                    rho -= dict.gram[j * l + i] * w[k][ch];
-                }
-                s += rho.max(0.0).powi(2) / gjj;
-            }
-            if s > 0.0 {
-                scored.push((s, j));
-            }
-        }
-        scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        let mut best: Option<(f64, Vec<usize>, Vec<[f64; 3]>)> = None;
-        for &(_, j) in scored.iter().take(TRIES) {
-            let mut trial = set.clone();
-            trial.push(j);
-            let (tl, tw) = nnls_rgb(dict, &c, &bb, &trial);
-            if best.as_ref().is_none_or(|b| tl < b.0) {
-                best = Some((tl, trial, tw));
-            }
-        }
-        let Some((tl, trial, tw)) = best else { break };
-        if loss - tl < min_gain * energy || tl >= loss {
-            break;
-        }
-        loss = tl;
-        set.clear();
-        w.clear();
-        for (i, wi) in trial.into_iter().zip(tw) {
-            if wi.iter().any(|&x| x > 0.0) {
-                set.push(i);
-                w.push(wi);
-            }
-        }
-    }
-    set.iter()
-        .zip(&w)
-        .map(|(&i, wi)| (i as u16, [wi[0] as f32, wi[1] as f32, wi[2] as f32]))
-        .collect()
-}
-
 /// Whether two lobes are the same for the dictionary (same family, normals within 0.25
 /// degrees, parameters within 1e-3 relative).
 fn same_lobe(a: &Lobe, b: &Lobe) -> bool {
@@ -404,29 +407,45 @@ fn data_crc(btf: &Btf) -> u32 {
     h.finalize()
 }
 
-/// Fit `btf` to an SPMM (see the module documentation for the stages).
-pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<Spmm> {
-    opts.validate()?;
-    let n_texels = btf.texel_count();
-    let grid = Grid::new(btf.views(), btf.lights());
-    let pairs = grid.pairs();
-    let vpt = pairs * 3;
+/// Indices of `n` of the `pairs` captured pairs, spread evenly: one in each of `n` equal
+/// intervals, at a position inside it that varies from interval to interval (by the golden
+/// ratio), so that a regular grid of pairs (a light set repeating every `n_lights` pairs) is not
+/// aliased onto a few lights. All pairs when `n >= pairs`.
+pub fn spread_pairs(pairs: usize, n: usize) -> Vec<usize> {
+    if n >= pairs {
+        return (0..pairs).collect();
+    }
+    const PHI: f64 = 0.618_033_988_749_894_8;
+    (0..n)
+        .map(|i| {
+            let jitter = (i as f64 * PHI).fract();
+            (((i as f64 + jitter) * pairs as f64 / n as f64) as usize).min(pairs - 1)
+        })
+        .collect()
+}
 
-    // 1. Features.
-    progress.stage("features", n_texels as u64);
-    let fp = opts.feature_pairs.min(pairs);
-    let pair_idx: Vec<usize> = (0..fp).map(|i| i * pairs / fp).collect();
-    let fdim = 3 * fp;
-    let n_lights = btf.n_lights();
-    // Raw features of every texel (texels x fdim), gathered once.
-    let mut raw = vec![0f32; n_texels * fdim];
-    raw.par_chunks_mut(fdim).enumerate().for_each(|(t, out)| {
-        for (k, &p) in pair_idx.iter().enumerate() {
-            let v = btf.get(t, p / n_lights, p % n_lights);
-            out[3 * k..3 * k + 3].copy_from_slice(&v);
+/// Clustering features of every texel (`texels x d`, row-major, `d >= 1`): its ABRDF at
+/// [`FitOptions::feature_pairs`] pairs ([`spread_pairs`]), RGB, projected on the leading
+/// [`FitOptions::feature_dims`] principal components of a seeded subsample of at most 4096
+/// texels. Rows are read from the BTF as needed, so memory stays at the features and one block
+/// of rows per thread.
+fn texel_features(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Vec<f32> {
+    let n_texels = btf.texel_count();
+    let pairs = btf.n_views() * btf.n_lights();
+    let vpt = pairs * 3;
+    let pair_idx = spread_pairs(pairs, opts.feature_pairs);
+    let fdim = 3 * pair_idx.len();
+    let all = pair_idx.len() == pairs;
+    let gather = |t: usize, buf: &mut [f32], out: &mut [f32]| {
+        if all {
+            btf.texel_abrdf(t, out);
+        } else {
+            btf.texel_abrdf(t, buf);
+            for (o, &p) in out.chunks_exact_mut(3).zip(&pair_idx) {
+                o.copy_from_slice(&buf[3 * p..3 * p + 3]);
+            }
         }
-        progress.advance(1);
-    });
+    };
     let sample: Vec<usize> = {
         let m = n_texels.min(4096);
         let mut rng = Pcg64Mcg::seed_from_u64(opts.seed ^ 0xfea7);
@@ -439,35 +458,56 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         s.sort_unstable();
         s
     };
-    let fd = opts.feature_dims.min(fdim);
     let sample_row = |i: usize, out: &mut [f32]| {
-        out.copy_from_slice(&raw[sample[i] * fdim..(sample[i] + 1) * fdim]);
+        let mut buf = if all { Vec::new() } else { vec![0f32; vpt] };
+        gather(sample[i], &mut buf, out);
     };
+    let fd = opts.feature_dims.min(fdim);
     let fpca = pca::pca(sample.len(), fdim, &sample_row, fd, 8, 3, opts.seed ^ 0xfeed);
     let fd = fpca.components.len() / fdim;
-    // Features = (raw - mean) U^T, in independent blocks of texels.
+    if fd == 0 {
+        return vec![0f32; n_texels];
+    }
+    // Features = (row - mean) U^T, in independent blocks of texels.
+    let ut = faer::MatRef::from_row_major_slice(&fpca.components, fd, fdim).transpose();
+    let offset: Vec<f32> = (0..fd)
+        .map(|k| linalg::dot_f32(&fpca.components[k * fdim..(k + 1) * fdim], &fpca.mean) as f32)
+        .collect();
+    const B: usize = 64;
     let mut features = vec![0f32; n_texels * fd];
-    if fd > 0 {
-        let ut = faer::MatRef::from_row_major_slice(&fpca.components, fd, fdim).transpose();
-        let offset: Vec<f32> = (0..fd)
-            .map(|k| linalg::dot_f32(&fpca.components[k * fdim..(k + 1) * fdim], &fpca.mean) as f32)
-            .collect();
-        const B: usize = 256;
-        features.par_chunks_mut(B * fd).zip(raw.par_chunks(B * fdim)).for_each(|(f, r)| {
-            let b = r.len() / fdim;
+    features.par_chunks_mut(B * fd).enumerate().for_each_init(
+        || (vec![0f32; B * fdim], if all { Vec::new() } else { vec![0f32; vpt] }),
+        |(rows, buf), (blk, f)| {
+            let b = f.len() / fd;
+            for (k, row) in rows.chunks_exact_mut(fdim).take(b).enumerate() {
+                gather(blk * B + k, buf, row);
+            }
             let dst = faer::MatMut::from_row_major_slice_mut(f, b, fd);
-            let src = faer::MatRef::from_row_major_slice(r, b, fdim);
+            let src = faer::MatRef::from_row_major_slice(&rows[..b * fdim], b, fdim);
             faer::linalg::matmul::matmul(dst, faer::Accum::Replace, src, ut, 1.0, faer::Par::Seq);
             for row in f.chunks_exact_mut(fd) {
                 for (x, o) in row.iter_mut().zip(&offset) {
                     *x -= o;
                 }
             }
-        });
-    }
-    drop(raw);
-    let fd = fd.max(1);
-    let features = if features.is_empty() { vec![0f32; n_texels] } else { features };
+            progress.advance(b as u64);
+        },
+    );
+    features
+}
+
+/// Fit `btf` to an SPMM (see the module documentation for the stages).
+pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<Spmm> {
+    opts.validate()?;
+    let n_texels = btf.texel_count();
+    let grid = Grid::new(btf.views(), btf.lights());
+    let pairs = grid.pairs();
+    let vpt = pairs * 3;
+
+    // 1. Features.
+    progress.stage("features", n_texels as u64);
+    let features = texel_features(btf, opts, progress);
+    let fd = features.len() / n_texels;
 
     // 2. Clustering.
     progress.stage("clustering", 1);
@@ -574,16 +614,17 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
 
     // 5. Per-texel sparse weights.
     progress.stage("texels", n_texels as u64);
-    let tables: Vec<DictTable> =
+    let mut tables: Vec<DictTable> =
         dictionaries.into_par_iter().map(|d| DictTable::new(&grid, d)).collect();
-    let texel_lobes: Vec<Vec<(u16, [f32; 3])>> = (0..n_texels)
+    let mut cluster_ids = cluster_ids;
+    let mut texel_lobes: Vec<TexelLobes> = (0..n_texels)
         .into_par_iter()
         .map_init(
             || vec![0f32; vpt],
             |buf, t| {
                 btf.texel_abrdf(t, buf);
-                let r =
-                    fit_texel(&tables[cluster_ids[t] as usize], buf, opts.max_lobes, opts.min_gain);
+                let table = &tables[cluster_ids[t] as usize];
+                let r = fit_texel(table, None, buf, opts.max_lobes, opts.min_gain);
                 progress.advance(1);
                 r
             },
@@ -591,111 +632,268 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         .collect();
 
     // 6. Residual local PCA.
-    progress.stage("residual", n_texels as u64);
     let k = opts.components;
-    let prec = opts.basis_precision;
-    let mut clusters = Vec::with_capacity(members.len());
+    let ropts = |c: usize| ResidualOptions {
+        components: k,
+        precision: opts.basis_precision,
+        oversample: opts.pca_oversample,
+        iters: opts.pca_iters,
+        seed: opts.seed ^ ((c as u64 + 1) << 32),
+    };
+    let mut members = members;
+    progress.stage("residual", members.len() as u64);
+    let mut bases: Vec<ResidualBasis> = Vec::with_capacity(members.len());
+    for (c, m) in members.iter().enumerate() {
+        bases.push(residual::cluster_basis(btf, &tables[c], m, &texel_lobes, &ropts(c)));
+        progress.advance(1);
+    }
+    // 7. Refinement: joint refits, and texels moved to the cluster that represents them best.
+    let others = opts.reassign_candidates - 1;
+    for _round in 0..opts.rounds {
+        progress.stage("refinement", n_texels as u64);
+        let terms: Vec<Option<JointTerms>> =
+            tables.par_iter().zip(&bases).map(|(t, b)| JointTerms::new(t, b)).collect();
+        // Candidate clusters of a texel: its own and the nearest others by feature centroid.
+        let nc = members.len();
+        let centroids: Vec<Vec<f32>> = members
+            .iter()
+            .map(|m| {
+                let mut c = vec![0f64; fd];
+                for &t in m {
+                    for (a, &x) in c.iter_mut().zip(&features[t * fd..(t + 1) * fd]) {
+                        *a += x as f64;
+                    }
+                }
+                c.iter().map(|&x| (x / m.len().max(1) as f64) as f32).collect()
+            })
+            .collect();
+        let moves: Vec<Option<(u8, TexelLobes)>> = (0..n_texels)
+            .into_par_iter()
+            .map_init(
+                || (vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt]),
+                |(b, a, e, scratch), t| {
+                    let own = cluster_ids[t] as usize;
+                    let f = &features[t * fd..(t + 1) * fd];
+                    let mut near: Vec<(f32, usize)> = (0..nc)
+                        .filter(|&c| others > 0 && c != own && !members[c].is_empty())
+                        .map(|c| {
+                            let d: f32 =
+                                f.iter().zip(&centroids[c]).map(|(x, y)| (x - y) * (x - y)).sum();
+                            (d, c)
+                        })
+                        .collect();
+                    near.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+                    btf.texel_abrdf(t, b);
+                    let mut error_in = |c: usize, lobes: &[(u16, [f32; 3])]| {
+                        tables[c].analytic(lobes, a);
+                        for ((x, &bv), &av) in e.iter_mut().zip(b.iter()).zip(a.iter()) {
+                            *x = bv - av;
+                        }
+                        let coef = bases[c].coefficients(e);
+                        bases[c].error(b, a, &coef, scratch)
+                    };
+                    let mut best = (error_in(own, &texel_lobes[t]), None);
+                    for c in std::iter::once(own).chain(near.iter().take(others).map(|x| x.1)) {
+                        let jt = terms[c].as_ref().map(|jt| (&bases[c], jt));
+                        let lobes = fit_texel(&tables[c], jt, b, opts.max_lobes, opts.min_gain);
+                        let err = error_in(c, &lobes);
+                        if err < best.0 {
+                            best = (err, Some((c as u8, lobes)));
+                        }
+                    }
+                    progress.advance(1);
+                    best.1
+                },
+            )
+            .collect();
+        let mut changed = vec![false; nc];
+        for (t, mv) in moves.into_iter().enumerate() {
+            if let Some((c, lobes)) = mv {
+                changed[cluster_ids[t] as usize] = true;
+                changed[c as usize] = true;
+                cluster_ids[t] = c;
+                texel_lobes[t] = lobes;
+            }
+        }
+        if !changed.iter().any(|&x| x) {
+            break;
+        }
+        for m in members.iter_mut() {
+            m.clear();
+        }
+        for (t, &c) in cluster_ids.iter().enumerate() {
+            members[c as usize].push(t);
+        }
+        progress.stage("residual", nc as u64);
+        for c in 0..nc {
+            if changed[c] {
+                bases[c] =
+                    residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c));
+            }
+            progress.advance(1);
+        }
+    }
+    // 8. Sharp lobes aimed at every texel's own normals, against the texel less its residual
+    // part; the moved lobes join their cluster's dictionary and the residual bases are refitted.
+    if opts.sharp_lattice_deg > 0.0 {
+        let sopts =
+            SharpOptions { lattice_deg: opts.sharp_lattice_deg, reach_deg: opts.sharp_reach_deg };
+        let halves = sharp::half_vectors(&grid);
+        let flags: Vec<Vec<bool>> =
+            tables.par_iter().map(|t| sharp::sharp_lobes(t, &halves)).collect();
+        progress.stage("sharp", n_texels as u64);
+        let aimed: Vec<Option<AimedLobes>> = (0..n_texels)
+            .into_par_iter()
+            .map_init(
+                || (vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt]),
+                |(b, a, e), t| {
+                    let c = cluster_ids[t] as usize;
+                    let r = if flags[c].iter().any(|&x| x) {
+                        btf.texel_abrdf(t, b);
+                        tables[c].analytic(&texel_lobes[t], a);
+                        for ((x, &bv), &av) in e.iter_mut().zip(b.iter()).zip(a.iter()) {
+                            *x = bv - av;
+                        }
+                        let coef = bases[c].coefficients(e);
+                        bases[c].reconstruct(&coef, a);
+                        for (x, &rv) in b.iter_mut().zip(a.iter()) {
+                            *x -= rv;
+                        }
+                        sharp::aim_texel(
+                            &grid,
+                            &halves,
+                            &tables[c],
+                            &flags[c],
+                            b,
+                            &texel_lobes[t],
+                            opts.max_lobes,
+                            opts.min_gain,
+                            &sopts,
+                        )
+                    } else {
+                        None
+                    };
+                    progress.advance(1);
+                    r
+                },
+            )
+            .collect();
+        let step = sharp::lattice_step(&sopts);
+        let nc = tables.len();
+        // Per cluster, the moved lobes proposed by the most texels join the dictionary (at most
+        // `sharp_max_lobes`, and within the index range); a texel whose proposal uses any other
+        // keeps its lobes.
+        let mut uses: Vec<std::collections::BTreeMap<AimedLobe, usize>> =
+            vec![std::collections::BTreeMap::new(); nc];
+        for (t, a) in aimed.iter().enumerate() {
+            for (al, _) in a.iter().flatten().filter(|x| x.0.lattice.is_some()) {
+                *uses[cluster_ids[t] as usize].entry(*al).or_default() += 1;
+            }
+        }
+        let mut extra: Vec<Vec<Lobe>> = vec![Vec::new(); nc];
+        let mut index: Vec<std::collections::BTreeMap<AimedLobe, u16>> =
+            vec![std::collections::BTreeMap::new(); nc];
+        for c in 0..nc {
+            let mut ranked: Vec<(usize, AimedLobe)> =
+                uses[c].iter().map(|(&al, &n)| (n, al)).collect();
+            ranked.sort_by(|x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
+            let room = crate::model::MAX_DICTIONARY_LOBES - tables[c].len();
+            for (_, al) in ranked.into_iter().take(opts.sharp_max_lobes.min(room)) {
+                index[c].insert(al, (tables[c].len() + extra[c].len()) as u16);
+                extra[c].push(al.lobe(&tables[c], step));
+            }
+        }
+        let mut changed = vec![false; nc];
+        for (t, a) in aimed.into_iter().enumerate() {
+            let Some(a) = a else { continue };
+            let c = cluster_ids[t] as usize;
+            let lobes: Option<TexelLobes> = a
+                .into_iter()
+                .map(|(al, w)| match al.lattice {
+                    None => Some((al.source, w)),
+                    Some(_) => index[c].get(&al).map(|&j| (j, w)),
+                })
+                .collect();
+            if let Some(lobes) = lobes {
+                texel_lobes[t] = lobes;
+                changed[c] = true;
+            }
+        }
+        for c in 0..nc {
+            if !extra[c].is_empty() {
+                tables[c] = tables[c].extended(&grid, &extra[c]);
+            }
+        }
+        progress.stage("residual", nc as u64);
+        for c in 0..nc {
+            if changed[c] {
+                bases[c] =
+                    residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c));
+            }
+            progress.advance(1);
+        }
+    }
+
+    // Drop clusters left without texels.
+    let keep: Vec<bool> = members.iter().map(|m| !m.is_empty()).collect();
+    if keep.contains(&false) {
+        let mut relabel = vec![0u8; keep.len()];
+        let mut next = 0u8;
+        for (c, &kc) in keep.iter().enumerate() {
+            if kc {
+                relabel[c] = next;
+                next += 1;
+            }
+        }
+        for c in cluster_ids.iter_mut() {
+            *c = relabel[*c as usize];
+        }
+        tables = tables.into_iter().zip(&keep).filter(|x| *x.1).map(|x| x.0).collect();
+        bases = bases.into_iter().zip(&keep).filter(|x| *x.1).map(|x| x.0).collect();
+        members.retain(|m| !m.is_empty());
+    }
+
+    // 9. Coefficients and errors of every texel against its cluster's basis.
+    progress.stage("coefficients", n_texels as u64);
+    let results: Vec<(Vec<f32>, f64, f64, f32)> = (0..n_texels)
+        .into_par_iter()
+        .map_init(
+            || (vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt]),
+            |(b, a, e, scratch), t| {
+                let c = cluster_ids[t] as usize;
+                btf.texel_abrdf(t, b);
+                tables[c].analytic(&texel_lobes[t], a);
+                for ((x, &bv), &av) in e.iter_mut().zip(b.iter()).zip(a.iter()) {
+                    *x = bv - av;
+                }
+                let ea = linalg::dot_f32(e, e);
+                let coef = bases[c].coefficients(e);
+                let ef = bases[c].error(b, a, &coef, scratch);
+                let bmax = b.iter().fold(0f32, |a, &x| a.max(x));
+                progress.advance(1);
+                (coef, ea, ef, bmax)
+            },
+        )
+        .collect();
     let mut coefficients = vec![0f32; n_texels * k];
     let mut err_analytic = vec![0f64; n_texels];
     let mut err_full = vec![0f64; n_texels];
     let mut source_max = 0f32;
-    for (c, m) in members.iter().enumerate() {
-        let table = &tables[c];
-        let residual_row = |i: usize, out: &mut [f32]| {
-            let t = m[i];
-            let mut a = vec![0f32; vpt];
-            table.analytic(&texel_lobes[t], &mut a);
-            btf.texel_abrdf(t, out);
-            for (o, x) in out.iter_mut().zip(&a) {
-                *o -= x;
-            }
-        };
-        // Hold the cluster's residuals in memory when they take at most 1 GiB.
-        let cached: Option<Vec<f32>> = (m.len() * vpt * 4 <= 1 << 30).then(|| {
-            let mut all = vec![0f32; m.len() * vpt];
-            all.par_chunks_mut(vpt).enumerate().for_each(|(i, row)| residual_row(i, row));
-            all
-        });
-        let rows = |i: usize, out: &mut [f32]| match &cached {
-            Some(all) => out.copy_from_slice(&all[i * vpt..(i + 1) * vpt]),
-            None => residual_row(i, out),
-        };
-        let p = pca::pca(
-            m.len(),
-            vpt,
-            &rows,
-            k,
-            opts.pca_oversample,
-            opts.pca_iters,
-            opts.seed ^ ((c as u64 + 1) << 32),
-        );
-        let mean: Vec<f32> = p.mean.iter().map(|&x| prec.round(x)).collect();
-        let mut comps: Vec<f32> = p.components.iter().map(|&x| prec.round(x)).collect();
-        comps.resize(k * vpt, 0.0);
-        let kk = k;
-        // Gram of the rounded components, for least-squares coefficients.
-        let mut ug = vec![0f64; kk * kk];
-        for a in 0..kk {
-            for b in 0..kk {
-                ug[a * kk + b] = comps[a * vpt..(a + 1) * vpt]
-                    .iter()
-                    .zip(&comps[b * vpt..(b + 1) * vpt])
-                    .map(|(x, y)| *x as f64 * *y as f64)
-                    .sum();
-            }
-        }
-        let results: Vec<(Vec<f32>, f64, f64, f32)> = (0..m.len())
-            .into_par_iter()
-            .map_init(
-                || (vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt]),
-                |(e, b, a), i| {
-                    let t = m[i];
-                    btf.texel_abrdf(t, b);
-                    table.analytic(&texel_lobes[t], a);
-                    for ((x, &bv), &av) in e.iter_mut().zip(b.iter()).zip(a.iter()) {
-                        *x = bv - av;
-                    }
-                    let ea = linalg::dot_f32(e, e);
-                    for (x, mv) in e.iter_mut().zip(&mean) {
-                        *x -= mv;
-                    }
-                    let mut rhs: Vec<f64> = (0..kk)
-                        .map(|q| linalg::dot_f32(&comps[q * vpt..(q + 1) * vpt], e))
-                        .collect();
-                    let mut g = ug.clone();
-                    if kk > 0 && !linalg::cholesky_solve(&mut g, kk, &mut rhs) {
-                        rhs.iter_mut().for_each(|x| *x = 0.0);
-                    }
-                    let coef: Vec<f32> = rhs.iter().map(|&x| x as f32).collect();
-                    // Error of the model as evaluated (Spmm::eval_texel_captured order).
-                    let mut r = mean.clone();
-                    for (q, &aq) in coef.iter().enumerate() {
-                        for (x, &u) in r.iter_mut().zip(&comps[q * vpt..(q + 1) * vpt]) {
-                            *x += aq * u;
-                        }
-                    }
-                    let ef: f64 = b
-                        .iter()
-                        .zip(a.iter())
-                        .zip(&r)
-                        .map(|((&bv, &av), &rv)| ((av + rv) - bv) as f64)
-                        .map(|d| d * d)
-                        .sum();
-                    let bmax = b.iter().fold(0f32, |a, &x| a.max(x));
-                    progress.advance(1);
-                    (coef, ea, ef, bmax)
-                },
-            )
-            .collect();
-        for (i, (coef, ea, ef, bmax)) in results.into_iter().enumerate() {
-            let t = m[i];
-            source_max = source_max.max(bmax);
-            coefficients[t * k..(t + 1) * k].copy_from_slice(&coef);
-            err_analytic[t] = ea;
-            err_full[t] = ef;
-        }
-        clusters.push(SpmmCluster { lobes: table.lobes.clone(), mean, components: comps });
+    for (t, (coef, ea, ef, bmax)) in results.into_iter().enumerate() {
+        source_max = source_max.max(bmax);
+        coefficients[t * k..(t + 1) * k].copy_from_slice(&coef);
+        err_analytic[t] = ea;
+        err_full[t] = ef;
     }
+    let clusters: Vec<SpmmCluster> = tables
+        .into_iter()
+        .zip(bases)
+        .map(|(table, basis)| SpmmCluster {
+            lobes: table.lobes,
+            mean: basis.mean,
+            components: basis.comps,
+        })
+        .collect();
 
     let n_values = (n_texels * vpt) as f64;
     let total_lobes: usize = texel_lobes.iter().map(|l| l.len()).sum();
@@ -733,7 +931,7 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         views: btf.views().clone(),
         lights: btf.lights().clone(),
         components: k,
-        basis_precision: prec,
+        basis_precision: opts.basis_precision,
         clusters,
         cluster_ids,
         lobe_counts,
@@ -958,6 +1156,80 @@ mod tests {
     }
 
     #[test]
+    fn spread_pairs_cover_the_lights_of_a_regular_grid() {
+        assert_eq!(spread_pairs(100, 200), (0..100).collect::<Vec<_>>());
+        let p = spread_pairs(81 * 81, 729);
+        assert_eq!(p.len(), 729);
+        for (i, &x) in p.iter().enumerate() {
+            assert!((9 * i..9 * (i + 1)).contains(&x), "pair {i}: {x}");
+        }
+        // A stride of 9 would see lights 0, 9, ..., 72 only.
+        let mut lights: Vec<usize> = p.iter().map(|x| x % 81).collect();
+        lights.sort_unstable();
+        lights.dedup();
+        assert!(lights.len() >= 72, "{} distinct lights", lights.len());
+    }
+
+    #[test]
+    fn refinement_rounds_do_not_raise_the_error() {
+        let btf = known_lobe_btf(0.01);
+        let base =
+            FitOptions { clusters: 3, representatives: 1, rounds: 0, ..FitOptions::default() };
+        let k = Some(base.components);
+        let r0 = rmse(&fit(&btf, &base, &NoProgress).unwrap(), &btf, k);
+        for (rounds, candidates) in [(1, 1), (2, 3)] {
+            let o = FitOptions { rounds, reassign_candidates: candidates, ..base.clone() };
+            let r = rmse(&fit(&btf, &o, &NoProgress).unwrap(), &btf, k);
+            assert!(r <= r0 * (1.0 + 1e-4), "{rounds} rounds x {candidates}: {r} vs {r0}");
+        }
+    }
+
+    #[test]
+    fn sharp_lobes_are_aimed_at_each_texels_normal() {
+        // Every texel: a glossy coat (Cook-Torrance, m = 0.05) whose normal leans by its own
+        // 0.5 to 3 degrees, over a Lambertian base; more texels than one residual component
+        // can follow. (How near the aimed normals come is tested in `sharp`.)
+        let s = Sampling::ubo2003();
+        let mut btf =
+            Btf::zeros(6, 6, s.clone(), s.clone(), Storage::F32, BtfMeta::default()).unwrap();
+        let dirs = s.directions().to_vec();
+        let normal = |t: usize| {
+            let theta = (0.5 + 2.5 * t as f32 / 35.0).to_radians();
+            velvet_brdf::dir_from_theta_phi(theta, 0.4 * t as f32)
+        };
+        let base = Lobe::with_tilt(LobeModel::Lambertian, [0.0; 3], 0.0, 0.0);
+        btf.par_fill_texels(|t, out| {
+            let coat = Lobe {
+                model: LobeModel::CookTorrance,
+                params: [0.05, 0.05, 0.0],
+                frame: velvet_brdf::Frame::from_normal(normal(t)),
+            };
+            for (v, wo) in dirs.iter().enumerate() {
+                for (l, wi) in dirs.iter().enumerate() {
+                    let (c, d) = (coat.eval(*wi, *wo), base.eval(*wi, *wo));
+                    let i = (v * dirs.len() + l) * 3;
+                    out[i..i + 3].copy_from_slice(&[c + 0.3 * d, c + 0.2 * d, c + 0.1 * d]);
+                }
+            }
+        });
+        let on =
+            FitOptions { clusters: 1, representatives: 1, components: 1, ..FitOptions::default() };
+        let off = FitOptions { sharp_lattice_deg: 0.0, ..on.clone() };
+        let (a, b) = (fit(&btf, &on, &NoProgress).unwrap(), fit(&btf, &off, &NoProgress).unwrap());
+        let (ra, rb) = (rmse(&a, &btf, Some(on.components)), rmse(&b, &btf, Some(on.components)));
+        assert!(ra < 0.5 * rb, "RMSE with aiming {ra}, without {rb}");
+        assert!(a.dictionary().len() > b.dictionary().len());
+        // Each texel's strongest lobe is its coat.
+        for t in 0..36 {
+            let (lobe, _) = a
+                .lobes_of(t)
+                .max_by(|x, y| (x.1[2] * col_norm(&x.0)).total_cmp(&(y.1[2] * col_norm(&y.0))))
+                .expect("at least one lobe");
+            assert_eq!(lobe.model, LobeModel::CookTorrance, "texel {t}");
+        }
+    }
+
+    #[test]
     fn options_are_validated() {
         let btf = Btf::zeros(
             2,
@@ -975,6 +1247,7 @@ mod tests {
             FitOptions { blasso_step: 0.0, ..FitOptions::default() },
             FitOptions { tilt_step_deg: 40.0, ..FitOptions::default() },
             FitOptions { components: 5000, ..FitOptions::default() },
+            FitOptions { reassign_candidates: 0, ..FitOptions::default() },
         ] {
             assert!(fit(&btf, &bad, &NoProgress).is_err());
         }

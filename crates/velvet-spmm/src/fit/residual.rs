@@ -1,0 +1,226 @@
+//! The residual local PCA of one cluster (Mueller et al. 2003, "Compression and real-time
+//! rendering of measured BTFs using local PCA"): the mean and leading principal components of
+//! `eps = B - analytic` over the cluster's texels, rounded to the basis precision, and the
+//! least-squares coefficients of one texel against the rounded basis.
+
+use rayon::prelude::*;
+use velvet_btf::Btf;
+
+use crate::fit::{DictTable, TexelLobes, linalg, pca};
+use crate::model::BasisPrecision;
+
+/// A cluster's residual basis as stored (values rounded to the basis precision).
+#[derive(Clone, Debug)]
+pub(crate) struct ResidualBasis {
+    /// Mean residual, `vpt` values.
+    pub mean: Vec<f32>,
+    /// `k` components, component `q` at `[q * vpt .. (q + 1) * vpt]` (zero-padded to `k`).
+    pub comps: Vec<f32>,
+    /// Components kept.
+    pub k: usize,
+    /// Gram matrix of the rounded components, `k x k`.
+    gram: Vec<f64>,
+}
+
+impl ResidualBasis {
+    /// The basis of `mean` and `comps` (already rounded).
+    pub fn new(mean: Vec<f32>, comps: Vec<f32>, k: usize) -> ResidualBasis {
+        let vpt = mean.len();
+        let mut gram = vec![0f64; k * k];
+        for a in 0..k {
+            for b in 0..=a {
+                let v =
+                    linalg::dot_f32(&comps[a * vpt..(a + 1) * vpt], &comps[b * vpt..(b + 1) * vpt]);
+                gram[a * k + b] = v;
+                gram[b * k + a] = v;
+            }
+        }
+        ResidualBasis { mean, comps, k, gram }
+    }
+
+    /// Gram matrix of the rounded components, `k x k`.
+    pub fn gram(&self) -> &[f64] {
+        &self.gram
+    }
+
+    /// Least-squares coefficients of the residual `e = B - analytic` (overwritten by
+    /// `e - mean`) against the components. Zero coefficients when the Gram matrix is singular.
+    pub fn coefficients(&self, e: &mut [f32]) -> Vec<f32> {
+        let vpt = self.mean.len();
+        for (x, m) in e.iter_mut().zip(&self.mean) {
+            *x -= m;
+        }
+        let mut rhs: Vec<f64> =
+            (0..self.k).map(|q| linalg::dot_f32(&self.comps[q * vpt..(q + 1) * vpt], e)).collect();
+        let mut g = self.gram.clone();
+        if self.k > 0 && !linalg::cholesky_solve(&mut g, self.k, &mut rhs) {
+            rhs.iter_mut().for_each(|x| *x = 0.0);
+        }
+        rhs.iter().map(|&x| x as f32).collect()
+    }
+
+    /// `mean + sum_q coef_q u_q` into `out` (f32, in the evaluation order).
+    pub fn reconstruct(&self, coef: &[f32], out: &mut [f32]) {
+        let vpt = self.mean.len();
+        out.copy_from_slice(&self.mean);
+        for (q, &aq) in coef.iter().enumerate() {
+            for (x, &u) in out.iter_mut().zip(&self.comps[q * vpt..(q + 1) * vpt]) {
+                *x += aq * u;
+            }
+        }
+    }
+
+    /// Squared error `|b - (analytic + mean + sum_q coef_q u_q)|^2` in the evaluation order of
+    /// [`crate::model::Spmm::eval_texel_captured`] (f32, the residual summed first).
+    pub fn error(&self, b: &[f32], analytic: &[f32], coef: &[f32], scratch: &mut [f32]) -> f64 {
+        self.reconstruct(coef, scratch);
+        b.iter()
+            .zip(analytic)
+            .zip(scratch.iter())
+            .map(|((&bv, &av), &rv)| ((av + rv) - bv) as f64)
+            .map(|d| d * d)
+            .sum()
+    }
+}
+
+/// Settings of the residual PCA.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ResidualOptions {
+    pub components: usize,
+    pub precision: BasisPrecision,
+    pub oversample: usize,
+    pub iters: usize,
+    pub seed: u64,
+}
+
+/// The residual basis of the texels `members` of one cluster whose analytic parts are
+/// `lobes[t]` over `table`.
+pub(crate) fn cluster_basis(
+    btf: &Btf,
+    table: &DictTable,
+    members: &[usize],
+    lobes: &[TexelLobes],
+    opts: &ResidualOptions,
+) -> ResidualBasis {
+    let vpt = btf.values_per_texel();
+    let k = opts.components;
+    let residual_row = |i: usize, out: &mut [f32], a: &mut [f32]| {
+        let t = members[i];
+        table.analytic(&lobes[t], a);
+        btf.texel_abrdf(t, out);
+        for (o, x) in out.iter_mut().zip(a.iter()) {
+            *o -= x;
+        }
+    };
+    // Hold the cluster's residuals in memory when they take at most 1 GiB.
+    let cached: Option<Vec<f32>> = (members.len() * vpt * 4 <= 1 << 30).then(|| {
+        let mut all = vec![0f32; members.len() * vpt];
+        all.par_chunks_mut(vpt)
+            .enumerate()
+            .for_each_init(|| vec![0f32; vpt], |a, (i, row)| residual_row(i, row, a));
+        all
+    });
+    let rows = |i: usize, out: &mut [f32]| match &cached {
+        Some(all) => out.copy_from_slice(&all[i * vpt..(i + 1) * vpt]),
+        None => residual_row(i, out, &mut vec![0f32; vpt]),
+    };
+    let p = pca::pca(members.len(), vpt, &rows, k, opts.oversample, opts.iters, opts.seed);
+    let prec = opts.precision;
+    let mean: Vec<f32> = p.mean.iter().map(|&x| prec.round(x)).collect();
+    let mut comps: Vec<f32> = p.components.iter().map(|&x| prec.round(x)).collect();
+    comps.resize(k * vpt, 0.0);
+    ResidualBasis::new(mean, comps, k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::candidates::Grid;
+    use crate::model::test_models::small_sampling;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
+    use velvet_brdf::{Lobe, LobeModel};
+    use velvet_btf::{BtfMeta, Storage};
+
+    #[test]
+    fn coefficients_are_least_squares_and_error_matches_a_direct_sum() {
+        let (vpt, k) = (90, 3);
+        let mut rng = Pcg64Mcg::seed_from_u64(4);
+        let mean: Vec<f32> = (0..vpt).map(|_| rng.random_range(-0.1f32..0.1)).collect();
+        let comps: Vec<f32> = (0..k * vpt).map(|_| rng.random_range(-0.2f32..0.2)).collect();
+        let basis = ResidualBasis::new(mean.clone(), comps.clone(), k);
+        let b: Vec<f32> = (0..vpt).map(|_| rng.random_range(0.0f32..1.0)).collect();
+        let a: Vec<f32> = (0..vpt).map(|_| rng.random_range(0.0f32..0.5)).collect();
+        let mut e: Vec<f32> = b.iter().zip(&a).map(|(x, y)| x - y).collect();
+        let coef = basis.coefficients(&mut e);
+        // Least squares: the remaining error is orthogonal to every component.
+        let r: Vec<f64> = (0..vpt)
+            .map(|i| {
+                b[i] as f64
+                    - a[i] as f64
+                    - mean[i] as f64
+                    - (0..k).map(|q| coef[q] as f64 * comps[q * vpt + i] as f64).sum::<f64>()
+            })
+            .collect();
+        for q in 0..k {
+            let dot: f64 = (0..vpt).map(|i| r[i] * comps[q * vpt + i] as f64).sum();
+            assert!(dot.abs() < 1e-4, "component {q}: residual . u = {dot}");
+        }
+        let direct: f64 = r.iter().map(|x| x * x).sum();
+        let mut scratch = vec![0f32; vpt];
+        let err = basis.error(&b, &a, &coef, &mut scratch);
+        assert!((err - direct).abs() < 1e-5 * direct, "{err} vs {direct}");
+    }
+
+    #[test]
+    fn residuals_in_a_low_dimensional_affine_space_are_reproduced() {
+        let (views, lights) = (small_sampling(7, 0.1), small_sampling(6, 0.5));
+        let grid = Grid::new(&views, &lights);
+        let lobe = Lobe::with_tilt(LobeModel::Lambertian, [0.0; 3], 0.1, 0.5);
+        let table = DictTable::new(&grid, vec![lobe]);
+        let mut btf =
+            Btf::zeros(5, 4, views.clone(), lights.clone(), Storage::F32, BtfMeta::default())
+                .unwrap();
+        let vpt = btf.values_per_texel();
+        let mut rng = Pcg64Mcg::seed_from_u64(8);
+        let shapes: Vec<Vec<f32>> =
+            (0..3).map(|_| (0..vpt).map(|_| rng.random_range(-0.1f32..0.1)).collect()).collect();
+        let weights: Vec<[f32; 3]> = (0..20).map(|t| [0.2 + 0.01 * t as f32, 0.3, 0.1]).collect();
+        btf.par_fill_texels(|t, out| {
+            let mut a = vec![0f32; vpt];
+            table.analytic(&[(0, weights[t])], &mut a);
+            let (s1, s2) = ((t as f32 * 0.7).sin(), (t as f32 * 1.3).cos());
+            for i in 0..vpt {
+                out[i] = a[i] + shapes[0][i] + s1 * shapes[1][i] + s2 * shapes[2][i];
+            }
+        });
+        let lobes: Vec<Vec<(u16, [f32; 3])>> = (0..20).map(|t| vec![(0, weights[t])]).collect();
+        let members: Vec<usize> = (0..20).collect();
+        let opts = ResidualOptions {
+            components: 2,
+            precision: BasisPrecision::F32,
+            oversample: 4,
+            iters: 4,
+            seed: 1,
+        };
+        let basis = cluster_basis(&btf, &table, &members, &lobes, &opts);
+        let (mut b, mut a, mut scratch) = (vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt]);
+        for t in 0..20 {
+            btf.texel_abrdf(t, &mut b);
+            table.analytic(&lobes[t], &mut a);
+            let mut e: Vec<f32> = b.iter().zip(&a).map(|(x, y)| x - y).collect();
+            let coef = basis.coefficients(&mut e);
+            let err = basis.error(&b, &a, &coef, &mut scratch);
+            assert!(err < 1e-9, "texel {t}: error {err}");
+        }
+        // With f16 storage the basis holds f16 values.
+        let h = cluster_basis(
+            &btf,
+            &table,
+            &members,
+            &lobes,
+            &ResidualOptions { precision: BasisPrecision::F16, ..opts },
+        );
+        assert!(h.comps.iter().chain(&h.mean).all(|&x| BasisPrecision::F16.round(x) == x));
+    }
+}
