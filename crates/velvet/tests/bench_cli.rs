@@ -19,6 +19,22 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
+/// Runs `velvet ARGS` (a GPU benchmark) and returns its output when it succeeded; `None`
+/// (the test skips) when no GPU adapter is usable, which fails under `CI`.
+fn bench_or_skip(args: &[&str], dir: &Path) -> Option<Output> {
+    let out = velvet(args, dir);
+    let stderr = text(&out.stderr);
+    if !out.status.success() && stderr.contains("no GPU adapter") {
+        if std::env::var_os("CI").is_some() {
+            panic!("CI is set and no GPU adapter is usable:\n{stderr}");
+        }
+        eprintln!("skipping GPU test: {stderr}");
+        return None;
+    }
+    assert!(out.status.success(), "velvet bench failed:\n{}\n{stderr}", text(&out.stdout));
+    Some(out)
+}
+
 /// The light counts of the default lights sweep and the scenes it runs.
 const LIGHTS: [u64; 6] = [0, 1, 2, 4, 8, 16];
 const SCENES: [&str; 4] = ["cornell", "plane", "spheres:4", "drape"];
@@ -41,16 +57,7 @@ fn tiny_bench_writes_csv_json_and_charts() {
         "-o",
         "out",
     ];
-    let out = velvet(&args, d);
-    let stderr = text(&out.stderr);
-    if !out.status.success() && stderr.contains("no GPU adapter") {
-        if std::env::var_os("CI").is_some() {
-            panic!("CI is set and no GPU adapter is usable:\n{stderr}");
-        }
-        eprintln!("skipping GPU test: {stderr}");
-        return;
-    }
-    assert!(out.status.success(), "velvet bench failed:\n{}\n{stderr}", text(&out.stdout));
+    let Some(out) = bench_or_skip(&args, d) else { return };
     let stdout = text(&out.stdout);
     assert!(stdout.contains("light scaling") && stdout.contains("direct+specular+ao"), "{stdout}");
 
@@ -256,16 +263,9 @@ fn viewer_sweep_times_the_interface_off_screen() {
         "-o",
         "out",
     ];
-    let out = velvet(&args, d);
-    let stderr = text(&out.stderr);
-    if !out.status.success() && stderr.contains("no GPU adapter") {
-        if std::env::var_os("CI").is_some() {
-            panic!("CI is set and no GPU adapter is usable:\n{stderr}");
-        }
-        eprintln!("skipping GPU test: {stderr}");
+    if bench_or_skip(&args, d).is_none() {
         return;
     }
-    assert!(out.status.success(), "velvet bench failed:\n{}\n{stderr}", text(&out.stdout));
     let json: Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
     let points = json["points"].as_array().unwrap();

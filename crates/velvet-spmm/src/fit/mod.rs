@@ -276,18 +276,23 @@ struct DictTable {
     gram: Vec<f64>,
 }
 
+/// Each lobe's values over `grid` (one column per lobe).
+fn lobe_columns(grid: &Grid, lobes: &[Lobe]) -> Vec<Vec<f32>> {
+    lobes
+        .par_iter()
+        .map(|lobe| {
+            let mut c = vec![0f32; grid.pairs()];
+            grid.column(lobe, &mut c);
+            c
+        })
+        .collect()
+}
+
 impl DictTable {
     fn new(grid: &Grid, lobes: Vec<Lobe>) -> DictTable {
         let l = lobes.len();
         let pairs = grid.pairs();
-        let lobe_major: Vec<Vec<f32>> = lobes
-            .iter()
-            .map(|lobe| {
-                let mut c = vec![0f32; pairs];
-                grid.column(lobe, &mut c);
-                c
-            })
-            .collect();
+        let lobe_major = lobe_columns(grid, &lobes);
         let mut cols = vec![0f32; pairs * l];
         for (j, c) in lobe_major.iter().enumerate() {
             for (p, &x) in c.iter().enumerate() {
@@ -314,14 +319,7 @@ impl DictTable {
     fn extended(&self, grid: &Grid, extra: &[Lobe]) -> DictTable {
         let (l0, pairs) = (self.len(), grid.pairs());
         let l = l0 + extra.len();
-        let extra_cols: Vec<Vec<f32>> = extra
-            .par_iter()
-            .map(|lobe| {
-                let mut c = vec![0f32; pairs];
-                grid.column(lobe, &mut c);
-                c
-            })
-            .collect();
+        let extra_cols = lobe_columns(grid, extra);
         let mut cols = vec![0f32; pairs * l];
         for (p, row) in cols.chunks_exact_mut(l).enumerate() {
             row[..l0].copy_from_slice(&self.cols[p * l0..(p + 1) * l0]);
