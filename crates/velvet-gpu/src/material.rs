@@ -35,6 +35,18 @@ pub enum MaterialData {
     Btf { btf: Arc<Btf>, tile_mm: f32, rotation_deg: f32 },
 }
 
+/// The largest residual component count K among `materials`' SPMMs (0 without any).
+pub fn max_components<'a>(materials: impl IntoIterator<Item = &'a MaterialData>) -> u32 {
+    materials
+        .into_iter()
+        .filter_map(|m| match m {
+            MaterialData::Spmm { model, .. } => Some(model.components() as u32),
+            _ => None,
+        })
+        .max()
+        .unwrap_or(0)
+}
+
 /// One material slot of the scene.
 #[derive(Clone, Debug)]
 pub struct ResolvedMaterial {

@@ -114,47 +114,22 @@ pub fn measure(
 ) -> Result<HeadlessTimes> {
     let (w, h) = (opts.size.0.max(1), opts.size.1.max(1));
     let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), opts.seed)?;
-    let device = ctx.device.clone();
-    let queue = ctx.queue.clone();
     let mut egui = (opts.interface != Interface::Off).then(|| Egui::new(ctx, &ws, (w, h), opts));
     let frames = opts.frames_per_redraw.max(1);
     let mut out = HeadlessTimes::default();
     let mut in_flight: std::collections::VecDeque<wgpu::SubmissionIndex> = Default::default();
     let mut last_end = None;
     for i in 0..opts.warmup + opts.redraws {
+        let (index, ui_cpu_ms) = redraw(ctx, &mut ws, egui.as_mut(), (w, h), frames, false)?;
         let timed = i >= opts.warmup;
-        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("velvet headless redraw"),
-        });
-        let mut extra = Vec::new();
-        let t0 = Instant::now();
-        let jobs = egui.as_mut().map(|e| e.pass(&mut ws, (w, h)));
-        let pass_s = t0.elapsed().as_secs_f64();
-        ws.sync()?;
-        ws.encode(&mut enc, frames);
-        if let (Some(e), Some((jobs, screen, deltas))) = (&mut egui, &jobs) {
-            let t1 = Instant::now();
-            for (id, d) in &deltas.set {
-                for delta in d {
-                    e.renderer.update_texture(&device, &queue, *id, delta);
-                }
-            }
-            extra = e.renderer.update_buffers(&device, &queue, &mut enc, jobs, screen);
-            e.draw(&mut enc, jobs, screen, false);
-            if timed {
-                out.ui_cpu_ms.push((pass_s + t1.elapsed().as_secs_f64()) * 1e3);
-            }
+        if timed && let Some(ms) = ui_cpu_ms {
+            out.ui_cpu_ms.push(ms);
         }
-        in_flight.push_back(queue.submit(extra.into_iter().chain([enc.finish()])));
-        if let (Some(e), Some((_, _, deltas))) = (&mut egui, &jobs) {
-            for id in &deltas.free {
-                e.renderer.free_texture(id);
-            }
-        }
+        in_flight.push_back(index);
         // Two redraws in flight, as with the window's surface.
         if in_flight.len() > 1 {
             let index = in_flight.pop_front().expect("two in flight");
-            wait(&device, Some(index))?;
+            wait(&ctx.device, Some(index))?;
         }
         let end = Instant::now();
         if timed && let Some(prev) = last_end {
@@ -162,36 +137,66 @@ pub fn measure(
         }
         last_end = Some(end);
     }
-    wait(&device, None)?;
+    wait(&ctx.device, None)?;
     // The interface's GPU time: serial redraws, each read back.
     if let Some(e) = &mut egui
         && e.timer.is_some()
     {
         for _ in 0..opts.redraws.min(64) {
-            let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("velvet headless timed redraw"),
-            });
-            let (jobs, screen, deltas) = e.pass(&mut ws, (w, h));
-            ws.encode(&mut enc, frames);
-            for (id, d) in &deltas.set {
-                for delta in d {
-                    e.renderer.update_texture(&device, &queue, *id, delta);
-                }
-            }
-            let extra = e.renderer.update_buffers(&device, &queue, &mut enc, &jobs, &screen);
-            e.draw(&mut enc, &jobs, &screen, true);
-            queue.submit(extra.into_iter().chain([enc.finish()]));
-            for id in &deltas.free {
-                e.renderer.free_texture(id);
-            }
+            redraw(ctx, &mut ws, Some(&mut *e), (w, h), frames, true)?;
             let t = e.timer.as_ref().expect("checked above");
-            let bytes = map_read(&device, &t.readback)?;
+            let bytes = map_read(&ctx.device, &t.readback)?;
             let ticks: &[u64] = bytemuck::cast_slice(&bytes);
             out.ui_gpu_ms.push(ticks[1].saturating_sub(ticks[0]) as f64 * t.period_ns * 1e-6);
         }
     }
     out.frames = ws.frames_accumulated();
     Ok(out)
+}
+
+/// One redraw: the interface pass (if any), the frames, the interface's upload and render pass
+/// (with timestamps when `timed`), one submission. Returns the submission and the interface's
+/// CPU milliseconds (its pass, upload and recording; not the frames' recording).
+fn redraw(
+    ctx: &GpuContext,
+    ws: &mut Workspace,
+    egui: Option<&mut Egui>,
+    size: (u32, u32),
+    frames: u32,
+    timed: bool,
+) -> Result<(wgpu::SubmissionIndex, Option<f64>)> {
+    let (device, queue) = (&ctx.device, &ctx.queue);
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+        label: Some("velvet headless redraw"),
+    });
+    let t0 = Instant::now();
+    let mut egui = egui.map(|e| {
+        let pass = e.pass(ws, size);
+        (e, pass)
+    });
+    let pass_s = t0.elapsed().as_secs_f64();
+    ws.sync()?;
+    ws.encode(&mut enc, frames);
+    let mut extra = Vec::new();
+    let mut ui_cpu_ms = None;
+    if let Some((e, (jobs, screen, deltas))) = &mut egui {
+        let t1 = Instant::now();
+        for (id, d) in &deltas.set {
+            for delta in d {
+                e.renderer.update_texture(device, queue, *id, delta);
+            }
+        }
+        extra = e.renderer.update_buffers(device, queue, &mut enc, jobs, screen);
+        e.draw(&mut enc, jobs, screen, timed);
+        ui_cpu_ms = Some((pass_s + t1.elapsed().as_secs_f64()) * 1e3);
+    }
+    let index = queue.submit(extra.into_iter().chain([enc.finish()]));
+    if let Some((e, (_, _, deltas))) = &mut egui {
+        for id in &deltas.free {
+            e.renderer.free_texture(id);
+        }
+    }
+    Ok((index, ui_cpu_ms))
 }
 
 fn wait(device: &wgpu::Device, index: Option<wgpu::SubmissionIndex>) -> Result<()> {

@@ -401,14 +401,7 @@ impl Workspace {
 
     /// The residual components of the SPMM slots: the largest `K`.
     pub fn max_components(&self) -> u32 {
-        self.slots
-            .iter()
-            .filter_map(|s| match &s.data {
-                MaterialData::Spmm { model, .. } => Some(model.components() as u32),
-                _ => None,
-            })
-            .max()
-            .unwrap_or(0)
+        velvet_gpu::material::max_components(self.slots.iter().map(|s| &s.data))
     }
 
     /// Whether any SPMM slot has a raw BTF to compare with.

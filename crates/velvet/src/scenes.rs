@@ -24,6 +24,27 @@ pub struct DemoCache {
     pub size: u32,
 }
 
+/// The command-line options that locate the demo materials (`velvet render`, `view`, `bench`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Built-in scenes: texels per side of the demo materials.
+    #[arg(long, default_value_t = 64)]
+    pub material_size: u32,
+    /// Cache folder of the demo materials (default as for `velvet demo`).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+}
+
+impl DemoArgs {
+    /// The demo cache these options name.
+    pub fn cache(&self) -> DemoCache {
+        DemoCache {
+            dir: self.cache.clone().unwrap_or_else(crate::cmd::demo::default_cache_dir),
+            size: self.material_size,
+        }
+    }
+}
+
 impl DemoCache {
     /// The SPMM and BTF files of `kind`; the one that is `needed` (the BTF with `raw`, else
     /// the SPMM) is generated and fitted first if missing.

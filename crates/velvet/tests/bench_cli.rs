@@ -1,19 +1,14 @@
 //! End-to-end tests of `velvet bench`: a tiny run on whatever adapter there is (lavapipe in CI)
 //! and `--compare` of two records.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
+
+use common::velvet;
 
 use serde_json::{Value, json};
-
-fn velvet(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_velvet"))
-        .args(args)
-        .current_dir(dir)
-        .env("VELVET_CACHE", dir.join("cache"))
-        .output()
-        .expect("run velvet")
-}
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()

@@ -1,17 +1,11 @@
 //! End-to-end tests of the `velvet` program: every subcommand a user reaches from the README,
 //! on tiny data.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn velvet(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_velvet"))
-        .args(args)
-        .current_dir(dir)
-        .env("VELVET_CACHE", dir.join("cache"))
-        .output()
-        .expect("run velvet")
-}
+use std::path::Path;
+
+use common::velvet;
 
 fn ok(args: &[&str], dir: &Path) -> String {
     let out = velvet(args, dir);

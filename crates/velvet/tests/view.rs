@@ -3,8 +3,12 @@
 //! the same view, size, frames and seed. With `CI` set, a missing `xvfb-run` or GPU adapter is a
 //! failure (scripts/deps.sh installs Xvfb and Mesa's lavapipe).
 
+mod common;
+
 use std::path::Path;
 use std::process::{Command, Output};
+
+use common::velvet;
 
 fn ci() -> bool {
     std::env::var_os("CI").is_some_and(|v| !v.is_empty())
@@ -25,15 +29,6 @@ fn under_xvfb(args: &[&str], dir: &Path) -> Output {
         .env_remove("WAYLAND_DISPLAY")
         .output()
         .expect("run xvfb-run")
-}
-
-fn velvet(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_velvet"))
-        .args(args)
-        .current_dir(dir)
-        .env("VELVET_CACHE", dir.join("cache"))
-        .output()
-        .expect("run velvet")
 }
 
 /// `Some(stderr)` on success; `None` (skip) when there is no display server or adapter outside

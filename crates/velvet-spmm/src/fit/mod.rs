@@ -276,6 +276,24 @@ struct DictTable {
     gram: Vec<f64>,
 }
 
+/// Recomputes with `basis_of` the residual basis of every cluster marked in `changed`, as a
+/// "residual" progress stage of one step per cluster.
+fn refit_bases(
+    progress: &dyn FitProgress,
+    changed: &[bool],
+    bases: &mut [ResidualBasis],
+    basis_of: impl Fn(usize) -> ResidualBasis,
+) {
+    debug_assert_eq!(changed.len(), bases.len());
+    progress.stage("residual", changed.len() as u64);
+    for (c, basis) in bases.iter_mut().enumerate() {
+        if changed[c] {
+            *basis = basis_of(c);
+        }
+        progress.advance(1);
+    }
+}
+
 /// Each lobe's values over `grid` (one column per lobe).
 fn lobe_columns(grid: &Grid, lobes: &[Lobe]) -> Vec<Vec<f32>> {
     lobes
@@ -722,14 +740,9 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         for (t, &c) in cluster_ids.iter().enumerate() {
             members[c as usize].push(t);
         }
-        progress.stage("residual", nc as u64);
-        for c in 0..nc {
-            if changed[c] {
-                bases[c] =
-                    residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c));
-            }
-            progress.advance(1);
-        }
+        refit_bases(progress, &changed, &mut bases, |c| {
+            residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c))
+        });
     }
     // 8. Sharp lobes aimed at every texel's own normals, against the texel less its residual
     // part; the moved lobes join their cluster's dictionary and the residual bases are refitted.
@@ -822,14 +835,9 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
                 tables[c] = tables[c].extended(&grid, &extra[c]);
             }
         }
-        progress.stage("residual", nc as u64);
-        for c in 0..nc {
-            if changed[c] {
-                bases[c] =
-                    residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c));
-            }
-            progress.advance(1);
-        }
+        refit_bases(progress, &changed, &mut bases, |c| {
+            residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c))
+        });
     }
 
     // Drop clusters left without texels.

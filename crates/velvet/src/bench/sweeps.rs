@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use glam::{Vec2, Vec3};
 use serde_json::{Value, json};
 use velvet_btf::generate::MaterialKind;
+use velvet_gpu::material::max_components;
 use velvet_gpu::{
     GpuContext, MaterialCache, MaterialData, PreparedScene, Renderer, RendererOptions,
     ResolvedMaterial,
@@ -60,6 +61,33 @@ pub struct Base {
 }
 
 impl Base {
+    /// This point at render settings `s`, nothing measured yet.
+    pub fn point(self, s: &RenderSettings) -> Point {
+        Point {
+            sweep: self.sweep.to_string(),
+            scene: self.scene,
+            label: self.label,
+            params: self.params,
+            width: s.width,
+            height: s.height,
+            specular_depth: s.specular_depth,
+            ambient_occlusion: s.ambient_occlusion,
+            components: s.residual_components,
+            frames: 0,
+            warmup: 0,
+            timing: String::new(),
+            gpu_ms: None,
+            wall_ms: None,
+            counts: None,
+            rays_per_s: None,
+            spmm_evals_per_s: None,
+            material_bytes: None,
+            extra: BTreeMap::new(),
+            note: None,
+            skipped: None,
+        }
+    }
+
     pub fn new(sweep: &'static str, scene: &str, label: String, params: &[(&str, Value)]) -> Base {
         Base {
             sweep,
@@ -142,18 +170,6 @@ pub fn coverage_scene(
     Ok(s)
 }
 
-/// The highest residual component count of the SPMM materials (0 without any).
-pub fn max_components(materials: &[ResolvedMaterial]) -> u32 {
-    materials
-        .iter()
-        .filter_map(|m| match &m.data {
-            MaterialData::Spmm { model, .. } => Some(model.components() as u32),
-            _ => None,
-        })
-        .max()
-        .unwrap_or(0)
-}
-
 /// Runs the sweeps, collecting points.
 pub struct Runner<'a> {
     pub ctx: &'a GpuContext,
@@ -213,29 +229,7 @@ impl<'a> Runner<'a> {
     /// Records a point that could not be measured.
     fn skip(&mut self, base: Base, s: RenderSettings, why: String) {
         eprintln!("skipped {} {} {}: {why}", base.sweep, base.scene, base.label);
-        let p = Point {
-            sweep: base.sweep.to_string(),
-            scene: base.scene,
-            label: base.label,
-            params: base.params,
-            width: s.width,
-            height: s.height,
-            specular_depth: s.specular_depth,
-            ambient_occlusion: s.ambient_occlusion,
-            components: s.residual_components,
-            frames: 0,
-            warmup: 0,
-            timing: String::new(),
-            gpu_ms: None,
-            wall_ms: None,
-            counts: None,
-            rays_per_s: None,
-            spmm_evals_per_s: None,
-            material_bytes: None,
-            extra: BTreeMap::new(),
-            note: None,
-            skipped: Some(why),
-        };
+        let p = Point { skipped: Some(why), ..base.point(&s) };
         print_point(&p);
         self.points.push(p);
     }
@@ -264,15 +258,6 @@ impl<'a> Runner<'a> {
         };
         let s = *r.settings();
         let p = Point {
-            sweep: base.sweep.to_string(),
-            scene: base.scene,
-            label: base.label,
-            params: base.params,
-            width: s.width,
-            height: s.height,
-            specular_depth: s.specular_depth,
-            ambient_occlusion: s.ambient_occlusion,
-            components: s.residual_components,
             frames: o.frames,
             warmup: o.warmup,
             timing: if ts { "gpu-timestamps" } else { "wall-clock" }.to_string(),
@@ -282,9 +267,7 @@ impl<'a> Runner<'a> {
             wall_ms: Spread::of(&wall),
             counts: Some(counts),
             material_bytes: Some(r.material_bytes()),
-            extra: BTreeMap::new(),
-            note: None,
-            skipped: None,
+            ..base.point(&s)
         };
         print_point(&p);
         self.points.push(p);
@@ -505,7 +488,7 @@ impl<'a> Runner<'a> {
     pub fn components(&mut self, size: (u32, u32)) -> Result<()> {
         let scene = self.scene("plane", size)?;
         let prepared = self.prepare(scene)?;
-        let k_max = max_components(&prepared.materials);
+        let k_max = max_components(prepared.materials.iter().map(|m| &m.data));
         let has_spmm =
             prepared.materials.iter().any(|m| matches!(m.data, MaterialData::Spmm { .. }));
         let mut r = self.renderer(&prepared)?;
@@ -614,34 +597,22 @@ impl<'a> Runner<'a> {
                 {
                     extra.insert("vs_frames_only".to_string(), f / b);
                 }
-                let s = scene.render;
+                let base = Base::new(
+                    "viewer",
+                    "cornell",
+                    format!("{}, {frames_per_redraw}/redraw", mode.name()),
+                    &[
+                        ("interface", json!(mode.name())),
+                        ("frames_per_redraw", json!(frames_per_redraw)),
+                    ],
+                );
                 let p = Point {
-                    sweep: "viewer".into(),
-                    scene: "cornell".into(),
-                    label: format!("{}, {frames_per_redraw}/redraw", mode.name()),
-                    params: [
-                        ("interface".to_string(), json!(mode.name())),
-                        ("frames_per_redraw".to_string(), json!(frames_per_redraw)),
-                    ]
-                    .into_iter()
-                    .collect(),
-                    width: size.0,
-                    height: size.1,
-                    specular_depth: s.specular_depth,
-                    ambient_occlusion: s.ambient_occlusion,
-                    components: s.residual_components,
                     frames: t.redraw_ms.len() as u32 * frames_per_redraw,
                     warmup: hopts.warmup * frames_per_redraw,
                     timing: "wall-clock".into(),
-                    gpu_ms: None,
                     wall_ms: wall,
-                    counts: None,
-                    rays_per_s: None,
-                    spmm_evals_per_s: None,
-                    material_bytes: None,
                     extra,
-                    note: None,
-                    skipped: None,
+                    ..base.point(&scene.render)
                 };
                 print_point(&p);
                 self.points.push(p);

@@ -6,9 +6,8 @@ use anyhow::{Result, bail};
 use velvet_gpu::{ContextOptions, GpuContext};
 
 use crate::bench::{self, LightLayout, Options, Sweep};
-use crate::cmd::demo::default_cache_dir;
 use crate::cmd::render::{gpu, parse_size};
-use crate::scenes::DemoCache;
+use crate::scenes::DemoArgs;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -37,12 +36,8 @@ pub struct Args {
     /// Lambertian placeholder materials instead of the demo SPMMs (quick tests).
     #[arg(long)]
     pub placeholders: bool,
-    /// Texels per side of the demo materials.
-    #[arg(long, default_value_t = 64)]
-    pub material_size: u32,
-    /// Cache folder of the demo materials (default as for `velvet demo`).
-    #[arg(long)]
-    pub cache: Option<PathBuf>,
+    #[command(flatten)]
+    pub demo: DemoArgs,
     /// Scenes of the lights and features sweeps: built-in names or scene files.
     #[arg(long, default_value = "cornell,plane,spheres:4,drape", value_name = "LIST")]
     pub scenes: String,
@@ -137,10 +132,7 @@ pub fn options(a: &Args) -> Result<Options> {
         coverages,
         resolutions: sizes(&a.resolutions, "--resolutions")?,
         placeholders: a.placeholders,
-        demo: DemoCache {
-            dir: a.cache.clone().unwrap_or_else(default_cache_dir),
-            size: a.material_size,
-        },
+        demo: a.demo.cache(),
         stream_mib: a.stream_mib.max(1),
         eval_queries: a.eval_queries.clamp(1, 65_535 * 64),
         max_binding_mib: a.max_binding_mib,

@@ -8,9 +8,8 @@ use velvet_gpu::{
     ContextOptions, GpuContext, MaterialCache, PreparedScene, Renderer, RendererOptions,
 };
 
-use crate::cmd::demo::default_cache_dir;
 use crate::display::{parse_pair, write_image, write_png_rgba8};
-use crate::scenes::{DemoCache, DemoMaterials, load_scene};
+use crate::scenes::{DemoArgs, DemoMaterials, load_scene};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -49,12 +48,8 @@ pub struct Args {
     /// Built-in scenes: render the raw generated BTFs (the ground truth) instead of their SPMMs.
     #[arg(long)]
     pub raw_btf: bool,
-    /// Built-in scenes: texels per side of the demo materials.
-    #[arg(long, default_value_t = 64)]
-    pub material_size: u32,
-    /// Cache folder of the demo materials (default as for `velvet demo`).
-    #[arg(long)]
-    pub cache: Option<PathBuf>,
+    #[command(flatten)]
+    pub demo: DemoArgs,
     /// Random seed of the sample sequences.
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -77,8 +72,7 @@ pub fn gpu(adapter: Option<String>) -> Result<GpuContext> {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let cache =
-        DemoCache { dir: a.cache.clone().unwrap_or_else(default_cache_dir), size: a.material_size };
+    let cache = a.demo.cache();
     let mut defaults = velvet_scene::RenderSettings::default();
     if let Some(s) = &a.size {
         (defaults.width, defaults.height) = parse_size(s)?;

@@ -8,9 +8,10 @@ use velvet_scene::RenderSettings;
 use velvet_viewer::settings::{ViewerSettings, default_path};
 use velvet_viewer::{CompareMode, LoadedScene, ViewerOptions};
 
-use crate::cmd::demo::default_cache_dir;
 use crate::cmd::render::parse_size;
-use crate::scenes::{DemoCache, DemoMaterials, bind_demo_materials, is_builtin, load_scene};
+use crate::scenes::{
+    DemoArgs, DemoCache, DemoMaterials, bind_demo_materials, is_builtin, load_scene,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -26,12 +27,8 @@ pub struct Args {
     /// Built-in scenes: keep the Lambertian placeholder materials instead of the demo SPMMs.
     #[arg(long)]
     pub placeholders: bool,
-    /// Built-in scenes: texels per side of the demo materials.
-    #[arg(long, default_value_t = 64)]
-    pub material_size: u32,
-    /// Cache folder of the demo materials (default as for `velvet demo`).
-    #[arg(long)]
-    pub cache: Option<PathBuf>,
+    #[command(flatten)]
+    pub demo: DemoArgs,
     /// Random seed of the sample sequences (as for `velvet render`).
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -98,8 +95,7 @@ fn parse_compare(s: &str) -> Result<(CompareMode, u32)> {
 
 pub fn run(a: Args) -> Result<()> {
     let compare = a.compare.as_deref().map(parse_compare).transpose()?;
-    let cache =
-        DemoCache { dir: a.cache.clone().unwrap_or_else(default_cache_dir), size: a.material_size };
+    let cache = a.demo.cache();
     let settings_path = a.settings.clone().or_else(default_path);
     let size = match &a.size {
         Some(s) => parse_size(s)?,
