@@ -98,12 +98,10 @@ impl HeapBuilder {
         Ok(at)
     }
 
-    /// Appends zero words until the length is a multiple of `n` words; returns the new length
-    /// (the offset of what comes next).
-    pub fn align(&mut self, n: usize, what: &str) -> Result<u32> {
+    /// Appends zero words until the length is a multiple of `n` words.
+    pub fn align(&mut self, n: usize, what: &str) -> Result<()> {
         let pad = self.words.len().next_multiple_of(n.max(1)) - self.words.len();
-        self.push_zeros(pad, what)?;
-        Ok(self.words.len() as u32)
+        self.push_zeros(pad, what).map(|_| ())
     }
 
     /// Appends `n` zero words.

@@ -75,8 +75,6 @@ pub struct HeadlessTimes {
     /// GPU milliseconds of the interface's render pass, from timestamps, one sample per redraw
     /// of a second, serial run (empty without timestamps or for [`Interface::Off`]).
     pub ui_gpu_ms: Vec<f64>,
-    /// Frames accumulated at the end.
-    pub frames: u32,
 }
 
 /// The target format (the windowed viewer prefers it too: egui blends in gamma space).
@@ -150,7 +148,6 @@ pub fn measure(
             out.ui_gpu_ms.push(ticks[1].saturating_sub(ticks[0]) as f64 * t.period_ns * 1e-6);
         }
     }
-    out.frames = ws.frames_accumulated();
     Ok(out)
 }
 
