@@ -687,6 +687,112 @@ impl LobeModel {
         ranges.get(i).copied().unwrap_or((0.0, 0.0))
     }
 
+    /// The parameters that set how narrow the lobe is, each with the lobe axis it narrows
+    /// (0: the frame's x, 1: y) and whether a larger value is narrower: Blinn-Phong n, Ward
+    /// alpha_x and alpha_y, Cook-Torrance m, Lafortune n, Ashikhmin-Shirley nu and nv.
+    pub fn width_params(self) -> &'static [(usize, usize, bool)] {
+        match self {
+            LobeModel::Lambertian | LobeModel::OrenNayar => &[],
+            LobeModel::BlinnPhong => &[(0, 0, true)],
+            LobeModel::Ward => &[(0, 0, false), (1, 1, false)],
+            LobeModel::CookTorrance => &[(0, 0, false)],
+            LobeModel::Lafortune => &[(2, 0, true)],
+            LobeModel::AshikhminShirley => &[(0, 0, true), (1, 1, true)],
+        }
+    }
+
+    /// The lobe's angular half width at half maximum, radians, along lobe axis `axis` (0: x,
+    /// 1: y): with the light at the lobe normal, the angle from the peak of f(n, wo) over views
+    /// `wo` in the plane of the normal and that axis to where it first falls to half the peak
+    /// (the smaller of the two sides). pi / 2 for a lobe that stays above half over the whole
+    /// plane (Lambertian, broad lobes). Found on a 0.01 degree grid.
+    pub fn half_width(self, params: &[f32; 3], axis: usize) -> f32 {
+        const STEPS: usize = 9000;
+        let (ca, sa) = if axis == 0 { (1.0, 0.0) } else { (0.0, 1.0) };
+        let at = |k: usize| {
+            let theta = (k as f32 / STEPS as f32 - 0.5) * PI;
+            let wo = Vec3::new(theta.sin() * ca, theta.sin() * sa, theta.cos());
+            self.eval_local(params, Vec3::Z, wo)
+        };
+        let values: Vec<f32> = (0..=STEPS).map(at).collect();
+        let (peak_k, peak) = values
+            .iter()
+            .copied()
+            .enumerate()
+            .fold((STEPS / 2, 0.0f32), |best, (k, v)| if v > best.1 { (k, v) } else { best });
+        if peak.is_nan() || peak <= 0.0 {
+            return std::f32::consts::FRAC_PI_2;
+        }
+        let half = 0.5 * peak;
+        // A fall at the horizon itself (the plane's ends) does not count.
+        let up = (peak_k..STEPS).find(|&k| values[k] < half).map(|k| k - peak_k);
+        let down = (1..=peak_k).rev().find(|&k| values[k] < half).map(|k| peak_k - k);
+        match up.into_iter().chain(down).min() {
+            Some(k) => k as f32 * PI / STEPS as f32,
+            None => std::f32::consts::FRAC_PI_2,
+        }
+    }
+
+    /// [`LobeModel::default_params`] with the Fresnel reflectance (Cook-Torrance F0,
+    /// Ashikhmin-Shirley Rs) at 1, so that Schlick's factor is 1 and the lobe's shape is that
+    /// of its distribution alone: the parameters [`LobeModel::resolvable_range`] measures
+    /// widths at. (A small F0 makes the lobe vanish at the mirror direction and turn towards
+    /// grazing angles; that is not a narrower distribution.) Each width parameter narrows its
+    /// axis independently of the others at these values.
+    pub fn width_reference_params(self) -> [f32; 3] {
+        let mut p = self.default_params();
+        match self {
+            LobeModel::CookTorrance => p[1] = 1.0,
+            LobeModel::AshikhminShirley => p[2] = 1.0,
+            _ => {}
+        }
+        p
+    }
+
+    /// The range of parameter `i` narrowed so that the lobe's [`LobeModel::half_width`] along
+    /// the axis the parameter narrows is at least `min_half_width` radians (the other
+    /// parameters at [`LobeModel::width_reference_params`]): the bound is the first value wide enough
+    /// coming from the narrow end of the range. [`LobeModel::param_range`] for a parameter that
+    /// sets no width or a bound of 0. When no value is wide enough, the range collapses to the
+    /// broad end.
+    pub fn resolvable_range(self, i: usize, min_half_width: f32) -> (f32, f32) {
+        let (lo, hi) = self.param_range(i);
+        let Some(&(_, axis, larger_is_narrower)) = self.width_params().iter().find(|w| w.0 == i)
+        else {
+            return (lo, hi);
+        };
+        if min_half_width.is_nan() || min_half_width <= 0.0 {
+            return (lo, hi);
+        }
+        let width = |v: f32| {
+            let mut p = self.width_reference_params();
+            p[i] = v;
+            self.half_width(&p, axis)
+        };
+        let (broad, narrow) = if larger_is_narrower { (lo, hi) } else { (hi, lo) };
+        if width(narrow) >= min_half_width {
+            return (lo, hi);
+        }
+        // From the narrow end towards the broad one, the first value wide enough (the width
+        // need not grow all the way: Ward's lobe turns towards the horizon when very broad),
+        // then bisection in log space between it and the step before.
+        let at = |k: usize| (narrow.ln() + (broad.ln() - narrow.ln()) * k as f32 / 64.0).exp();
+        let Some(k) = (1..=64).find(|&k| width(at(k)) >= min_half_width) else {
+            return (broad, broad);
+        };
+        let (mut ok, mut bad) = (at(k).ln(), at(k - 1).ln());
+        for _ in 0..30 {
+            let mid = 0.5 * (ok + bad);
+            if width(mid.exp()) >= min_half_width {
+                ok = mid;
+            } else {
+                bad = mid;
+            }
+        }
+        let bound = ok.exp().clamp(lo, hi);
+        if larger_is_narrower { (lo, bound) } else { (bound, hi) }
+    }
+
     /// Whether f(wi, wo) = f(wo, wi) for all directions (true for all seven families in their
     /// own frame; the rotated lobe p_j, which carries the cosine n_j . wi, is not symmetric).
     pub fn is_reciprocal(self) -> bool {
@@ -868,6 +974,81 @@ impl Lobe {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn half_width_matches_closed_forms() {
+        // Blinn-Phong at normal incidence: f ~ cos^n(theta_o / 2), half at
+        // theta_o = 2 acos(2^(-1/n)).
+        for n in [5.0f32, 40.0, 300.0, 3000.0] {
+            let w = LobeModel::BlinnPhong.half_width(&[n, 0.0, 0.0], 0);
+            let exact = 2.0 * 0.5f32.powf(1.0 / n).acos();
+            assert!((w - exact).abs() < 4e-4, "n = {n}: {w} vs {exact}");
+        }
+        // Lafortune [-1, 1, n] at normal incidence: f ~ cos^n(theta_o).
+        let w = LobeModel::Lafortune.half_width(&[-1.0, 1.0, 20.0], 1);
+        let exact = 0.5f32.powf(1.0 / 20.0).acos();
+        assert!((w - exact).abs() < 4e-4, "{w} vs {exact}");
+        assert_eq!(LobeModel::Lambertian.half_width(&[0.0; 3], 0), std::f32::consts::FRAC_PI_2);
+    }
+
+    #[test]
+    fn half_width_is_where_the_lobe_halves() {
+        // Brute force: at the returned angle from the peak the value is half the peak (to the
+        // grid's resolution), for every model and axis with a width parameter.
+        for m in LobeModel::ALL {
+            for &(i, axis, _) in m.width_params() {
+                let mut p = m.default_params();
+                let (lo, hi) = m.param_range(i);
+                p[i] = (lo * hi).sqrt();
+                let w = m.half_width(&p, axis);
+                let dir = |t: f32| {
+                    let s = t.sin();
+                    if axis == 0 { Vec3::new(s, 0.0, t.cos()) } else { Vec3::new(0.0, s, t.cos()) }
+                };
+                let f = |t: f32| m.eval_local(&p, Vec3::Z, dir(t));
+                let (mut tp, mut peak) = (0.0, 0.0);
+                for k in 0..=20000 {
+                    let t = (k as f32 / 20000.0 - 0.5) * PI;
+                    if f(t) > peak {
+                        (tp, peak) = (t, f(t));
+                    }
+                }
+                let near = [f(tp + w - 2e-4), f(tp - w + 2e-4)];
+                assert!(
+                    near.iter().all(|&v| v >= 0.5 * peak * 0.98),
+                    "{m} axis {axis}: {near:?} inside vs peak {peak}"
+                );
+                let beyond = [f(tp + w + 4e-4), f(tp - w - 4e-4)];
+                assert!(
+                    beyond.iter().any(|&v| v < 0.5 * peak),
+                    "{m} axis {axis}: {beyond:?} beyond vs peak {peak}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn resolvable_range_bounds_the_width() {
+        let min = 7.5f32.to_radians();
+        for m in LobeModel::ALL {
+            for i in 0..m.param_count() {
+                let (lo, hi) = m.resolvable_range(i, min);
+                let (flo, fhi) = m.param_range(i);
+                assert!(flo <= lo && lo <= hi && hi <= fhi, "{m} {i}: [{lo}, {hi}]");
+                let Some(&(_, axis, larger)) = m.width_params().iter().find(|w| w.0 == i) else {
+                    assert_eq!((lo, hi), (flo, fhi), "{m} {i} sets no width");
+                    continue;
+                };
+                let mut p = m.width_reference_params();
+                p[i] = if larger { hi } else { lo };
+                let w = m.half_width(&p, axis);
+                // At the bound the lobe is as narrow as allowed (within the bisection and the
+                // width grid), and no narrower.
+                assert!(w >= min - 1e-6 && w < min + 0.01, "{m} {i}: width {w} at the bound");
+            }
+        }
+        assert_eq!(LobeModel::BlinnPhong.resolvable_range(0, 0.0), (1.0, 10000.0));
+    }
     use super::*;
     use crate::frame::dir_from_theta_phi;
     use glam::{DVec3, Quat};

@@ -77,9 +77,73 @@ pub fn tilt_grid(step_deg: f32, rings: usize) -> Vec<Vec3> {
     out
 }
 
+/// The parameter ranges a fit may use: [`LobeModel::param_range`] narrowed by
+/// [`LobeModel::resolvable_range`], so that no lobe is narrower than the captured directions
+/// can pin down. A lobe much narrower than the sampling matches the captured values but peaks,
+/// unseen, between them (far above anything the material reaches there).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LobeBounds {
+    /// The smallest half width at half maximum a lobe may have, radians (0: no bound).
+    pub min_half_width: f32,
+    ranges: [[(f32, f32); 3]; 7],
+}
+
+impl LobeBounds {
+    /// Bounds for lobes at least `min_half_width` radians wide (0: the full ranges).
+    pub fn new(min_half_width: f32) -> LobeBounds {
+        let ranges = LobeModel::ALL.map(|m| {
+            let mut r = [(0.0, 0.0); 3];
+            for (i, ri) in r.iter_mut().enumerate() {
+                *ri = m.resolvable_range(i, min_half_width);
+            }
+            r
+        });
+        LobeBounds { min_half_width, ranges }
+    }
+
+    /// The range of parameter `i` of `model`.
+    pub fn range(&self, model: LobeModel, i: usize) -> (f32, f32) {
+        self.ranges[model as usize][i.min(2)]
+    }
+
+    /// `params` clamped into the ranges of `model`.
+    pub fn clamp(&self, model: LobeModel, mut params: [f32; 3]) -> [f32; 3] {
+        for (i, p) in params.iter_mut().enumerate() {
+            let (lo, hi) = self.range(model, i);
+            *p = p.clamp(lo, hi);
+        }
+        params
+    }
+}
+
+/// The median over the directions of `s` of the angle (radians) to the nearest other one: the
+/// sampling's spacing. 0 for fewer than two directions.
+pub fn sampling_spacing(s: &Sampling) -> f32 {
+    let d = s.directions();
+    if d.len() < 2 {
+        return 0.0;
+    }
+    let mut nearest: Vec<f32> = d
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let best = d
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, b)| a.dot(*b))
+                .fold(-1.0f32, f32::max);
+            best.clamp(-1.0, 1.0).acos()
+        })
+        .collect();
+    nearest.sort_by(f32::total_cmp);
+    nearest[nearest.len() / 2]
+}
+
 /// Parameter sets per family for the candidate dictionary (all inside
-/// [`LobeModel::param_range`]). Grids are coarse; continuous refinement does the rest.
-pub fn param_grid(model: LobeModel) -> Vec<[f32; 3]> {
+/// [`LobeModel::param_range`]), clamped into `bounds` (duplicates dropped). Grids are coarse;
+/// continuous refinement does the rest.
+pub fn param_grid(model: LobeModel, bounds: &LobeBounds) -> Vec<[f32; 3]> {
     let mut out = Vec::new();
     match model {
         LobeModel::Lambertian => out.push([0.0; 3]),
@@ -122,7 +186,14 @@ pub fn param_grid(model: LobeModel) -> Vec<[f32; 3]> {
             }
         }
     }
-    out
+    let mut kept: Vec<[f32; 3]> = Vec::with_capacity(out.len());
+    for p in out {
+        let p = bounds.clamp(model, p);
+        if !kept.contains(&p) {
+            kept.push(p);
+        }
+    }
+    kept
 }
 
 /// The candidate dictionary over a grid, on a subset of the pairs: every `stride`-th pair
@@ -143,18 +214,20 @@ pub struct Candidates {
     pub stride: usize,
     /// The subset's directions.
     pub sub: Grid,
+    /// The parameter ranges the candidates and their refinement keep to.
+    pub bounds: LobeBounds,
 }
 
 /// Pairs the candidate columns keep at most (about).
 pub const SUBSET_PAIRS: usize = 2048;
 
 impl Candidates {
-    /// Every family x its [`param_grid`] x every normal of `tilts`; candidates whose column is
-    /// zero over the subset are dropped.
-    pub fn build(grid: &Grid, tilts: &[Vec3]) -> Candidates {
+    /// Every family x its [`param_grid`] within `bounds` x every normal of `tilts`;
+    /// candidates whose column is zero over the subset are dropped.
+    pub fn build(grid: &Grid, tilts: &[Vec3], bounds: &LobeBounds) -> Candidates {
         let mut all = Vec::new();
         for model in LobeModel::ALL {
-            for params in param_grid(model) {
+            for params in param_grid(model, bounds) {
                 for &n in tilts {
                     all.push(Lobe { model, params, frame: Frame::from_normal(n) });
                 }
@@ -184,7 +257,7 @@ impl Candidates {
             }
         }
         let gram = gram_matrix(&columns, pairs, lobes.len());
-        Candidates { lobes, columns, gram, pairs, stride, sub }
+        Candidates { lobes, columns, gram, pairs, stride, sub, bounds: bounds.clone() }
     }
 
     /// Number of candidates.
@@ -239,4 +312,43 @@ pub fn gram_matrix(columns: &[f32], n: usize, p: usize) -> Vec<f32> {
         g.extend_from_slice(blk);
     }
     g
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spacing_is_the_median_nearest_neighbour_angle() {
+        // Three directions: 10 degrees apart, then 30 degrees on: nearest angles 10, 10, 30.
+        let dirs = [0.0f32, 10.0, 40.0].map(|t| dir_from_theta_phi(t.to_radians(), 0.0));
+        let s = Sampling::from_directions(&dirs).unwrap();
+        assert!((sampling_spacing(&s).to_degrees() - 10.0).abs() < 1e-3);
+        // UBO2003: rings 15 degrees apart, 60 to 15 degrees of azimuth between neighbours.
+        let d = sampling_spacing(&Sampling::ubo2003()).to_degrees();
+        assert!((13.0..=15.5).contains(&d), "{d}");
+    }
+
+    #[test]
+    fn bounds_narrow_only_width_parameters_and_hold_the_grids() {
+        let free = LobeBounds::new(0.0);
+        let tight = LobeBounds::new(7.5f32.to_radians());
+        for m in LobeModel::ALL {
+            for i in 0..3 {
+                assert_eq!(free.range(m, i), m.param_range(i), "{m} {i}");
+                let (lo, hi) = tight.range(m, i);
+                if !m.width_params().iter().any(|w| w.0 == i) {
+                    assert_eq!((lo, hi), m.param_range(i), "{m} {i}");
+                }
+            }
+            for p in param_grid(m, &tight) {
+                assert_eq!(tight.clamp(m, p), p, "{m}: {p:?} outside the bounds");
+            }
+            let n_free = param_grid(m, &free).len();
+            assert!(param_grid(m, &tight).len() <= n_free);
+        }
+        // Blinn-Phong's 7.5-degree bound: 2 acos(2^(-1/n)) = 7.5 degrees at n = 323.
+        let (_, n_max) = tight.range(LobeModel::BlinnPhong, 0);
+        assert!((n_max - 323.3).abs() < 2.0, "{n_max}");
+    }
 }

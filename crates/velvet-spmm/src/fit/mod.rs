@@ -15,7 +15,9 @@
 //! 3. **candidates**: the dictionary of rotated lobes the representatives are fitted over: the
 //!    seven families x coarse parameter grids ([`candidates::param_grid`]) x lobe normals on
 //!    rings of [`FitOptions::tilt_step_deg`] ([`candidates::tilt_grid`]), each a unit column of
-//!    p_j over all captured pairs, with their Gram matrix.
+//!    p_j over all captured pairs, with their Gram matrix. Parameters stay within
+//!    [`candidates::LobeBounds`]: no lobe narrower than [`FitOptions::min_lobe_width`] times
+//!    the sampling's spacing, here and in every later stage.
 //! 4. **representatives**: per cluster the texel nearest the centroid plus texels spread by
 //!    farthest-point sampling (among the 80% nearest the centroid, so outliers are not chosen);
 //!    each gets a full sparse fit of its luminance: BLasso over the candidates, Nelder-Mead
@@ -156,6 +158,13 @@ pub struct FitOptions {
     /// Most aimed lobes added to one cluster's dictionary: those proposed by the most texels.
     /// Default 96 (about 160 kB for 32 clusters).
     pub sharp_max_lobes: usize,
+    /// The narrowest lobe the fit may use, as a fraction of the sampling's spacing (the median
+    /// angle between a captured direction and its nearest neighbour, the coarser of the view
+    /// and light samplings; [`candidates::sampling_spacing`]): every lobe's half width at half
+    /// maximum ([`velvet_brdf::LobeModel::half_width`]) is at least this times the spacing.
+    /// Narrower lobes fit the captured values but peak, unseen, between them. 0 removes the
+    /// bound. Default 0.5 (7.5 degrees for UBO2003's 15-degree spacing).
+    pub min_lobe_width: f32,
     /// Subspace iterations of the residual PCA. Default 3.
     pub pca_iters: usize,
     /// Extra columns of the residual PCA's subspace. Default 8.
@@ -190,6 +199,7 @@ impl Default for FitOptions {
             sharp_lattice_deg: 0.4,
             sharp_reach_deg: 4.0,
             sharp_max_lobes: 96,
+            min_lobe_width: 0.5,
             pca_iters: 3,
             pca_oversample: 8,
         }
@@ -242,6 +252,9 @@ impl FitOptions {
                 "sharp_lattice_deg = {} (need [0, 5]) or sharp_reach_deg = {} (need [0, 20])",
                 self.sharp_lattice_deg, self.sharp_reach_deg
             ));
+        }
+        if !(0.0..=2.0).contains(&self.min_lobe_width) {
+            return bad(format!("min_lobe_width = {} (need [0, 2])", self.min_lobe_width));
         }
         if !(0.0..1.0).contains(&self.min_gain) {
             return bad(format!("min_gain = {} (need [0, 1))", self.min_gain));
@@ -555,7 +568,10 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
     // 3. Candidates.
     let tilts = candidates::tilt_grid(opts.tilt_step_deg, opts.tilt_rings);
     progress.stage("candidates", 1);
-    let cand = Candidates::build(&grid, &tilts);
+    let spacing =
+        candidates::sampling_spacing(btf.views()).max(candidates::sampling_spacing(btf.lights()));
+    let bounds = candidates::LobeBounds::new(opts.min_lobe_width * spacing);
+    let cand = Candidates::build(&grid, &tilts, &bounds);
     progress.advance(1);
 
     // 4. Representatives and dictionaries.
@@ -1018,6 +1034,60 @@ mod tests {
             let p = psnr(rmse(&spmm, &btf, None));
             assert!(p >= 50.0, "{model}: PSNR {p:.1} dB without residual");
         }
+    }
+
+    #[test]
+    fn glossy_tile_is_no_worse_than_the_table_between_samples() {
+        // The glazed floor tile's highlight (GGX alpha 0.05) is far narrower than UBO2003's
+        // 15-degree spacing. Fitted lobes keep to the width bound, and at fresh directions the
+        // SPMM is no worse than interpolating the raw table (without the bound, lobes as
+        // narrow as the glaze peak unseen between samples: -36 dB against the table's 9.5 dB
+        // at 64 x 64).
+        let gopts = GenerateOptions { size: 16, spp: 4, ..GenerateOptions::default() };
+        let btf = generate(MaterialKind::FloorTile, &gopts, &|_, _| {}).unwrap();
+        let opts = FitOptions { clusters: 4, ..FitOptions::default() };
+        let spmm = fit(&btf, &opts, &NoProgress).unwrap();
+        let spacing = candidates::sampling_spacing(btf.views())
+            .max(candidates::sampling_spacing(btf.lights()));
+        let bounds = candidates::LobeBounds::new(opts.min_lobe_width * spacing);
+        for t in 0..spmm.texel_count() {
+            for (lobe, _) in spmm.lobes_of(t) {
+                for &(i, axis, _) in lobe.model.width_params() {
+                    let (lo, hi) = bounds.range(lobe.model, i);
+                    assert!((lo..=hi).contains(&lobe.params[i]), "texel {t}: {lobe:?}");
+                    // As wide as the bound at the reference parameters.
+                    let mut p = lobe.model.width_reference_params();
+                    p[i] = lobe.params[i];
+                    let w = lobe.model.half_width(&p, axis);
+                    assert!(w >= bounds.min_half_width - 1e-5, "texel {t}: {lobe:?}: {w} rad");
+                }
+            }
+        }
+        let g = crate::quality::measure::rebuild_generator(&btf).unwrap();
+        let truth = |t: usize, wi: Vec3, wo: Vec3| g.evaluate(t, wi, wo);
+        let interp = velvet_btf::interp::BtfInterpolator::new(
+            btf.views(),
+            btf.lights(),
+            Default::default(),
+            Default::default(),
+        )
+        .unwrap();
+        let h = crate::quality::measure::held_out_errors(
+            &btf,
+            &spmm,
+            &interp,
+            &truth,
+            2048,
+            3,
+            &NoProgress,
+        )
+        .unwrap();
+        let spmm_rmse = h.spmm.last().unwrap().rmse;
+        assert!(
+            spmm_rmse <= h.table.rmse,
+            "held-out RMSE {spmm_rmse} against the table's {}",
+            h.table.rmse
+        );
     }
 
     fn col_norm(lobe: &Lobe) -> f32 {

@@ -9,7 +9,7 @@ use glam::Vec3;
 use velvet_brdf::{Frame, Lobe, LobeModel};
 
 use crate::fit::blasso::{BlassoOptions, DenseGram, blasso};
-use crate::fit::candidates::{Candidates, Grid};
+use crate::fit::candidates::{Candidates, Grid, LobeBounds};
 use crate::fit::linalg::{gram_objective, nnls_gram};
 
 /// Settings of one representative fit.
@@ -116,23 +116,30 @@ pub fn nelder_mead(
 }
 
 /// A lobe's continuous unknowns: its parameters (log scale where the range spans a decade or
-/// more, else linear, clamped to the range) and two offsets of its normal along the tangents
-/// of the starting frame.
+/// more, else linear, clamped to the fit's [`LobeBounds`]) and two offsets of its normal along
+/// the tangents of the starting frame.
 #[derive(Clone, Copy, Debug)]
 struct LobeCoords {
     model: LobeModel,
     n0: Vec3,
     t1: Vec3,
     t2: Vec3,
+    ranges: [(f32, f32); 3],
 }
 
 impl LobeCoords {
-    fn new(lobe: &Lobe) -> LobeCoords {
-        LobeCoords { model: lobe.model, n0: lobe.frame.z, t1: lobe.frame.x, t2: lobe.frame.y }
+    fn new(lobe: &Lobe, bounds: &LobeBounds) -> LobeCoords {
+        LobeCoords {
+            model: lobe.model,
+            n0: lobe.frame.z,
+            t1: lobe.frame.x,
+            t2: lobe.frame.y,
+            ranges: [0, 1, 2].map(|i| bounds.range(lobe.model, i)),
+        }
     }
 
     fn is_log(&self, i: usize) -> bool {
-        let (lo, hi) = self.model.param_range(i);
+        let (lo, hi) = self.ranges[i];
         lo > 0.0 && hi >= 10.0 * lo
     }
 
@@ -145,12 +152,13 @@ impl LobeCoords {
         let mut x = Vec::with_capacity(pc + 2);
         let mut step = Vec::with_capacity(pc + 2);
         for i in 0..pc {
-            let (lo, hi) = self.model.param_range(i);
+            let (lo, hi) = self.ranges[i];
+            let p = lobe.params[i].clamp(lo, hi);
             if self.is_log(i) {
-                x.push((lobe.params[i] as f64).ln());
+                x.push((p as f64).ln());
                 step.push(0.3);
             } else {
-                x.push(lobe.params[i] as f64);
+                x.push(p as f64);
                 step.push(0.1 * (hi - lo) as f64);
             }
         }
@@ -163,7 +171,7 @@ impl LobeCoords {
         let pc = self.model.param_count();
         let mut params = [0f32; 3];
         for i in 0..pc {
-            let (lo, hi) = self.model.param_range(i);
+            let (lo, hi) = self.ranges[i];
             let v = if self.is_log(i) { x[i].clamp(-80.0, 80.0).exp() } else { x[i] };
             params[i] = (v as f32).clamp(lo, hi);
         }
@@ -257,10 +265,17 @@ impl<'a> Fit<'a> {
         (self.yy + 2.0 * gram_objective(&g, &c, n, &w)).max(0.0)
     }
 
-    /// Refine lobe `j` by Nelder-Mead from `start`; replaces it when the loss improves.
-    /// Returns the loss after.
-    fn refine(&mut self, j: usize, start: Lobe, evals: usize, current: f64) -> f64 {
-        let coords = LobeCoords::new(&start);
+    /// Refine lobe `j` by Nelder-Mead from `start` within `bounds`; replaces it when the loss
+    /// improves. Returns the loss after.
+    fn refine(
+        &mut self,
+        j: usize,
+        start: Lobe,
+        evals: usize,
+        current: f64,
+        bounds: &LobeBounds,
+    ) -> f64 {
+        let coords = LobeCoords::new(&start, bounds);
         let (x0, step) = coords.encode(&start);
         let mut buf = Vec::new();
         let mut f = |x: &[f64]| self.loss_with(j, &coords.decode(x), &mut buf);
@@ -324,7 +339,7 @@ pub fn fit_representative(
     let (mut loss, _) = fit.loss();
     for _sweep in 0..opts.sweeps {
         for j in 0..fit.lobes.len() {
-            loss = fit.refine(j, fit.lobes[j], opts.evals, loss);
+            loss = fit.refine(j, fit.lobes[j], opts.evals, loss, &cand.bounds);
         }
     }
     // Family search: for the strongest lobes, start from the best candidate of every other
@@ -361,7 +376,7 @@ pub fn fit_representative(
             let before = loss;
             fit.set(j, cand.lobes[best], full_column(&cand.lobes[best]));
             let start_loss = fit.loss().0;
-            let after = fit.refine(j, cand.lobes[best], opts.evals, start_loss);
+            let after = fit.refine(j, cand.lobes[best], opts.evals, start_loss, &cand.bounds);
             if after < before {
                 loss = after;
             } else {

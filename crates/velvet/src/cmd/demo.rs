@@ -68,8 +68,15 @@ pub fn demo_paths(kind: MaterialKind, size: u32, cache: &Path) -> (PathBuf, Path
     let fit_opts = FitOptions::default();
     let stem = format!("{}-{size}-spp{}-seed{}", kind.name(), gen_opts.spp, gen_opts.seed);
     let btf_path = cache.join(format!("{stem}.vbtf"));
-    let spmm_path =
-        cache.join(format!("{stem}-c{}-k{}.spmm", fit_opts.clusters, fit_opts.components));
+    // The fitting settings' checksum in the name: a fitter with other defaults (or new
+    // settings) fits anew instead of reusing an SPMM made with the old ones.
+    let settings = serde_json::to_string(&fit_opts).expect("fit options serialise");
+    let spmm_path = cache.join(format!(
+        "{stem}-c{}-k{}-f{:08x}.spmm",
+        fit_opts.clusters,
+        fit_opts.components,
+        crc32fast::hash(settings.as_bytes())
+    ));
     (btf_path, spmm_path)
 }
 

@@ -31,6 +31,10 @@ pub struct Args {
     /// Storage of the residual bases: f16 or f32.
     #[arg(long)]
     pub basis: Option<String>,
+    /// Narrowest lobe, as a fraction of the captured directions' spacing (default 0.5; 0: no
+    /// bound). Lobes narrower than the sampling can pin down peak unseen between samples.
+    #[arg(long, value_name = "FRACTION")]
+    pub min_lobe_width: Option<f32>,
     /// Seed of every random choice.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -65,6 +69,9 @@ pub fn options(a: &Args) -> Result<FitOptions> {
     }
     if let Some(v) = a.seed {
         o.seed = v;
+    }
+    if let Some(v) = a.min_lobe_width {
+        o.min_lobe_width = v;
     }
     if let Some(b) = &a.basis {
         o.basis_precision = match b.as_str() {
