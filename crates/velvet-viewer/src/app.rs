@@ -18,15 +18,12 @@ use winit::window::{Window, WindowId};
 
 use crate::error::{Result, ViewerError};
 use crate::fsutil::write_png;
+use crate::redraw::{self, LastPass, Shown};
 use crate::settings::{self, Panels, ViewerSettings};
 use crate::stats::Stats;
 use crate::ui::{self, Actions, UiState, View, ViewTextures};
 use crate::workspace::{Compare, CompareMode, LoadedScene, SceneLoader, Workspace};
 
-/// Frames per redraw at most while nothing moves.
-const MAX_FRAMES_PER_REDRAW: u32 = 16;
-/// Wall time a redraw aims at while the image converges, milliseconds.
-const TARGET_REDRAW_MS: f64 = 40.0;
 /// How often a frame is rendered with GPU timestamps for the statistics.
 const TIMING_INTERVAL: Duration = Duration::from_secs(1);
 
@@ -148,8 +145,19 @@ struct Gfx {
     stats: Stats,
     last_redraw: Instant,
     last_batch: u32,
-    /// Interface passes so far (egui lays new windows out unseen in their first pass).
-    passes: u64,
+    /// Whether the user moved something in the last redraw.
+    last_interacting: bool,
+    /// Window events for egui since its last pass.
+    input_pending: bool,
+    /// The last egui pass, for deciding whether the next redraw needs one.
+    last_pass: Option<LastPass>,
+    /// The last pass's paint jobs and the screen they were laid out for: drawn again by the
+    /// redraws that skip the pass (egui-wgpu's renderer keeps their vertex and index buffers
+    /// from the last `update_buffers`).
+    jobs: Vec<egui::ClippedPrimitive>,
+    screen: egui_wgpu::ScreenDescriptor,
+    /// Scenes opened (the first counts).
+    scene: u64,
 }
 
 fn title(spec: &str) -> String {
@@ -285,7 +293,12 @@ impl App {
             stats: Stats::default(),
             last_redraw: Instant::now(),
             last_batch: 0,
-            passes: 0,
+            last_interacting: false,
+            input_pending: true,
+            last_pass: None,
+            jobs: Vec::new(),
+            screen: egui_wgpu::ScreenDescriptor { size_in_pixels: [w, h], pixels_per_point: 1.0 },
+            scene: 1,
         })
     }
 
@@ -342,6 +355,7 @@ impl App {
         }) {
             Ok(ws) => {
                 g.ws = ws;
+                g.scene += 1;
                 g.window.set_title(&title(&g.ws.spec));
                 g.stats = Stats::default();
                 g.ui.info(format!("opened {spec}"));
@@ -359,49 +373,71 @@ impl App {
         let dt = now.duration_since(g.last_redraw);
         g.last_redraw = now;
         g.stats.redraws.add(now, 1);
-        g.passes += 1;
         if g.last_batch > 0 {
-            g.stats.frame_ms.add(dt.as_secs_f64() * 1e3 / g.last_batch as f64);
-        }
-
-        // The interface pass.
-        let t0 = Instant::now();
-        let mut raw = g.egui_state.take_egui_input(&g.window);
-        // Tab shows or hides the interface unless a text field has the keyboard; taken out
-        // before egui sees it, which would move the keyboard focus.
-        if !g.egui_ctx.egui_wants_keyboard_input() {
-            let before = raw.events.len();
-            raw.events.retain(|e| {
-                !matches!(
-                    e,
-                    egui::Event::Key { key: egui::Key::Tab, pressed: true, modifiers, .. }
-                        if modifiers.is_none()
-                )
-            });
-            if raw.events.len() != before {
-                panels.ui = !panels.ui;
+            let ms = dt.as_secs_f64() * 1e3 / g.last_batch as f64;
+            g.stats.frame_ms.add(ms);
+            if !g.last_interacting {
+                g.stats.still_frame_ms.add(ms);
             }
         }
+
+        // The interface pass, unless nothing it shows can have changed since the last one;
+        // then the last pass's paint jobs are drawn again over the new image.
+        let shown = shown_now(g, panels, loading.is_some());
+        let run = redraw::pass_needed(now, g.input_pending, &shown, g.last_pass.as_ref());
+        let t0 = Instant::now();
         let mut act = Actions::default();
-        let textures =
-            ViewTextures { main: g.tex_main.1, second: g.tex_second.as_ref().map(|t| t.1) };
-        let full = {
-            let mut view = View {
-                ws: &mut g.ws,
-                panels,
-                stats: &g.stats,
-                recent: &settings.recent_scenes,
-                textures,
-                dt: dt.as_secs_f32(),
-                loading: loading.as_ref().map(|l| l.spec.as_str()),
+        let mut textures_delta = egui::TexturesDelta::default();
+        if run {
+            g.input_pending = false;
+            let mut raw = g.egui_state.take_egui_input(&g.window);
+            // Tab shows or hides the interface unless a text field has the keyboard; taken out
+            // before egui sees it, which would move the keyboard focus.
+            if !g.egui_ctx.egui_wants_keyboard_input() {
+                let before = raw.events.len();
+                raw.events.retain(|e| {
+                    !matches!(
+                        e,
+                        egui::Event::Key { key: egui::Key::Tab, pressed: true, modifiers, .. }
+                            if modifiers.is_none()
+                    )
+                });
+                if raw.events.len() != before {
+                    panels.ui = !panels.ui;
+                }
+            }
+            let textures =
+                ViewTextures { main: g.tex_main.1, second: g.tex_second.as_ref().map(|t| t.1) };
+            let full = {
+                let mut view = View {
+                    ws: &mut g.ws,
+                    panels,
+                    stats: &g.stats,
+                    recent: &settings.recent_scenes,
+                    textures,
+                    dt: dt.as_secs_f32(),
+                    loading: loading.as_ref().map(|l| l.spec.as_str()),
+                };
+                let st = &mut g.ui;
+                g.egui_ctx.run_ui(raw, |root| ui::show(root, &mut view, st, &mut act))
             };
-            let st = &mut g.ui;
-            g.egui_ctx.run_ui(raw, |root| ui::show(root, &mut view, st, &mut act))
-        };
-        g.egui_state.handle_platform_output(&g.window, full.platform_output);
-        let ppp = full.pixels_per_point;
-        let jobs = g.egui_ctx.tessellate(full.shapes, ppp);
-        g.stats.ui_ms.add(t0.elapsed().as_secs_f64() * 1e3);
+            g.egui_state.handle_platform_output(&g.window, full.platform_output);
+            let ppp = full.pixels_per_point;
+            g.jobs = g.egui_ctx.tessellate(full.shapes, ppp);
+            g.screen = egui_wgpu::ScreenDescriptor {
+                size_in_pixels: [g.config.width, g.config.height],
+                pixels_per_point: ppp,
+            };
+            let delay = full
+                .viewport_output
+                .get(&egui::ViewportId::ROOT)
+                .map_or(Duration::MAX, |v| v.repaint_delay);
+            let changed = !full.textures_delta.is_empty();
+            g.last_pass = Some(LastPass::new(now, g.last_pass.as_ref(), shown, delay, changed));
+            textures_delta = full.textures_delta;
+            g.stats.passes.add(now, 1);
+        }
+        let mut ui_s = t0.elapsed().as_secs_f64();
 
         // What the pass asked for.
         for path in std::mem::take(&mut g.ui.drops) {
@@ -424,18 +460,14 @@ impl App {
         update_textures(g);
 
         // Frames to add this redraw.
-        let wanted = g.ws.frames_wanted();
-        let batch = if act.interacting {
-            1
-        } else {
-            match g.stats.frame_ms.get() {
-                Some(ms) if ms > 0.0 => {
-                    (TARGET_REDRAW_MS / ms).clamp(1.0, MAX_FRAMES_PER_REDRAW as f64) as u32
-                }
-                _ => 1,
-            }
-        };
-        let mut frames = batch.min(wanted);
+        let mut frames = redraw::frames_per_redraw(
+            act.interacting,
+            g.ws.frames_wanted(),
+            g.stats.ui_ms.get(),
+            g.stats.frame_gpu_ms(),
+            g.stats.frame_ms.get(),
+        );
+        g.last_interacting = act.interacting;
         let mut rendered = 0;
         // Scripted runs time the frames after the first, as `velvet render` times its frames
         // after the setup (the first redraw also compiles the interface's draw state).
@@ -476,16 +508,19 @@ impl App {
             g.ws.encode(&mut enc, frames);
             rendered += frames;
         }
-        for (id, deltas) in &full.textures_delta.set {
+        let t1 = Instant::now();
+        for (id, deltas) in &textures_delta.set {
             for delta in deltas {
                 g.egui_renderer.update_texture(&device, &queue, *id, delta);
             }
         }
-        let screen = egui_wgpu::ScreenDescriptor {
-            size_in_pixels: [g.config.width, g.config.height],
-            pixels_per_point: ppp,
+        let screen = g.screen;
+        let extra = if run {
+            g.egui_renderer.update_buffers(&device, &queue, &mut enc, &g.jobs, &screen)
+        } else {
+            Vec::new()
         };
-        let extra = g.egui_renderer.update_buffers(&device, &queue, &mut enc, &jobs, &screen);
+        ui_s += t1.elapsed().as_secs_f64();
         let frame = match g.surface.get_current_texture() {
             wgpu::CurrentSurfaceTexture::Success(f) => Some(f),
             wgpu::CurrentSurfaceTexture::Suboptimal(f) => {
@@ -498,19 +533,26 @@ impl App {
             }
             _ => None,
         };
+        let t2 = Instant::now();
         if let Some(f) = &frame {
             let view = f.texture.create_view(&wgpu::TextureViewDescriptor::default());
-            draw_interface(&g.egui_renderer, &mut enc, &view, &jobs, &screen, None);
+            draw_interface(&g.egui_renderer, &mut enc, &view, &g.jobs, &screen, None);
+        }
+        ui_s += t2.elapsed().as_secs_f64();
+        if run {
+            g.stats.ui_ms.add(ui_s * 1e3);
+        } else {
+            g.stats.cached_ui_ms.add(ui_s * 1e3);
         }
         let capture = (act.screenshot_ui
             || (opts.screenshot_ui && scripted_due(opts, g) && !self.done))
-            .then(|| Capture::encode(g, &device, &mut enc, &jobs, &screen));
+            .then(|| Capture::encode(g, &device, &mut enc, &g.jobs, &screen));
         queue.submit(extra.into_iter().chain([enc.finish()]));
         if let Some(f) = frame {
             g.window.pre_present_notify();
             queue.present(f);
         }
-        for id in &full.textures_delta.free {
+        for id in &textures_delta.free {
             g.egui_renderer.free_texture(id);
         }
         g.last_batch = rendered;
@@ -572,14 +614,18 @@ impl App {
         if let Some(spec) = act.load {
             self.start_loading(spec);
         }
-        // Keep drawing while the image converges or egui animates.
+        // Keep drawing while the image converges, egui animates, or the interface shows
+        // something older than what changed since its last pass (a message, the end of the
+        // accumulation).
         let g = self.gfx.as_ref().expect("checked above");
-        let delay = full
-            .viewport_output
-            .get(&egui::ViewportId::ROOT)
-            .map_or(Duration::MAX, |v| v.repaint_delay);
+        let now = Instant::now();
+        let delay = g.last_pass.as_ref().map_or(Duration::MAX, |p| p.repaint_delay(now));
+        let stale = g
+            .last_pass
+            .as_ref()
+            .is_some_and(|p| p.shown != shown_now(g, &self.panels, self.loading.is_some()));
         let scripted_waiting = self.opts.scripted() && !self.done;
-        if g.ws.frames_wanted() > 0 || delay.is_zero() || scripted_waiting {
+        if g.ws.frames_wanted() > 0 || delay.is_zero() || scripted_waiting || stale {
             g.window.request_redraw();
             event_loop.set_control_flow(ControlFlow::Wait);
         } else if self.loading.is_some() {
@@ -598,7 +644,22 @@ impl App {
 /// passes for every window to have been laid out.
 fn scripted_due(opts: &ViewerOptions, g: &Gfx) -> bool {
     opts.screenshot_after.is_some_and(|n| g.ws.frames_accumulated() >= n.max(1))
-        && (!opts.screenshot_ui || g.passes >= 3)
+        && (!opts.screenshot_ui || g.last_pass.is_some_and(|p| p.count >= redraw::WARMUP_PASSES))
+}
+
+/// What the interface shows besides what its input changes (see [`redraw::pass_needed`]).
+fn shown_now(g: &Gfx, panels: &Panels, loading: bool) -> Shown {
+    Shown {
+        config_version: g.ws.config_version(),
+        scene: g.scene,
+        size: (g.config.width, g.config.height),
+        panels: *panels,
+        second_image: g.tex_second.is_some(),
+        messages: g.ui.posted(),
+        loading,
+        hovering_files: g.ui.hovering_files,
+        converged: g.ws.frames_wanted() == 0,
+    }
 }
 
 /// `velvet-screenshot-N.png` in the working directory, the first N not taken.
@@ -846,6 +907,7 @@ impl ApplicationHandler for App {
             _ => {}
         }
         if response.repaint {
+            g.input_pending = true;
             g.window.request_redraw();
         }
     }

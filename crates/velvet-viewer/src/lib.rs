@@ -7,12 +7,14 @@
 //! [`LoadedScene`]s; [`run`] opens the window.
 //!
 //! Pure parts are tested without a window: [`camera`] (orbit, pan, zoom, fly, framing),
-//! [`edit`] (SPMM edits, saving), [`settings`] (what is remembered between runs).
+//! [`edit`] (SPMM edits, saving), [`settings`] (what is remembered between runs), [`redraw`]
+//! (when a redraw runs the interface's pass, how many frames it adds).
 
 pub mod camera;
 pub mod edit;
 pub mod error;
 pub mod headless;
+pub mod redraw;
 pub mod settings;
 
 mod app;

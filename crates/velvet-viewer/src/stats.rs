@@ -73,10 +73,19 @@ pub struct Stats {
     pub timed_wall_ms: Option<f64>,
     /// When the last timed frame ran.
     pub last_timed: Option<Instant>,
-    /// CPU milliseconds of the egui pass (layout, input, tessellation) per redraw.
+    /// CPU milliseconds of a redraw's interface when egui's pass runs: the pass (layout,
+    /// input), tessellation, the upload of its vertices and the recording of its render pass.
     pub ui_ms: Ema,
+    /// CPU milliseconds of a redraw's interface when the pass is skipped: the previous pass's
+    /// paint jobs recorded again.
+    pub cached_ui_ms: Ema,
+    /// egui passes run.
+    pub passes: RateMeter,
     /// Wall milliseconds per accumulated frame (for the batch size).
     pub frame_ms: Ema,
+    /// Wall milliseconds per accumulated frame of the redraws while nothing moved (frames
+    /// batched for [`crate::redraw::TARGET_REDRAW_MS`], so about the GPU time of a frame).
+    pub still_frame_ms: Ema,
     /// Rays of one frame, counted once per configuration.
     pub rays: Option<GpuRayCounters>,
     /// The configuration the rays were counted for.
@@ -93,6 +102,12 @@ impl Stats {
             (Some(t), _) if t > 0.0 => Some(t),
             (_, w) => w,
         }
+    }
+
+    /// Milliseconds of GPU time one frame takes, for the frames-per-redraw policy: the timed
+    /// frames' [`Stats::frame_ms`] if any, else the wall time per frame while nothing moved.
+    pub fn frame_gpu_ms(&self) -> Option<f64> {
+        self.frame_ms().or(self.still_frame_ms.get())
     }
 
     /// Whether the GPU timestamps disagree with the wall clock (see [`Stats::frame_ms`]).
@@ -156,5 +171,11 @@ mod tests {
         s.trace_ms = None;
         s.timed_wall_ms = None;
         assert_eq!(s.rays_per_second(), None, "no frame rate yet");
+        // The policy's frame time: timed frames first, else the batched frames' wall time.
+        assert_eq!(s.frame_gpu_ms(), None);
+        s.still_frame_ms.add(2.5);
+        assert_eq!(s.frame_gpu_ms(), Some(2.5));
+        s.trace_ms = Some(1.5);
+        assert_eq!(s.frame_gpu_ms(), Some(1.5));
     }
 }

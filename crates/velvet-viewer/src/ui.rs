@@ -75,6 +75,8 @@ pub struct UiState {
     material_path: String,
     drag: Drag,
     show_help: bool,
+    /// Messages posted so far.
+    posted: u64,
 }
 
 impl std::fmt::Debug for UiState {
@@ -94,6 +96,7 @@ impl Default for UiState {
             material_path: String::new(),
             drag: Drag::None,
             show_help: false,
+            posted: 0,
         }
     }
 }
@@ -104,6 +107,7 @@ impl UiState {
         let text = text.into();
         eprintln!("{text}");
         self.messages.push(Message { at: Instant::now(), text, error: false });
+        self.posted += 1;
     }
 
     /// Shows an error message (and prints it).
@@ -111,6 +115,12 @@ impl UiState {
         let text = text.into();
         eprintln!("error: {text}");
         self.messages.push(Message { at: Instant::now(), text, error: true });
+        self.posted += 1;
+    }
+
+    /// Messages posted so far (information and errors).
+    pub fn posted(&self) -> u64 {
+        self.posted
     }
 }
 
@@ -889,7 +899,13 @@ fn statistics_panel(ui: &mut Ui, v: &mut View<'_>) {
         ui.label(format!("one frame, wall clock: {w:.2} ms"));
     }
     if let Some(ms) = s.ui_ms.get() {
-        ui.label(format!("interface (CPU) {ms:.2} ms per redraw"));
+        let cached = s.cached_ui_ms.get().map(|c| format!(", {c:.3} ms unchanged")).unwrap_or_default();
+        ui.label(format!("interface (CPU) {ms:.2} ms per pass{cached}"));
+        ui.label(format!(
+            "{:.1} interface passes/s (figures refresh {:.0} times a second)",
+            s.passes.rate(),
+            1.0 / crate::redraw::STATS_INTERVAL.as_secs_f64()
+        ));
     }
     if let Some(r) = &s.rays {
         ui.label(format!(
