@@ -899,7 +899,8 @@ fn statistics_panel(ui: &mut Ui, v: &mut View<'_>) {
         ui.label(format!("one frame, wall clock: {w:.2} ms"));
     }
     if let Some(ms) = s.ui_ms.get() {
-        let cached = s.cached_ui_ms.get().map(|c| format!(", {c:.3} ms unchanged")).unwrap_or_default();
+        let cached =
+            s.cached_ui_ms.get().map(|c| format!(", {c:.3} ms unchanged")).unwrap_or_default();
         ui.label(format!("interface (CPU) {ms:.2} ms per pass{cached}"));
         ui.label(format!(
             "{:.1} interface passes/s (figures refresh {:.0} times a second)",
