@@ -12,7 +12,7 @@ use velvet_gpu::{
 };
 use winit::application::ApplicationHandler;
 use winit::dpi::PhysicalSize;
-use winit::event::WindowEvent;
+use winit::event::{StartCause, WindowEvent};
 use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoop};
 use winit::window::{Window, WindowId};
 
@@ -908,6 +908,15 @@ impl ApplicationHandler for App {
         }
         if response.repaint {
             g.input_pending = true;
+            g.window.request_redraw();
+        }
+    }
+
+    fn new_events(&mut self, _event_loop: &ActiveEventLoop, cause: StartCause) {
+        // The time egui asked to be asked again (a tooltip's delay, an animation) has come.
+        if let StartCause::ResumeTimeReached { .. } = cause
+            && let Some(g) = &self.gfx
+        {
             g.window.request_redraw();
         }
     }

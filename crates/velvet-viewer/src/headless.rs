@@ -550,44 +550,42 @@ mod tests {
             (Interface::Image, Motion::Moving),
             (Interface::Panels, Motion::Moving),
         ] {
-            {
-                let t = run(&ctx, interface, motion);
-                let what = format!("{} {}: {t:?}", interface.name(), motion.name());
-                assert_eq!((t.redraw_ms.len(), t.frames.len()), (6, 6), "{what}");
-                assert!(t.frame_ms().iter().all(|ms| *ms > 0.0 && ms.is_finite()), "{what}");
-                let (run, skipped) = t.passes();
-                if interface == Interface::Off {
-                    assert!(t.ui_cpu_ms.is_empty() && t.pass_ran.is_empty(), "{what}");
-                    assert_eq!(t.ui_cpu_ms_per_frame(), None, "{what}");
-                } else {
-                    assert_eq!(run + skipped, 6, "{what}");
-                    assert!(t.ui_cpu_ms.iter().all(|ms| *ms > 0.0), "{what}");
-                    assert!(t.ui_cpu_ms_per_frame().is_some(), "{what}");
-                }
-                match motion {
-                    Motion::Converging => {
-                        // The given batch; nothing restarts the accumulation.
-                        assert!(t.frames.iter().all(|&n| n == 2), "{what}");
-                        assert_eq!(t.accumulated, 2 * (4 + 6), "{what}");
-                        // Hidden, the interface shows nothing that changes on its own: after
-                        // the first passes, every pass is skipped. With the panels, passes
-                        // run when the statistics are due.
-                        if interface == Interface::Image {
-                            assert_eq!((run, skipped), (0, 6), "{what}");
-                        }
-                        assert_eq!(t.frame_gpu_ms, None, "{what}");
+            let t = run(&ctx, interface, motion);
+            let what = format!("{} {}: {t:?}", interface.name(), motion.name());
+            assert_eq!((t.redraw_ms.len(), t.frames.len()), (6, 6), "{what}");
+            assert!(t.frame_ms().iter().all(|ms| *ms > 0.0 && ms.is_finite()), "{what}");
+            let (run, skipped) = t.passes();
+            if interface == Interface::Off {
+                assert!(t.ui_cpu_ms.is_empty() && t.pass_ran.is_empty(), "{what}");
+                assert_eq!(t.ui_cpu_ms_per_frame(), None, "{what}");
+            } else {
+                assert_eq!(run + skipped, 6, "{what}");
+                assert!(t.ui_cpu_ms.iter().all(|ms| *ms > 0.0), "{what}");
+                assert!(t.ui_cpu_ms_per_frame().is_some(), "{what}");
+            }
+            match motion {
+                Motion::Converging => {
+                    // The given batch; nothing restarts the accumulation.
+                    assert!(t.frames.iter().all(|&n| n == 2), "{what}");
+                    assert_eq!(t.accumulated, 2 * (4 + 6), "{what}");
+                    // Hidden, the interface shows nothing that changes on its own: after
+                    // the first passes, every pass is skipped. With the panels, passes
+                    // run when the statistics are due.
+                    if interface == Interface::Image {
+                        assert_eq!((run, skipped), (0, 6), "{what}");
                     }
-                    Motion::Moving => {
-                        assert_eq!(skipped, 0, "{what}");
-                        let cap = redraw::MAX_FRAMES_WHILE_MOVING;
-                        assert!(t.frames.iter().all(|&n| (1..=cap).contains(&n)), "{what}");
-                        // Every redraw restarted the accumulation.
-                        assert_eq!(Some(&t.accumulated), t.frames.last(), "{what}");
-                        if interface == Interface::Off {
-                            assert!(t.frames.iter().all(|&n| n == 1), "{what}");
-                        } else {
-                            assert!(t.frame_gpu_ms.is_some_and(|ms| ms > 0.0), "{what}");
-                        }
+                    assert_eq!(t.frame_gpu_ms, None, "{what}");
+                }
+                Motion::Moving => {
+                    assert_eq!(skipped, 0, "{what}");
+                    let cap = redraw::MAX_FRAMES_WHILE_MOVING;
+                    assert!(t.frames.iter().all(|&n| (1..=cap).contains(&n)), "{what}");
+                    // Every redraw restarted the accumulation.
+                    assert_eq!(Some(&t.accumulated), t.frames.last(), "{what}");
+                    if interface == Interface::Off {
+                        assert!(t.frames.iter().all(|&n| n == 1), "{what}");
+                    } else {
+                        assert!(t.frame_gpu_ms.is_some_and(|ms| ms > 0.0), "{what}");
                     }
                 }
             }

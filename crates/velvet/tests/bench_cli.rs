@@ -264,7 +264,7 @@ fn viewer_sweep_times_the_interface_off_screen() {
     let json: Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
     let points = json["points"].as_array().unwrap();
-    // Three interface modes at 1 and 16 frames per redraw.
+    // Three interface modes, converging and moving.
     assert_eq!(points.len(), 6, "{points:?}");
     for p in points {
         assert_eq!(p["sweep"], "viewer");
@@ -272,12 +272,36 @@ fn viewer_sweep_times_the_interface_off_screen() {
         let ms = p["wall_ms"]["median"].as_f64().unwrap();
         assert!(ms > 0.0 && ms.is_finite(), "{p}");
         let per_redraw = p["extra"]["frames_per_redraw"].as_f64().unwrap();
-        assert!(per_redraw == 1.0 || per_redraw == 16.0, "{p}");
+        let moving = p["params"]["motion"] == "moving";
+        if moving {
+            // The policy: enough frames to cover the interface, at most 4.
+            assert!((1.0..=4.0).contains(&per_redraw), "{p}");
+        } else {
+            assert_eq!(p["params"]["motion"], "converging", "{p}");
+            assert_eq!(per_redraw, 16.0, "{p}");
+        }
         let redraw = p["extra"]["redraw_ms"].as_f64().unwrap();
         assert!(redraw >= ms && redraw.is_finite(), "{p}");
         let frames_only = p["params"]["interface"] == "frames only";
         // The interface's CPU time exists exactly where there is an interface.
         assert_eq!(p["extra"]["ui_cpu_ms"].as_f64().is_some_and(|t| t > 0.0), !frames_only, "{p}");
+        let per_frame = p["extra"]["ui_cpu_ms_per_frame"].as_f64();
+        assert_eq!(per_frame.is_some_and(|t| t > 0.0 && t.is_finite()), !frames_only, "{p}");
+        // egui's passes: every redraw while moving; while converging with the interface
+        // hidden, none after the first ones.
+        let run = p["extra"]["passes_run"].as_f64();
+        let skipped = p["extra"]["passes_skipped"].as_f64();
+        if frames_only {
+            assert!(run.is_none() && skipped.is_none(), "{p}");
+        } else {
+            assert_eq!(run.unwrap() + skipped.unwrap(), 8.0, "{p}");
+            if moving {
+                assert_eq!(skipped, Some(0.0), "{p}");
+            } else if p["params"]["interface"] == "viewer, interface hidden" {
+                assert_eq!(skipped, Some(8.0), "{p}");
+                assert!(p["extra"]["ui_cached_cpu_ms"].as_f64().is_some_and(|t| t > 0.0), "{p}");
+            }
+        }
         assert_eq!(p["extra"]["vs_frames_only"].is_number(), !frames_only, "{p}");
     }
 }

@@ -86,8 +86,31 @@ pub fn print_point(p: &Point) {
         extra = format!("  ({} GB/s)", sig(*g, 4));
     } else if let Some(g) = p.extra.get("gflop_per_s") {
         extra = format!("  ({} GFLOP/s)", sig(*g, 4));
+    } else if p.sweep == "viewer" {
+        extra = viewer_note(p);
     }
     println!("{head}  {gpu:>24}  {wall:>9}  {rays:>10}  {evals:>12}{extra}");
+}
+
+/// The viewer sweep's figures beyond the wall time per frame: frames per redraw, the ratio to
+/// frames only, the interface's CPU and GPU time per frame, egui's passes run and skipped.
+fn viewer_note(p: &Point) -> String {
+    let get = |k: &str| p.extra.get(k).copied();
+    let ms = |k: &str| get(k).map_or("-".to_string(), |v| sig(v, 3));
+    let mut s =
+        format!("  ({} frames/redraw", get("frames_per_redraw").map_or("-".into(), |v| sig(v, 3)));
+    if let Some(r) = get("vs_frames_only") {
+        s += &format!(
+            "; x{} frames only; interface {} ms CPU, {} ms GPU per frame",
+            sig(r, 3),
+            ms("ui_cpu_ms_per_frame"),
+            ms("ui_gpu_ms_per_frame")
+        );
+    }
+    if let (Some(run), Some(skipped)) = (get("passes_run"), get("passes_skipped")) {
+        s += &format!("; passes {run} run, {skipped} skipped");
+    }
+    s + ")"
 }
 
 /// Prints the derived figures.

@@ -17,7 +17,7 @@ use velvet_scene::{
 };
 
 use velvet_viewer::LoadedScene;
-use velvet_viewer::headless::{self, HeadlessOptions, Interface};
+use velvet_viewer::headless::{self, HeadlessOptions, Interface, Motion};
 
 use crate::bench::output::print_point;
 use crate::bench::record::{Counts, Point, Spread};
@@ -551,43 +551,55 @@ impl<'a> Runner<'a> {
         Ok(())
     }
 
-    /// The viewer's redraw off screen (`velvet_viewer::headless`) on the Cornell box: frames
-    /// only (the `velvet render` loop), the viewer with its interface hidden, and with every
-    /// panel open; 1 frame per redraw (the camera moving) and 16 (the image converging).
-    /// Wall-clock time per frame; the interface's CPU time per redraw (egui pass,
-    /// tessellation, upload) and its render pass's GPU time in `extra`.
+    /// The viewer's redraw off screen (`velvet_viewer::headless`) on the Cornell box, while
+    /// the image converges (16 frames per redraw, no input: egui's pass runs only when the
+    /// statistics are due) and while the camera moves (an orbit step and pointer input every
+    /// redraw, the frames per redraw of the viewer's policy): frames only (the `velvet render`
+    /// loop), the viewer with its interface hidden, and with every panel open. Wall-clock time
+    /// per frame; in `extra` the ratio to frames only, the interface's CPU and GPU time per
+    /// frame and per redraw, the passes run and skipped.
     pub fn viewer(&mut self, size: (u32, u32)) -> Result<()> {
         let o = self.opts;
         let scene = self.scene("cornell", size)?;
         let prepared = self.prepare(scene.clone())?;
-        for frames_per_redraw in [1u32, 16] {
+        for motion in Motion::ALL {
             let mut base_ms = None;
             for mode in Interface::ALL {
                 let loaded =
                     LoadedScene { spec: "cornell".into(), scene: scene.clone(), raw_twin: None };
                 let hopts = HeadlessOptions {
                     size,
-                    frames_per_redraw,
+                    motion,
+                    frames_per_redraw: 16,
                     warmup: o.warmup.max(4),
                     redraws: o.frames.max(8),
                     interface: mode,
                     seed: 1,
                 };
                 let t = headless::measure(self.ctx, loaded, prepared.clone(), &hopts)?;
-                let per_frame: Vec<f64> =
-                    t.redraw_ms.iter().map(|ms| ms / frames_per_redraw as f64).collect();
-                let wall = Spread::of(&per_frame);
+                let wall = Spread::of(&t.frame_ms());
                 let median = |v: &[f64]| Spread::of(v).map(|s| s.median);
+                let mean_frames = t.mean_frames().unwrap_or(1.0);
                 let mut extra = BTreeMap::new();
-                extra.insert("frames_per_redraw".to_string(), frames_per_redraw as f64);
-                if let Some(m) = median(&t.redraw_ms) {
-                    extra.insert("redraw_ms".to_string(), m);
-                }
-                if let Some(m) = median(&t.ui_cpu_ms) {
-                    extra.insert("ui_cpu_ms".to_string(), m);
-                }
-                if let Some(m) = median(&t.ui_gpu_ms) {
-                    extra.insert("ui_gpu_ms".to_string(), m);
+                let mut put = |k: &str, v: Option<f64>| {
+                    if let Some(v) = v {
+                        extra.insert(k.to_string(), v);
+                    }
+                };
+                put("frames_per_redraw", Some(mean_frames));
+                put("redraw_ms", median(&t.redraw_ms));
+                put("ui_cpu_ms", median(&t.ui_cpu_ms));
+                put("ui_cpu_ms_per_frame", t.ui_cpu_ms_per_frame());
+                put("ui_pass_cpu_ms", median(&t.ui_cpu_ms_where(true)));
+                put("ui_cached_cpu_ms", median(&t.ui_cpu_ms_where(false)));
+                let gpu = median(&t.ui_gpu_ms);
+                put("ui_gpu_ms", gpu);
+                put("ui_gpu_ms_per_frame", gpu.map(|g| g / mean_frames));
+                put("policy_frame_gpu_ms", t.frame_gpu_ms);
+                if mode != Interface::Off {
+                    let (run, skipped) = t.passes();
+                    put("passes_run", Some(run as f64));
+                    put("passes_skipped", Some(skipped as f64));
                 }
                 let frame_ms = wall.as_ref().map(|w| w.median);
                 if mode == Interface::Off {
@@ -595,20 +607,18 @@ impl<'a> Runner<'a> {
                 } else if let (Some(b), Some(f)) = (base_ms, frame_ms)
                     && b > 0.0
                 {
-                    extra.insert("vs_frames_only".to_string(), f / b);
+                    put("vs_frames_only", Some(f / b));
                 }
                 let base = Base::new(
                     "viewer",
                     "cornell",
-                    format!("{}, {frames_per_redraw}/redraw", mode.name()),
-                    &[
-                        ("interface", json!(mode.name())),
-                        ("frames_per_redraw", json!(frames_per_redraw)),
-                    ],
+                    format!("{}, {}", mode.name(), motion.name()),
+                    &[("interface", json!(mode.name())), ("motion", json!(motion.name()))],
                 );
+                let frames: u32 = t.frames.iter().sum();
                 let p = Point {
-                    frames: t.redraw_ms.len() as u32 * frames_per_redraw,
-                    warmup: hopts.warmup * frames_per_redraw,
+                    frames,
+                    warmup: hopts.warmup,
                     timing: "wall-clock".into(),
                     wall_ms: wall,
                     extra,
