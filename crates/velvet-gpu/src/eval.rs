@@ -7,6 +7,7 @@ use std::time::Instant;
 use glam::Vec3;
 use wgpu::util::DeviceExt;
 
+use crate::basis::GpuBasis;
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::gpu_util::{
@@ -40,12 +41,24 @@ pub struct GpuEvaluator {
 }
 
 impl GpuEvaluator {
-    /// Uploads `material` (an SPMM or BTF) as material 0.
+    /// Uploads `material` (an SPMM or BTF) as material 0, an SPMM with its stored basis.
     ///
     /// # Errors
     /// When packing or uploading fails.
     pub fn new(ctx: &GpuContext, material: &ResolvedMaterial) -> Result<GpuEvaluator> {
-        let packed = pack_materials(std::slice::from_ref(material))?;
+        GpuEvaluator::with_basis(ctx, material, GpuBasis::Stored)
+    }
+
+    /// Uploads `material` as material 0, an SPMM's residual basis as `basis` says.
+    ///
+    /// # Errors
+    /// When packing or uploading fails.
+    pub fn with_basis(
+        ctx: &GpuContext,
+        material: &ResolvedMaterial,
+        basis: GpuBasis,
+    ) -> Result<GpuEvaluator> {
+        let packed = pack_materials(std::slice::from_ref(material), basis)?;
         let device = &ctx.device;
         let heap = Heap::upload(device, packed.heap.words(), ctx.max_binding_bytes())?;
         let materials =

@@ -15,10 +15,10 @@
 //! | lobe count m | texel | u8 | `counts` |
 //! | lobe index into the cluster's dictionary | lobe slot (`max_lobes` per texel, fixed stride) | u16 (2 per word) | `indices` |
 //! | lobe weight | lobe slot | 3 x f32 (RGB) | `weights` |
-//! | residual coefficients | texel | K x f32 | `coeffs` |
+//! | residual coefficients | texel | K x f32; an 8-bit basis adds the texel's cluster mean scale (K + 1 words, the scale last) and stores each coefficient times its component's scale | `coeffs` |
 //! | first dictionary lobe | cluster | u32 | `dict_offsets` |
 //! | dictionary lobe | lobe | [`LOBE_WORDS`] words: model, kernel constants, frame | `dict` |
-//! | residual basis | cluster x (view, light) pair | the pair's K + 1 RGB vectors, mean first: f16 packed 3 halves per vector, or RGBA f32 (4 words per vector); each pair padded to [`basis_pair_words`] | `basis` |
+//! | residual basis | cluster x (view, light) pair | the pair's K + 1 RGB vectors, mean first: f16 packed 3 halves per vector, RGBA f32 (4 words per vector), or snorm8 packed 3 bytes per vector ([`BasisFormat::Snorm8`]); each pair padded to [`basis_pair_words`] | `basis` |
 //! | direction tables | view, light | [`TABLE_WORDS`]-word header, 16-float records, compact grid | `view_table`, `light_table` |
 //!
 //! Like the paper, lobe slots have a fixed stride per texel (the model's largest lobe count)
@@ -27,6 +27,21 @@
 //! and basis pairs start at multiples of 4 words, so that the shaders read them 16 bytes at a
 //! time (`hw4`). A raw BTF material (`btf`) stores its table
 //! as f16 RGB per texel and pair (`btf`) and its direction tables.
+//!
+//! # The 8-bit basis
+//!
+//! With [`crate::basis::GpuBasis::Snorm8`] (chosen at upload; the `.spmm` file keeps its f16
+//! or f32 basis) each basis entry is one signed byte read with WGSL `unpack4x8snorm`, byte
+//! `3 k + channel` of its pair (4 per word, low byte first). Vector k of cluster c has one scale
+//! `s_k = max |B_k|` over all its pairs and channels, and code `round(127 B / s_k)`, so the GPU
+//! decodes `s_k * code / 127` ([`crate::basis::quantise_vector`]). The scales never reach the
+//! taps: the packer stores each texel's coefficients as `c_k s_k` of its cluster, and the mean's
+//! scale `s_0` (the mean's coefficient is 1) as one more coefficient word after them, read once
+//! per hit. A pair of K + 1 vectors takes 3 (K + 1) bytes, padded to a multiple of 4 words like
+//! the others: one 16-byte load up to K = 4, two up to K = 9 (the 32-byte pair is also one
+//! aligned 32-byte memory sector, where a tighter 2-word padding would straddle two sectors for
+//! half of the pairs). [`crate::basis::dequantised`] is the CPU specification: the model whose
+//! basis holds the decoded values.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -36,11 +51,46 @@ pub const LOBE_WORDS: usize = 16;
 /// Heap words of a direction-table header (`interp.wgsl`).
 pub const TABLE_WORDS: usize = 12;
 
+/// How a residual basis is stored on the GPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BasisFormat {
+    /// RGBA f32, 4 words per vector.
+    F32,
+    /// f16, 3 halves per vector.
+    F16,
+    /// snorm8 with one scale per cluster and vector, 3 bytes per vector (the module docs).
+    Snorm8,
+}
+
+impl BasisFormat {
+    /// `f32`, `f16` or `snorm8`.
+    pub fn name(self) -> &'static str {
+        match self {
+            BasisFormat::F32 => "f32",
+            BasisFormat::F16 => "f16",
+            BasisFormat::Snorm8 => "snorm8",
+        }
+    }
+
+    /// Coefficient words per texel of a model with `k` components: K, or K + 1 with the mean's
+    /// scale for [`BasisFormat::Snorm8`] (`spmm.wgsl` computes the same).
+    pub const fn coeff_stride(self, k: usize) -> usize {
+        match self {
+            BasisFormat::Snorm8 => k + 1,
+            _ => k,
+        }
+    }
+}
+
 /// Heap words of one (view, light) pair of a residual basis with `k1` = K + 1 vectors: f16
-/// packs 3 halves per vector, f32 stores RGBA (4 words per vector); rounded up to a multiple
-/// of 4 words (`spmm.wgsl` computes the same).
-pub const fn basis_pair_words(k1: usize, f16: bool) -> usize {
-    let words = if f16 { (3 * k1).div_ceil(2) } else { 4 * k1 };
+/// packs 3 halves per vector, f32 stores RGBA (4 words per vector), snorm8 3 bytes per
+/// vector; rounded up to a multiple of 4 words (`spmm.wgsl` computes the same).
+pub const fn basis_pair_words(k1: usize, format: BasisFormat) -> usize {
+    let words = match format {
+        BasisFormat::F32 => 4 * k1,
+        BasisFormat::F16 => (3 * k1).div_ceil(2),
+        BasisFormat::Snorm8 => (3 * k1).div_ceil(4),
+    };
     words.next_multiple_of(4)
 }
 
@@ -65,6 +115,8 @@ pub enum MaterialKindId {
 pub const MAT_BASIS_F16: u32 = 1;
 /// [`GpuMaterial::flags`]: evaluate the analytic part only.
 pub const MAT_RESIDUAL_OFF: u32 = 2;
+/// [`GpuMaterial::flags`]: the residual basis is snorm8 ([`BasisFormat::Snorm8`]).
+pub const MAT_BASIS_SNORM8: u32 = 4;
 
 /// One material (128 bytes; WGSL `Material` in `heap.wgsl`).
 #[repr(C)]
@@ -72,7 +124,7 @@ pub const MAT_RESIDUAL_OFF: u32 = 2;
 pub struct GpuMaterial {
     /// [`MaterialKindId`].
     pub kind: u32,
-    /// [`MAT_BASIS_F16`] | [`MAT_RESIDUAL_OFF`].
+    /// [`MAT_BASIS_F16`] | [`MAT_RESIDUAL_OFF`] | [`MAT_BASIS_SNORM8`].
     pub flags: u32,
     /// Texels along u (SPMM, BTF).
     pub width: u32,

@@ -8,6 +8,7 @@
 //! evaluates one material at given directions (the GPU half of the tests against the CPU
 //! specification in `velvet-spmm`).
 
+pub mod basis;
 pub mod context;
 pub mod error;
 pub mod eval;
@@ -20,6 +21,7 @@ pub mod renderer;
 pub mod shaders;
 pub mod tonemap;
 
+pub use basis::GpuBasis;
 pub use context::{ContextOptions, GpuContext, NO_ADAPTER_HELP, context_or_skip, list_adapters};
 pub use error::{GpuError, Result};
 pub use eval::{EvalQuery, GpuEvaluator, GpuHit, GpuTracer};

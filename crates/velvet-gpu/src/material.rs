@@ -10,13 +10,14 @@ use half::f16;
 use velvet_btf::interp::{DirectionTable, Outside, Projection, RECORD_LEN};
 use velvet_btf::{Btf, BtfData, Sampling};
 use velvet_scene::{Material, MaterialKind};
-use velvet_spmm::model::{BasisPrecision, Spmm};
+use velvet_spmm::model::Spmm;
 
+use crate::basis::{GpuBasis, pack_snorm8_pair, quantise_basis};
 use crate::error::{GpuError, Result};
 use crate::heap::HeapBuilder;
 use crate::layout::{
-    GpuMaterial, LOBE_WORDS, MAT_BASIS_F16, MAT_RESIDUAL_OFF, MaterialKindId, TABLE_WORDS,
-    basis_pair_words,
+    BasisFormat, GpuMaterial, LOBE_WORDS, MAT_BASIS_F16, MAT_BASIS_SNORM8, MAT_RESIDUAL_OFF,
+    MaterialKindId, TABLE_WORDS, basis_pair_words,
 };
 
 /// What a material slot renders with, files loaded.
@@ -225,12 +226,13 @@ pub struct SpmmOffsets {
     pub dict: u32,
 }
 
-/// Packs one SPMM; fills the SPMM fields of `g`.
+/// Packs one SPMM with its basis as `basis` says; fills the SPMM fields of `g`.
 fn pack_spmm(
     heap: &mut HeapBuilder,
     tables: &mut TableCache,
     name: &str,
     m: &Spmm,
+    basis: GpuBasis,
     g: &mut GpuMaterial,
 ) -> Result<SpmmOffsets> {
     let n = m.texel_count();
@@ -263,17 +265,33 @@ fn pack_spmm(
     g.counts = heap.push_bytes(&counts, &what)?;
     g.indices = heap.push_u16s(&indices, &what)?;
     g.weights = heap.push_f32s(&weights, &what)?;
-    g.coeffs = heap.push_f32s(m.all_coefficients(), &what)?;
+    let format = basis.format(m.basis_precision());
+    let k = m.components();
+    // The 8-bit basis: per cluster its K + 1 quantised vectors; the texels' coefficients carry
+    // the component scales, and the mean's scale follows them (see `layout`).
+    let snorm8 = format == BasisFormat::Snorm8;
+    let quantised = if snorm8 { quantise_basis(m) } else { Vec::new() };
+    g.coeffs = if snorm8 {
+        let mut coeffs = Vec::with_capacity(n * (k + 1));
+        for t in 0..n {
+            let vectors = &quantised[m.cluster_of(t)];
+            let c = m.coefficients(t);
+            coeffs.extend((0..k).map(|i| c[i] * vectors[i + 1].scale));
+            coeffs.push(vectors[0].scale);
+        }
+        heap.push_f32s(&coeffs, &what)?
+    } else {
+        heap.push_f32s(m.all_coefficients(), &what)?
+    };
     g.dict_offsets = heap.push_u32s(&m.dictionary_offsets()[..m.n_clusters()], &what)?;
     let dict: Vec<u32> = m.dictionary().iter().flat_map(lobe_words).collect();
     heap.align(4, &what)?;
     g.dict = heap.push_u32s(&dict, &what)?;
     // Basis reordered to [cluster][pair][k][rgb]: the K + 1 vectors of a tap are contiguous,
     // each pair padded to a multiple of 4 words.
-    let k1 = m.components() + 1;
+    let k1 = k + 1;
     let pairs = m.views().len() * m.lights().len();
-    let f16_basis = m.basis_precision() == BasisPrecision::F16;
-    let per = basis_pair_words(k1, f16_basis);
+    let per = basis_pair_words(k1, format);
     let total = m.n_clusters() * pairs * per;
     heap.align(4, &what)?;
     g.basis = heap.push_zeros(total, &what)?;
@@ -286,29 +304,39 @@ fn pack_spmm(
                 .collect();
             for p in 0..pairs {
                 let at = (c * pairs + p) * per;
-                if f16_basis {
-                    for (k, v) in vectors.iter().enumerate() {
-                        for ch in 0..3 {
-                            halves[3 * k + ch] = f16::from_f32(v[p * 3 + ch]);
+                let pair = &mut words[at..at + per];
+                match format {
+                    BasisFormat::Snorm8 => {
+                        let q = &quantised[c];
+                        pack_snorm8_pair(k1, |k, ch| q[k].codes[p * 3 + ch], pair);
+                    }
+                    BasisFormat::F16 => {
+                        for (k, v) in vectors.iter().enumerate() {
+                            for ch in 0..3 {
+                                halves[3 * k + ch] = f16::from_f32(v[p * 3 + ch]);
+                            }
+                        }
+                        for (i, w) in pair.iter_mut().enumerate() {
+                            *w = halves[2 * i].to_bits() as u32
+                                | (halves[2 * i + 1].to_bits() as u32) << 16;
                         }
                     }
-                    for (i, w) in words[at..at + per].iter_mut().enumerate() {
-                        *w = halves[2 * i].to_bits() as u32
-                            | (halves[2 * i + 1].to_bits() as u32) << 16;
-                    }
-                } else {
-                    for (k, v) in vectors.iter().enumerate() {
-                        for ch in 0..3 {
-                            words[at + 4 * k + ch] = v[p * 3 + ch].to_bits();
+                    BasisFormat::F32 => {
+                        for (k, v) in vectors.iter().enumerate() {
+                            for ch in 0..3 {
+                                pair[4 * k + ch] = v[p * 3 + ch].to_bits();
+                            }
                         }
                     }
                 }
             }
         }
     }
-    if f16_basis {
-        g.flags |= MAT_BASIS_F16;
-    }
+    g.flags |= match format {
+        BasisFormat::F32 => 0,
+        BasisFormat::F16 => MAT_BASIS_F16,
+        BasisFormat::Snorm8 => MAT_BASIS_SNORM8,
+    };
     g.view_table = tables.get(heap, m.views())?;
     g.light_table = tables.get(heap, m.lights())?;
     Ok(SpmmOffsets { weights: g.weights, dict: g.dict })
@@ -357,11 +385,11 @@ pub struct PackedMaterials {
     pub spmm: Vec<Option<SpmmOffsets>>,
 }
 
-/// Packs resolved materials (material id = index).
+/// Packs resolved materials (material id = index), SPMM residual bases as `basis` says.
 ///
 /// # Errors
 /// [`GpuError::TooLarge`] when the data exceeds the layout's limits.
-pub fn pack_materials(materials: &[ResolvedMaterial]) -> Result<PackedMaterials> {
+pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result<PackedMaterials> {
     let mut heap = HeapBuilder::new();
     // Word 0 is never a valid offset of anything: keep one zero word so bad offsets read 0.
     heap.push_zeros(1, "heap")?;
@@ -384,7 +412,7 @@ pub fn pack_materials(materials: &[ResolvedMaterial]) -> Result<PackedMaterials>
             }
             MaterialData::Mirror => g.kind = MaterialKindId::Mirror as u32,
             MaterialData::Spmm { model, tile_mm, rotation_deg, residual } => {
-                offsets = Some(pack_spmm(&mut heap, &mut tables, &r.name, model, &mut g)?);
+                offsets = Some(pack_spmm(&mut heap, &mut tables, &r.name, model, basis, &mut g)?);
                 if !residual {
                     g.flags |= MAT_RESIDUAL_OFF;
                 }

@@ -17,12 +17,14 @@ use std::time::Instant;
 use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use velvet_btf::interp::{DirectionTable, Outside, Projection, RECORD_LEN, slot};
-use velvet_spmm::model::{BasisPrecision, Spmm};
+use velvet_spmm::model::Spmm;
 use wgpu::util::DeviceExt;
 
+use crate::basis::GpuBasis;
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::gpu_util::{compute_pipeline, map_read, read_buffer, storage_entry, uniform_entry};
+use crate::layout::BasisFormat;
 
 /// The micro-benchmark shader source.
 pub const MICRO_WGSL: &str = include_str!("shaders/micro.wgsl");
@@ -480,10 +482,10 @@ pub fn fma_calibrated(ctx: &GpuContext, target_ms: f64, reps: u32) -> Result<Fma
 /// tests): an f32 add, subtract, multiply or divide counts one flop per vector component;
 /// `dot` of n components 2n - 1; `length` of n components 2n (squares, sums, square root);
 /// `sqrt`, `exp2`, `log2` one; `fma` two per component. Negation, comparisons, `min`, `max`,
-/// `clamp`, `abs`, `select`, conversions, `unpack2x16float` and integer arithmetic count
-/// nothing. Every call of `hw` (one word of the material heap, `heap.wgsl`) reads 4 bytes and
-/// every call of `hw4` (four aligned words in one load) 16; the helpers built on them (`hf`,
-/// `hvec3`, `hbyte`, `hu16`, `hhalf`, `hf4`) count their calls.
+/// `clamp`, `abs`, `select`, conversions, `unpack2x16float`, `unpack4x8snorm` and integer
+/// arithmetic count nothing. Every call of `hw` (one word of the material heap, `heap.wgsl`)
+/// reads 4 bytes and every call of `hw4` (four aligned words in one load) 16; the helpers built
+/// on them (`hf`, `hvec3`, `hbyte`, `hu16`, `hhalf`, `hsnorm8`, `hf4`) count their calls.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct OpCount {
     pub flops: u32,
@@ -498,7 +500,7 @@ impl OpCount {
 
 /// Hand counts of the blocks of the SPMM evaluation (rules: [`OpCount`]). A block's count
 /// leaves out the calls it makes to the functions [`SpmmEvalCost`] composes itself: `lobe_f`,
-/// `lobe_eval`, `basis_rgb`, `tap_f16`, `tap_f32`, `load_table`, `dir_weights`,
+/// `lobe_eval`, `basis_rgb`, `tap_f16`, `tap_f32`, `tap_snorm8`, `load_table`, `dir_weights`,
 /// `dir_weights_t`, `spmm_analytic` and `spmm_residual`.
 ///
 /// The evaluation is split as in `spmm.wgsl`: `spmm_hit` reads once per hit what every light
@@ -561,10 +563,15 @@ pub mod costs {
     /// `spmm_residual` per tap and component with the coefficient read from the heap
     /// (K > [`SHARED_COEFFS`]), without `basis_rgb`: `r += c * b`.
     pub const RESIDUAL_PER_COMPONENT_HEAP: OpCount = OpCount::new(6, 1);
+    /// `spmm_residual` per tap with the coefficients read from the heap: the mean times its
+    /// weight (1, or an snorm8 basis' mean scale).
+    pub const RESIDUAL_MEAN_HEAP: OpCount = OpCount::new(3, 0);
     /// `basis_rgb` of an f16 basis (three halves, one word each).
     pub const BASIS_F16: OpCount = OpCount::new(0, 3);
     /// `basis_rgb` of an f32 basis (three words).
     pub const BASIS_F32: OpCount = OpCount::new(0, 3);
+    /// `basis_rgb` of an snorm8 basis (three bytes, one word each).
+    pub const BASIS_SNORM8: OpCount = OpCount::new(0, 3);
     /// `tap_f16` per 16-byte load of the pair (four words).
     pub const TAP_F16_PER_LOAD: OpCount = OpCount::new(0, 4);
     /// `tap_f16` per half it combines (`s.c += a * h`; the halves of a load past vector
@@ -574,6 +581,15 @@ pub mod costs {
     pub const TAP_F16_HALVES: u32 = 27;
     /// Loads `tap_f16` can make.
     pub const TAP_F16_LOADS: u32 = 4;
+    /// `tap_snorm8` per 16-byte load of the pair (four words).
+    pub const TAP_SNORM8_PER_LOAD: OpCount = OpCount::new(0, 4);
+    /// `tap_snorm8` per byte it combines (`s.c += a * v`; the padding bytes of the second
+    /// load are not combined).
+    pub const TAP_SNORM8_PER_BYTE: OpCount = OpCount::new(2, 0);
+    /// Bytes `tap_snorm8` can combine: 3 x ([`SHARED_COEFFS`] + 1).
+    pub const TAP_SNORM8_BYTES: u32 = 27;
+    /// Loads `tap_snorm8` can make.
+    pub const TAP_SNORM8_LOADS: u32 = 2;
     /// `tap_f32` per vector: one 16-byte load, `s += a * v`.
     pub const TAP_F32_PER_VECTOR: OpCount = OpCount::new(6, 4);
     /// `spmm_eval_hit` itself: analytic + residual.
@@ -585,6 +601,8 @@ pub mod costs {
     pub const HIT_PER_LOBE: OpCount = OpCount::new(0, 4);
     /// `spmm_hit` per kept residual coefficient.
     pub const HIT_PER_COEFF: OpCount = OpCount::new(0, 1);
+    /// `spmm_hit`: the mean's scale of an snorm8 basis (one coefficient word).
+    pub const HIT_MEAN_SCALE: OpCount = OpCount::new(0, 1);
     /// (view, light) taps of the residual: 3 view weights x 3 light weights (a tap of weight
     /// exactly 0 is skipped; inside a triangle none is).
     pub const TAPS: u32 = 9;
@@ -605,8 +623,8 @@ pub struct SpmmStats {
     pub hit_lobes: f64,
     /// Residual components K stored.
     pub components: u32,
-    /// Whether the residual basis is f16.
-    pub basis_f16: bool,
+    /// How the residual basis is stored on the GPU.
+    pub basis: BasisFormat,
     /// Mean candidate triangles `dir_weights_t` tests in the light table (see
     /// [`mean_candidates`]).
     pub light_candidates: f64,
@@ -649,11 +667,11 @@ pub fn mean_candidates(table: &DirectionTable) -> f64 {
 }
 
 impl SpmmStats {
-    /// The statistics of `model`.
+    /// The statistics of `model` with its residual basis uploaded as `basis` says.
     ///
     /// # Errors
     /// When a direction table cannot be built from the model's samplings.
-    pub fn of(model: &Spmm) -> Result<SpmmStats> {
+    pub fn of(model: &Spmm, basis: GpuBasis) -> Result<SpmmStats> {
         let n = model.texel_count().max(1) as f64;
         let shared = costs::SHARED_LOBES as usize;
         let (mut mix, mut heap_mix) = ([0f64; 7], [0f64; 7]);
@@ -683,14 +701,14 @@ impl SpmmStats {
             heap_texels: heap_texels as f64 / n,
             hit_lobes: hit_lobes as f64 / n,
             components: model.components() as u32,
-            basis_f16: model.basis_precision() == BasisPrecision::F16,
+            basis: basis.format(model.basis_precision()),
             light_candidates: mean_candidates(&table(model.lights())?),
             view_candidates: mean_candidates(&table(model.views())?),
         })
     }
 
     /// The mean of several models' statistics (costs are linear in them, so the cost of the
-    /// mean is the mean cost while the models agree on K and basis precision). `None` for an
+    /// mean is the mean cost while the models agree on K and basis format). `None` for an
     /// empty list.
     pub fn mean(all: &[SpmmStats]) -> Option<SpmmStats> {
         let n = all.len() as f64;
@@ -708,7 +726,7 @@ impl SpmmStats {
             heap_texels: avg(&|s| s.heap_texels),
             hit_lobes: avg(&|s| s.hit_lobes),
             components: (avg(&|s| s.components as f64)).round() as u32,
-            basis_f16: first.basis_f16,
+            basis: first.basis,
             light_candidates: avg(&|s| s.light_candidates),
             view_candidates: avg(&|s| s.view_candidates),
         })
@@ -763,25 +781,43 @@ impl SpmmEvalCost {
         // Per tap: the vectors 0..=k from registers-held coefficients (K <= SHARED_COEFFS), or
         // word by word with the coefficients from the heap.
         let (tap_flops, tap_words) = if stats.components <= SHARED_COEFFS {
-            if stats.basis_f16 {
-                // Whole loads: every half of a load is combined (with weight 0 beyond k).
-                let loads = ((3.0 * (k + 1.0) / 2.0).ceil() / 4.0).ceil();
-                let halves = (8.0 * loads).min(TAP_F16_HALVES as f64);
-                (halves * f(TAP_F16_PER_HALF), loads * w(TAP_F16_PER_LOAD))
-            } else {
-                ((k + 1.0) * f(TAP_F32_PER_VECTOR), (k + 1.0) * w(TAP_F32_PER_VECTOR))
+            match stats.basis {
+                BasisFormat::F16 => {
+                    // Whole loads: every half of a load is combined (with weight 0 beyond k).
+                    let loads = ((3.0 * (k + 1.0) / 2.0).ceil() / 4.0).ceil();
+                    let halves = (8.0 * loads).min(TAP_F16_HALVES as f64);
+                    (halves * f(TAP_F16_PER_HALF), loads * w(TAP_F16_PER_LOAD))
+                }
+                BasisFormat::Snorm8 => {
+                    // Whole loads as for f16, 16 bytes each.
+                    let loads = ((3.0 * (k + 1.0) / 4.0).ceil() / 4.0).ceil();
+                    let bytes = (16.0 * loads).min(TAP_SNORM8_BYTES as f64);
+                    (bytes * f(TAP_SNORM8_PER_BYTE), loads * w(TAP_SNORM8_PER_LOAD))
+                }
+                BasisFormat::F32 => {
+                    ((k + 1.0) * f(TAP_F32_PER_VECTOR), (k + 1.0) * w(TAP_F32_PER_VECTOR))
+                }
             }
         } else {
-            let basis = if stats.basis_f16 { BASIS_F16 } else { BASIS_F32 };
-            let comp = RESIDUAL_PER_COMPONENT_HEAP;
-            (f(basis) + k * (f(comp) + f(basis)), w(basis) + k * (w(comp) + w(basis)))
+            let basis = match stats.basis {
+                BasisFormat::F16 => BASIS_F16,
+                BasisFormat::Snorm8 => BASIS_SNORM8,
+                BasisFormat::F32 => BASIS_F32,
+            };
+            let (comp, mean) = (RESIDUAL_PER_COMPONENT_HEAP, RESIDUAL_MEAN_HEAP);
+            (
+                f(mean) + f(basis) + k * (f(comp) + f(basis)),
+                w(mean) + w(basis) + k * (w(comp) + w(basis)),
+            )
         };
         let taps = TAPS as f64;
         let residual_flops = f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + tap_flops);
         let residual_words = w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + tap_words);
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs = stats.components.min(SHARED_COEFFS) as f64;
+        let mean_scale = if stats.basis == BasisFormat::Snorm8 { w(HIT_MEAN_SCALE) } else { 0.0 };
         let hit_words = w(HIT_SETUP)
+            + mean_scale
             + stats.hit_lobes * w(HIT_PER_LOBE)
             + kept_coeffs * w(HIT_PER_COEFF)
             + 2.0 * w(LOAD_TABLE)
@@ -943,7 +979,13 @@ mod tests {
                     M::Length => 2 * ty(*arg),
                     M::Sqrt | M::Exp2 | M::Log2 | M::InverseSqrt => ty(e),
                     M::Fma => 2 * ty(e),
-                    M::Min | M::Max | M::Clamp | M::Abs | M::Unpack2x16float | M::Saturate => 0,
+                    M::Min
+                    | M::Max
+                    | M::Clamp
+                    | M::Abs
+                    | M::Unpack2x16float
+                    | M::Unpack4x8snorm
+                    | M::Saturate => 0,
                     other => panic!("no counting rule for {other:?}"),
                 },
                 _ => 0,
@@ -1064,6 +1106,7 @@ mod tests {
             "basis_rgb",
             "tap_f16",
             "tap_f32",
+            "tap_snorm8",
             "load_table",
             "dir_weights",
             "dir_weights_t",
@@ -1082,7 +1125,11 @@ mod tests {
         let hit = c.loops("spmm_hit");
         assert_eq!(hit.len(), 2, "spmm_hit: lobe and coefficient loops");
         assert_eq!((hit[0], hit[1]), (HIT_PER_LOBE, HIT_PER_COEFF), "spmm_hit loops");
-        assert_eq!(sub(c.total("spmm_hit"), sum(&hit)), HIT_SETUP, "spmm_hit outside its loops");
+        assert_eq!(
+            sub(c.total("spmm_hit"), sum(&hit)),
+            sum(&[HIT_SETUP, HIT_MEAN_SCALE]),
+            "spmm_hit outside its loops"
+        );
 
         let analytic = c.loops("spmm_analytic");
         assert_eq!(analytic.len(), 2, "spmm_analytic: kept-lobe and heap loops");
@@ -1098,9 +1145,15 @@ mod tests {
             sum(&[DIR_SETUP, DIR_BELOW_HORIZON, DIR_PER_CANDIDATE, DIR_FALLBACK]),
             "dir_weights_t total"
         );
-        assert_eq!(c.total("basis_rgb"), sum(&[BASIS_F16, BASIS_F32]), "basis_rgb both branches");
-        // The taps are written out without loops: every load and every half once.
-        assert!(c.loops("tap_f16").is_empty() && c.loops("tap_f32").is_empty());
+        assert_eq!(
+            c.total("basis_rgb"),
+            sum(&[BASIS_F16, BASIS_SNORM8, BASIS_F32]),
+            "basis_rgb, all three branches"
+        );
+        // The taps are written out without loops: every load and every half or byte once.
+        for tap in ["tap_f16", "tap_f32", "tap_snorm8"] {
+            assert!(c.loops(tap).is_empty(), "{tap} has a loop");
+        }
         let all_f16 = OpCount::new(
             TAP_F16_HALVES * TAP_F16_PER_HALF.flops,
             TAP_F16_LOADS * TAP_F16_PER_LOAD.words,
@@ -1111,11 +1164,20 @@ mod tests {
             (SHARED_COEFFS + 1) * TAP_F32_PER_VECTOR.words,
         );
         assert_eq!(c.total("tap_f32"), all_f32, "tap_f32");
+        let all_snorm8 = OpCount::new(
+            TAP_SNORM8_BYTES * TAP_SNORM8_PER_BYTE.flops,
+            TAP_SNORM8_LOADS * TAP_SNORM8_PER_LOAD.words,
+        );
+        assert_eq!(c.total("tap_snorm8"), all_snorm8, "tap_snorm8");
 
         let res = c.loops("spmm_residual");
         assert_eq!(res.len(), 3, "spmm_residual: view, light, heap component loops");
         assert_eq!(res[2], RESIDUAL_PER_COMPONENT_HEAP, "heap-coefficient loop");
-        assert_eq!(sub(res[1], res[2]), RESIDUAL_PER_TAP, "light loop less components");
+        assert_eq!(
+            sub(res[1], res[2]),
+            sum(&[RESIDUAL_PER_TAP, RESIDUAL_MEAN_HEAP]),
+            "light loop less components"
+        );
         assert_eq!(sub(res[0], res[1]), OpCount::default(), "view loop adds nothing");
         assert_eq!(sub(c.total("spmm_residual"), res[0]), RESIDUAL_SETUP);
         assert_eq!(c.total("spmm_eval_hit"), EVAL);
@@ -1148,7 +1210,7 @@ mod tests {
             heap_texels: 0.0,
             hit_lobes: lobes,
             components,
-            basis_f16: true,
+            basis: BasisFormat::F16,
             light_candidates: 1.0,
             view_candidates: 2.0,
         }
@@ -1186,6 +1248,26 @@ mod tests {
         let c10 = SpmmEvalCost::of(&s10, None);
         assert_eq!(c10.bytes - c.bytes, 4.0 * 9.0 * (43.0 - 4.0));
         assert_eq!(c10.hit_bytes - c.hit_bytes, 4.0 * 8.0);
+        // An snorm8 basis: K = 4 fits one 16-byte load per tap (16 bytes combined, 32 flops;
+        // f16 needs two), and the hit reads the mean's scale after the coefficients.
+        let u4 = SpmmStats { basis: BasisFormat::Snorm8, ..s4.clone() };
+        let cu4 = SpmmEvalCost::of(&u4, None);
+        assert_eq!(cu4.bytes, c.bytes);
+        assert_eq!(cu4.flops - c.flops, 9.0 * 16.0);
+        assert_eq!(cu4.hit_bytes - c4.hit_bytes, 4.0);
+        // K = 8: 27 bytes in two loads (f16: 27 halves in four).
+        let (f8, u8) = (stats(mix, 8), SpmmStats { basis: BasisFormat::Snorm8, ..stats(mix, 8) });
+        let (cf8, cu8) = (SpmmEvalCost::of(&f8, None), SpmmEvalCost::of(&u8, None));
+        assert_eq!(cf8.bytes - c.bytes, 4.0 * 9.0 * 12.0);
+        assert_eq!(cu8.bytes - c.bytes, 4.0 * 9.0 * 4.0);
+        assert_eq!(cu8.flops - c.flops, 9.0 * (54.0 - 16.0));
+        assert_eq!(cf8.flops, cu8.flops);
+        // Past SHARED_COEFFS, byte by byte: the same words as f16, the mean scaled per tap.
+        let u10 = SpmmStats { basis: BasisFormat::Snorm8, ..s10.clone() };
+        let cu10 = SpmmEvalCost::of(&u10, None);
+        assert_eq!(cu10.bytes, c10.bytes);
+        assert_eq!(cu10.flops, c10.flops);
+        assert_eq!(cu10.hit_bytes - c10.hit_bytes, 4.0);
         // A texel with more lobes than the hit keeps reads them per light.
         let mut six = stats([6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0);
         six.heap_lobe_mix = six.lobe_mix;

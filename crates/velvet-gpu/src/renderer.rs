@@ -14,6 +14,7 @@ use velvet_scene::{
 };
 use velvet_spmm::model::Spmm;
 
+use crate::basis::GpuBasis;
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::gpu_util::{
@@ -47,11 +48,18 @@ pub struct RendererOptions {
     pub seed: u32,
     /// Tone-mapping operator.
     pub tone_map: ToneMap,
+    /// How SPMM residual bases are stored on the GPU (kept by [`Renderer::set_materials`]).
+    pub basis: GpuBasis,
 }
 
 impl Default for RendererOptions {
     fn default() -> Self {
-        RendererOptions { jitter: true, seed: 1, tone_map: ToneMap::PbrNeutral }
+        RendererOptions {
+            jitter: true,
+            seed: 1,
+            tone_map: ToneMap::PbrNeutral,
+            basis: GpuBasis::Stored,
+        }
     }
 }
 
@@ -177,7 +185,7 @@ impl Renderer {
             ],
         });
 
-        let packed = pack_materials(materials)?;
+        let packed = pack_materials(materials, opts.basis)?;
         let heap = Heap::upload(d, packed.heap.words(), max_binding)?;
         let materials_buf =
             storage_buffer(d, "velvet materials", bytemuck::cast_slice(&packed.materials));
@@ -543,7 +551,7 @@ impl Renderer {
     /// # Errors
     /// As [`Renderer::new`].
     pub fn set_materials(&mut self, materials: &[ResolvedMaterial]) -> Result<()> {
-        let packed = pack_materials(materials)?;
+        let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
         if heap.split() != self.heap.split() {
             self.frame_pipeline = compute_pipeline(

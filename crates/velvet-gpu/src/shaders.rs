@@ -164,6 +164,7 @@ mod tests {
         assert_eq!(u(find(SPMM, "ALL_COMPONENTS")), ALL_COMPONENTS);
         assert_eq!(u(find(HEAP, "MAT_BASIS_F16")), MAT_BASIS_F16);
         assert_eq!(u(find(HEAP, "MAT_RESIDUAL_OFF")), MAT_RESIDUAL_OFF);
+        assert_eq!(u(find(HEAP, "MAT_BASIS_SNORM8")), MAT_BASIS_SNORM8);
         assert_eq!(u(find(HEAP, "KIND_SPMM")), MaterialKindId::Spmm as u32);
         assert_eq!(u(find(HEAP, "KIND_BTF")), MaterialKindId::Btf as u32);
         assert_eq!(u(find(HEAP, "KIND_LAMBERT")), MaterialKindId::Lambert as u32);

@@ -12,8 +12,9 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use velvet_btf::interp::{BtfInterpolator, Outside, Projection};
 use velvet_btf::{Btf, BtfMeta, Sampling, Storage};
+use velvet_gpu::basis::dequantised;
 use velvet_gpu::material::{MaterialData, ResolvedMaterial};
-use velvet_gpu::{ALL_COMPONENTS, ContextOptions, EvalQuery, GpuEvaluator, GpuTracer};
+use velvet_gpu::{ALL_COMPONENTS, ContextOptions, EvalQuery, GpuBasis, GpuEvaluator, GpuTracer};
 use velvet_scene::bvh::intersect_triangle;
 use velvet_scene::{BuiltinScene, Mesh, MeshData, Ray, RenderSettings, SceneGeometry};
 use velvet_spmm::model::{BasisPrecision, Spmm};
@@ -64,9 +65,12 @@ fn queries(seed: u64, texels: u32, k: u32, n: usize) -> Vec<EvalQuery> {
 
 /// `k` components and up to `max_lobes` lobes per texel: the frame keeps up to 4 lobes and 8
 /// coefficients of a hit in registers and reads larger texels from the heap; both paths run.
+/// The GPU holds the basis as `basis` says; with the 8-bit basis the reference is the CPU
+/// evaluation of the dequantised model.
 fn check_spmm(
     opts: &ContextOptions,
     precision: BasisPrecision,
+    basis: GpuBasis,
     k: usize,
     max_lobes: usize,
     expect_split: bool,
@@ -74,42 +78,65 @@ fn check_spmm(
     let Some(ctx) = context(opts) else { return };
     let s = Sampling::ubo2003();
     let model = random_spmm(7, 8, s.clone(), s.clone(), k, max_lobes, precision);
+    let reference = match basis {
+        GpuBasis::Stored => model.clone(),
+        GpuBasis::Snorm8 => dequantised(&model).unwrap(),
+    };
     let interp = BtfInterpolator::new(&s, &s, Projection::default(), Outside::default()).unwrap();
     for residual in [true, false] {
-        let ev = GpuEvaluator::new(&ctx, &spmm_material(model.clone(), residual)).unwrap();
+        let material = spmm_material(model.clone(), residual);
+        let ev = GpuEvaluator::with_basis(&ctx, &material, basis).unwrap();
         assert_eq!(ev.heap().split().slices > 1, expect_split, "{:?}", ev.heap().split());
         let q = queries(11, model.texel_count() as u32, k as u32, 4000);
         let (gpu, _) = ev.eval(&q).unwrap();
-        let mut worst = 0.0f32;
+        let (mut worst, mut worst_stored) = (0.0f32, 0.0f32);
         for (q, g) in q.iter().zip(&gpu) {
             let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
-            let cpu = model.eval(
-                &interp,
-                q.texel as usize,
-                q.wi,
-                q.wo,
-                if residual { Some(limit.unwrap_or(k)) } else { None },
-            );
+            let (texel, res) =
+                (q.texel as usize, if residual { Some(limit.unwrap_or(k)) } else { None });
+            let cpu = reference.eval(&interp, texel, q.wi, q.wo, res);
             let e = rel_err(*g, cpu);
             assert!(e <= 1e-4, "query {q:?}: GPU {g:?} vs CPU {cpu:?} (relative error {e:e})");
             worst = worst.max(e);
+            worst_stored =
+                worst_stored.max(rel_err(*g, model.eval(&interp, texel, q.wi, q.wo, res)));
         }
-        eprintln!("{precision:?} residual {residual}: worst relative error {worst:e}");
+        // The 8-bit basis is measurably not the stored one: the tolerance tells them apart.
+        if basis == GpuBasis::Snorm8 && residual {
+            assert!(worst_stored > 1e-4, "8-bit basis within {worst_stored:e} of the stored one");
+        }
+        eprintln!(
+            "{precision:?} basis {} K {k} residual {residual}: worst relative error {worst:e}",
+            basis.name()
+        );
     }
 }
 
 #[test]
 fn spmm_eval_matches_the_cpu_specification() {
-    check_spmm(&ContextOptions::default(), BasisPrecision::F16, 4, 4, false);
-    check_spmm(&ContextOptions::default(), BasisPrecision::F32, 4, 4, false);
-    check_spmm(&ContextOptions::default(), BasisPrecision::F16, 10, 7, false);
+    let o = ContextOptions::default();
+    check_spmm(&o, BasisPrecision::F16, GpuBasis::Stored, 4, 4, false);
+    check_spmm(&o, BasisPrecision::F32, GpuBasis::Stored, 4, 4, false);
+    check_spmm(&o, BasisPrecision::F16, GpuBasis::Stored, 10, 7, false);
+}
+
+#[test]
+fn spmm_eval_with_the_8bit_basis_matches_the_dequantised_model() {
+    // One 16-byte load per tap (K = 4), two (K = 5, 8), and the heap path past 8 components;
+    // from an f16 and an f32 model.
+    let o = ContextOptions::default();
+    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 4, 4, false);
+    check_spmm(&o, BasisPrecision::F32, GpuBasis::Snorm8, 5, 4, false);
+    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 8, 4, false);
+    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 10, 7, false);
 }
 
 #[test]
 fn spmm_eval_with_the_heap_split_across_bindings() {
     // The test model's heap is about 1 MB: 256 KiB bindings split it into several slices.
     let opts = ContextOptions { max_binding_bytes: Some(256 << 10), ..Default::default() };
-    check_spmm(&opts, BasisPrecision::F16, 4, 4, true);
+    check_spmm(&opts, BasisPrecision::F16, GpuBasis::Stored, 4, 4, true);
+    check_spmm(&opts, BasisPrecision::F16, GpuBasis::Snorm8, 4, 4, true);
 }
 
 #[test]

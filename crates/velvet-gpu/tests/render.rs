@@ -36,7 +36,8 @@ fn renderer(
 ) -> (Renderer, SceneGeometry) {
     let g = SceneGeometry::build(scene).unwrap();
     let m = resolve_materials(&g.materials, &mut MaterialCache::new()).unwrap();
-    let opts = RendererOptions { jitter, seed: 1, tone_map: ToneMap::PbrNeutral };
+    let opts =
+        RendererOptions { jitter, seed: 1, tone_map: ToneMap::PbrNeutral, ..Default::default() };
     let r =
         Renderer::new(ctx, &g, &m, scene.camera, &scene.lights, scene.ambient, scene.render, opts)
             .unwrap();
@@ -245,7 +246,12 @@ fn spmm_renders_close_to_its_raw_btf() {
             &scene.lights,
             scene.ambient,
             scene.render,
-            RendererOptions { jitter: true, seed: 3, tone_map: ToneMap::PbrNeutral },
+            RendererOptions {
+                jitter: true,
+                seed: 3,
+                tone_map: ToneMap::PbrNeutral,
+                ..Default::default()
+            },
         )
         .unwrap();
         r.render(4, false).unwrap();

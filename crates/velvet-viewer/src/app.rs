@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use egui::TextureId;
 use velvet_gpu::wgpu;
 use velvet_gpu::{
-    ContextOptions, GpuContext, GpuError, MaterialCache, NO_ADAPTER_HELP, PreparedScene,
+    ContextOptions, GpuBasis, GpuContext, GpuError, MaterialCache, NO_ADAPTER_HELP, PreparedScene,
 };
 use winit::application::ApplicationHandler;
 use winit::dpi::PhysicalSize;
@@ -39,6 +39,8 @@ pub struct ViewerOptions {
     pub adapter: Option<String>,
     /// Seed of the renderers' sample sequences.
     pub seed: u32,
+    /// How SPMM residual bases are stored on the GPU.
+    pub gpu_basis: GpuBasis,
     /// Write a screenshot after this many accumulated frames (the interface is hidden).
     pub screenshot_after: Option<u32>,
     /// Where screenshots go (default: `velvet-screenshot.png` for the scripted one, numbered
@@ -251,7 +253,8 @@ impl App {
             config.format,
             egui_wgpu::RendererOptions::default(),
         );
-        let mut ws = Workspace::new(&ctx, loaded, prepared, (w, h), self.opts.seed)?;
+        let mut ws =
+            Workspace::new(&ctx, loaded, prepared, (w, h), self.opts.seed, self.opts.gpu_basis)?;
         if let Some(n) = self.opts.screenshot_after {
             ws.max_samples = n.max(1);
         }
@@ -337,7 +340,7 @@ impl App {
         let Some(g) = &mut self.gfx else { return };
         match result.and_then(|(loaded, prepared)| {
             let view = (g.config.width, g.config.height);
-            Workspace::new(g.ws.gpu(), loaded, prepared, view, self.opts.seed)
+            Workspace::new(g.ws.gpu(), loaded, prepared, view, self.opts.seed, self.opts.gpu_basis)
                 .map_err(|e| describe(&e))
         }) {
             Ok(ws) => {

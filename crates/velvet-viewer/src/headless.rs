@@ -12,7 +12,7 @@
 use std::time::Instant;
 
 use velvet_gpu::wgpu;
-use velvet_gpu::{GpuContext, GpuError, PreparedScene, map_read};
+use velvet_gpu::{GpuBasis, GpuContext, GpuError, PreparedScene, map_read};
 
 use crate::error::Result;
 use crate::settings::Panels;
@@ -60,6 +60,8 @@ pub struct HeadlessOptions {
     pub interface: Interface,
     /// Seed of the sample sequence.
     pub seed: u32,
+    /// How SPMM residual bases are stored on the GPU.
+    pub gpu_basis: GpuBasis,
 }
 
 /// What a headless measurement measured.
@@ -111,7 +113,7 @@ pub fn measure(
     opts: &HeadlessOptions,
 ) -> Result<HeadlessTimes> {
     let (w, h) = (opts.size.0.max(1), opts.size.1.max(1));
-    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), opts.seed)?;
+    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), opts.seed, opts.gpu_basis)?;
     let mut egui = (opts.interface != Interface::Off).then(|| Egui::new(ctx, &ws, (w, h), opts));
     let frames = opts.frames_per_redraw.max(1);
     let mut out = HeadlessTimes::default();

@@ -11,8 +11,8 @@ use glam::{Vec2, Vec3};
 use velvet_brdf::LobeModel;
 use velvet_btf::Btf;
 use velvet_gpu::{
-    FrameTimes, GpuContext, GpuRayCounters, MaterialCache, MaterialData, PreparedScene, Renderer,
-    RendererOptions, ResolvedMaterial, ToneMap,
+    FrameTimes, GpuBasis, GpuContext, GpuRayCounters, MaterialCache, MaterialData, PreparedScene,
+    Renderer, RendererOptions, ResolvedMaterial, ToneMap,
 };
 use velvet_scene::{
     AmbientLight, Camera, Material, MaterialKind, MeshInstance, MeshSource, PointLight,
@@ -258,6 +258,7 @@ pub struct Workspace {
     /// Selected mesh instance (index into the scene's meshes).
     pub selected_mesh: Option<u32>,
     seed: u32,
+    gpu_basis: GpuBasis,
     main: Renderer,
     second: Option<Second>,
     materials_dirty: bool,
@@ -280,7 +281,8 @@ impl std::fmt::Debug for Workspace {
 }
 
 impl Workspace {
-    /// A workspace for a prepared scene, rendered at `view` pixels.
+    /// A workspace for a prepared scene, rendered at `view` pixels, SPMM residual bases on the
+    /// GPU as `gpu_basis` says.
     ///
     /// # Errors
     /// When the renderer cannot be created (device limits, invalid settings).
@@ -290,6 +292,7 @@ impl Workspace {
         prepared: PreparedScene,
         view: (u32, u32),
         seed: u32,
+        gpu_basis: GpuBasis,
     ) -> Result<Workspace> {
         let PreparedScene { scene, geometry, materials } = prepared;
         let twins = twin_files(loaded.raw_twin.as_ref());
@@ -311,7 +314,7 @@ impl Workspace {
             &scene.lights,
             scene.ambient,
             settings,
-            RendererOptions { seed, ..Default::default() },
+            RendererOptions { seed, basis: gpu_basis, ..Default::default() },
         )?;
         let mut ws = Workspace {
             ctx: ctx.clone(),
@@ -331,6 +334,7 @@ impl Workspace {
             selected_slot: None,
             selected_mesh: None,
             seed,
+            gpu_basis,
             main,
             second: None,
             materials_dirty: false,
@@ -607,7 +611,12 @@ impl Workspace {
             &self.lights,
             self.ambient,
             self.settings,
-            RendererOptions { seed: self.seed, tone_map: self.tone_map, ..Default::default() },
+            RendererOptions {
+                seed: self.seed,
+                tone_map: self.tone_map,
+                basis: self.gpu_basis,
+                ..Default::default()
+            },
         )?;
         if replace || bounds_radius(geometry.bounds) != bounds_radius(self.geometry.bounds) {
             let mode = self.controller.mode;
@@ -766,6 +775,7 @@ impl Workspace {
                     RendererOptions {
                         seed: self.seed,
                         tone_map: self.tone_map,
+                        basis: self.gpu_basis,
                         ..Default::default()
                     },
                 )?;
@@ -953,7 +963,7 @@ mod tests {
         let scene = which.scene(render).unwrap();
         let prepared = PreparedScene::new(scene.clone(), &mut MaterialCache::new()).unwrap();
         let loaded = LoadedScene { spec: which.to_string(), scene, raw_twin: None };
-        Workspace::new(ctx, loaded, prepared, SIZE, 3).unwrap()
+        Workspace::new(ctx, loaded, prepared, SIZE, 3, GpuBasis::Stored).unwrap()
     }
 
     fn render(ws: &mut Workspace, frames: u32) -> Vec<u8> {

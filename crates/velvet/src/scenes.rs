@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use glam::Vec3;
 use velvet_btf::generate::MaterialKind;
+use velvet_gpu::GpuBasis;
 use velvet_scene::{
     BuiltinScene, Material, MaterialKind as SceneMaterialKind, RenderSettings, Scene,
 };
@@ -33,6 +34,16 @@ pub struct DemoArgs {
     /// Cache folder of the demo materials (default as for `velvet demo`).
     #[arg(long)]
     pub cache: Option<PathBuf>,
+}
+
+/// The command-line option that picks how SPMM residual bases are stored on the GPU
+/// (`velvet render`, `view`, `bench`).
+#[derive(Clone, Copy, Debug, clap::Args)]
+pub struct GpuBasisArgs {
+    /// GPU residual basis: `stored` (the file's f16 or f32) or `u8` (8-bit, one scale per
+    /// cluster and basis vector; half the bytes of f16 or less).
+    #[arg(long, default_value = "stored", value_name = "stored|u8")]
+    pub gpu_basis: GpuBasis,
 }
 
 impl DemoArgs {

@@ -29,6 +29,7 @@ const KIND_BTF: u32 = 4u;
 // Material flags.
 const MAT_BASIS_F16: u32 = 1u;
 const MAT_RESIDUAL_OFF: u32 = 2u;
+const MAT_BASIS_SNORM8: u32 = 4u;
 
 // One material, 32 words (Rust mirror: `layout::GpuMaterial`).
 struct Material {
@@ -48,10 +49,10 @@ struct Material {
     counts: u32,        // u8 per texel: lobe count m
     indices: u32,       // u16 per lobe slot: index into the cluster's dictionary
     weights: u32,       // 3 f32 per lobe slot: RGB weight
-    coeffs: u32,        // K f32 per texel: residual coefficients
+    coeffs: u32,        // K f32 per texel: residual coefficients (snorm8 basis: K + 1, see spmm.wgsl)
     dict_offsets: u32,  // u32 per cluster: first lobe of its dictionary
     dict: u32,          // 16 words per dictionary lobe (`layout::LOBE_WORDS`)
-    basis: u32,         // per cluster, per (view, light) pair, K + 1 RGBA values (f16 or f32)
+    basis: u32,         // per cluster, per (view, light) pair, K + 1 RGB vectors (f16, f32 or snorm8)
     view_table: u32,    // direction table header (`layout::TABLE_WORDS` words)
     light_table: u32,
     btf: u32,           // raw BTF: per texel, per (view, light) pair, RGB f16 (3 halves)
@@ -121,4 +122,10 @@ fn hu16(base: u32, i: u32) -> u32 {
 fn hhalf(base: u32, i: u32) -> f32 {
     let v = unpack2x16float(hw(base + (i >> 1u)));
     return select(v.x, v.y, (i & 1u) == 1u);
+}
+
+// snorm8 number `i` of the byte array starting at word `base`, as `unpack4x8snorm` decodes it
+// (code / 127).
+fn hsnorm8(base: u32, i: u32) -> f32 {
+    return unpack4x8snorm(hw(base + (i >> 2u)))[i & 3u];
 }

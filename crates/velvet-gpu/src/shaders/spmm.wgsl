@@ -32,8 +32,16 @@ struct SpmmHit {
     rec: array<u32, 4>,      // heap word of each lobe's dictionary record (count <= SHARED_LOBES)
     w: array<vec3f, 4>,      // each lobe's RGB weight
     coeff: array<f32, 8>,    // residual coefficients (components <= SHARED_COEFFS)
+    mean: f32,               // the mean's weight: 1, or the mean's scale of an snorm8 basis
     lt: DirTable,            // the light table's header
     vw: DirWeights,          // the view direction's weights
+}
+
+// Coefficient words per texel (`layout::BasisFormat::coeff_stride`): K, and for an snorm8
+// basis one more, the texel's cluster mean scale, after the K coefficients (which the packer
+// multiplied by their components' scales).
+fn coeff_stride(m: Material) -> u32 {
+    return m.components + select(0u, 1u, (m.flags & MAT_BASIS_SNORM8) != 0u);
 }
 
 fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
@@ -48,11 +56,15 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
             h.w[j] = hvec3(m.weights + slot * 3u);
         }
     }
-    let coeff_base = m.coeffs + t * m.components;
+    let coeff_base = m.coeffs + t * coeff_stride(m);
     for (var c = 0u; c < SHARED_COEFFS; c++) {
         if (c < m.components) {
             h.coeff[c] = hf(coeff_base + c);
         }
+    }
+    h.mean = 1.0;
+    if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
+        h.mean = hf(coeff_base + m.components);
     }
     h.lt = load_table(m.light_table);
     h.vw = dir_weights(m.view_table, wo);
@@ -81,22 +93,34 @@ fn spmm_analytic(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f) -> vec3f {
 }
 
 // Heap words of one (view, light) pair of the cluster basis (`layout::basis_pair_words`): f16
-// packs the K + 1 RGB vectors 3 halves each, f32 stores them RGBA; a multiple of 4 words.
+// packs the K + 1 RGB vectors 3 halves each, f32 stores them RGBA, snorm8 3 bytes each; a
+// multiple of 4 words.
 fn basis_pair_words(m: Material) -> u32 {
     let k1 = m.components + 1u;
     var words = 4u * k1;
     if ((m.flags & MAT_BASIS_F16) != 0u) {
         words = (3u * k1 + 1u) / 2u;
     }
+    if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
+        words = (3u * k1 + 3u) / 4u;
+    }
     return (words + 3u) & ~3u;
 }
 
 // RGB of basis vector `k` (0 = mean) of the pair at heap word `pair_base`, word by word (the
-// path of models with more than SHARED_COEFFS components).
+// path of models with more than SHARED_COEFFS components); an snorm8 vector comes without its
+// scale (code / 127).
 fn basis_rgb(m: Material, pair_base: u32, k: u32) -> vec3f {
+    let j = 3u * k;
     if ((m.flags & MAT_BASIS_F16) != 0u) {
-        let j = 3u * k;
         return vec3f(hhalf(pair_base, j), hhalf(pair_base, j + 1u), hhalf(pair_base, j + 2u));
+    }
+    if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
+        return vec3f(
+            hsnorm8(pair_base, j),
+            hsnorm8(pair_base, j + 1u),
+            hsnorm8(pair_base, j + 2u),
+        );
     }
     return hvec3(pair_base + k * 4u);
 }
@@ -198,15 +222,66 @@ fn tap_f32(pair_base: u32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
     return s;
 }
 
+// One tap of an snorm8 basis: as `tap_f16` with the mean weighted by `a0` (the mean's scale)
+// and `ca`, `cb` the coefficients times their components' scales. Byte j of the pair is
+// channel j % 3 of vector j / 3; the 3 (kk + 1) bytes take one 16-byte load up to kk = 4, two
+// up to kk = 8 (ceil(ceil(3 (kk + 1) / 4) / 4)).
+fn tap_snorm8(pair_base: u32, a0: f32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
+    let loads = ((3u * (kk + 1u) + 3u) / 4u + 3u) / 4u;
+    var s = vec3f(0.0);
+    if (loads > 0u) {
+        let q = hw4(pair_base + 0u);
+        let v0 = unpack4x8snorm(q.x);
+        s.x += a0 * v0.x;
+        s.y += a0 * v0.y;
+        s.z += a0 * v0.z;
+        s.x += ca.x * v0.w;
+        let v1 = unpack4x8snorm(q.y);
+        s.y += ca.x * v1.x;
+        s.z += ca.x * v1.y;
+        s.x += ca.y * v1.z;
+        s.y += ca.y * v1.w;
+        let v2 = unpack4x8snorm(q.z);
+        s.z += ca.y * v2.x;
+        s.x += ca.z * v2.y;
+        s.y += ca.z * v2.z;
+        s.z += ca.z * v2.w;
+        let v3 = unpack4x8snorm(q.w);
+        s.x += ca.w * v3.x;
+        s.y += ca.w * v3.y;
+        s.z += ca.w * v3.z;
+        s.x += cb.x * v3.w;
+    }
+    if (loads > 1u) {
+        let q = hw4(pair_base + 4u);
+        let v0 = unpack4x8snorm(q.x);
+        s.y += cb.x * v0.x;
+        s.z += cb.x * v0.y;
+        s.x += cb.y * v0.z;
+        s.y += cb.y * v0.w;
+        let v1 = unpack4x8snorm(q.y);
+        s.z += cb.y * v1.x;
+        s.x += cb.z * v1.y;
+        s.y += cb.z * v1.z;
+        s.z += cb.z * v1.w;
+        let v2 = unpack4x8snorm(q.z);
+        s.x += cb.w * v2.x;
+        s.y += cb.w * v2.y;
+        s.z += cb.w * v2.z;
+    }
+    return s;
+}
+
 // The residual interpolated with the 9 taps (view weights `h.vw`, light weights `lw`), with the
 // first `k_limit` components (clamped to K); taps of weight 0 are skipped.
 fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f {
     let kk = min(k_limit, m.components);
     let f16_basis = (m.flags & MAT_BASIS_F16) != 0u;
+    let snorm8_basis = (m.flags & MAT_BASIS_SNORM8) != 0u;
     let per_pair = basis_pair_words(m);
     let pairs = m.n_views * m.n_lights;
     let cluster_base = m.basis + h.tx.cluster * pairs * per_pair;
-    let coeff_base = m.coeffs + h.tx.index * m.components;
+    let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
     let in_registers = m.components <= SHARED_COEFFS;
     // The kept coefficients as the taps' weights of vectors 1..=8; zero beyond kk.
     let ca = vec4f(
@@ -233,11 +308,13 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
             if (in_registers) {
                 if (f16_basis) {
                     r = tap_f16(pair_base, ca, cb, kk);
+                } else if (snorm8_basis) {
+                    r = tap_snorm8(pair_base, h.mean, ca, cb, kk);
                 } else {
                     r = tap_f32(pair_base, ca, cb, kk);
                 }
             } else {
-                r = basis_rgb(m, pair_base, 0u);
+                r = h.mean * basis_rgb(m, pair_base, 0u);
                 for (var c = 0u; c < kk; c++) {
                     r = r + hf(coeff_base + c) * basis_rgb(m, pair_base, c + 1u);
                 }

@@ -18,7 +18,7 @@ pub mod sweeps;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use velvet_gpu::GpuContext;
+use velvet_gpu::{GpuBasis, GpuContext};
 
 use crate::scenes::DemoCache;
 use record::{Adapter, Record, Settings};
@@ -122,6 +122,8 @@ pub struct Options {
     pub resolutions: Vec<(u32, u32)>,
     pub placeholders: bool,
     pub demo: DemoCache,
+    /// How SPMM residual bases are stored on the GPU.
+    pub gpu_basis: GpuBasis,
     pub stream_mib: u64,
     pub eval_queries: u32,
     /// The heap's binding size cap, MiB, if lowered from the device's limit.
@@ -222,6 +224,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             resolutions: opts.resolutions.iter().map(|&(w, h)| [w, h]).collect(),
             placeholders: opts.placeholders,
             material_size: opts.demo.size,
+            gpu_basis: opts.gpu_basis.name().into(),
             stream_mib: opts.stream_mib,
             eval_queries: opts.eval_queries,
             max_binding_mib: opts.max_binding_mib,

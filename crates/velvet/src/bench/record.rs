@@ -181,6 +181,9 @@ pub struct Settings {
     pub placeholders: bool,
     /// Texels per side of the demo materials.
     pub material_size: u32,
+    /// `--gpu-basis`: `stored` (the files' f16 or f32; records without this field) or `u8`.
+    #[serde(default = "stored_basis")]
+    pub gpu_basis: String,
     /// Requested streaming buffer of the roofline sweep, MiB.
     pub stream_mib: u64,
     /// Queries of the evaluation-kernel measurement of the roofline sweep.
@@ -188,6 +191,10 @@ pub struct Settings {
     /// `--max-binding-mib`: the heap's binding size cap, if lowered.
     #[serde(default)]
     pub max_binding_mib: Option<u64>,
+}
+
+fn stored_basis() -> String {
+    "stored".into()
 }
 
 fn scene_layout() -> String {

@@ -10,7 +10,7 @@ use glam::Vec3;
 use serde_json::json;
 use velvet_gpu::micro::{self, KernelTimes, SpmmEvalCost, SpmmStats};
 use velvet_gpu::{
-    ALL_COMPONENTS, EvalQuery, GpuContext, GpuEvaluator, MaterialData, ResolvedMaterial,
+    ALL_COMPONENTS, EvalQuery, GpuBasis, GpuContext, GpuEvaluator, MaterialData, ResolvedMaterial,
 };
 use velvet_spmm::model::Spmm;
 
@@ -25,8 +25,8 @@ part, residual on, all components) and of one hit (spmm_hit: what every light at
 in spmm.wgsl, lobes.wgsl and interp.wgsl: hand counts of each WGSL block \
 (velvet_gpu::micro::costs, checked against a naga recount of the parsed shaders by a unit test) \
 composed for the material's lobe-model mix per texel (texels with more lobes than a hit keeps \
-read them per light), its K, its basis precision (f16: 2 words per basis RGB), 9 residual \
-taps, and the mean number of candidate triangles a grid lookup tests (measured on 4096 \
+read them per light), its K, its GPU basis format (`--gpu-basis`: the stored f16 or f32, or \
+snorm8; whole 16-byte loads per tap), 9 residual taps, and the mean number of candidate triangles a grid lookup tests (measured on 4096 \
 hemisphere directions). Rules: f32 add/sub/mul/div 1 flop per component, dot 2n-1, length 2n, \
 sqrt/exp2/log2 1, fma 2; min/max/clamp/select/conversions/integer ops 0; every heap word read \
 4 bytes, cached or not, so a bandwidth bound assumes every byte comes from memory. The frame \
@@ -41,6 +41,7 @@ pub fn eval_kernel_rate(
     ctx: &GpuContext,
     name: &str,
     model: Arc<Spmm>,
+    basis: GpuBasis,
     queries: u32,
 ) -> Result<f64> {
     let texels = model.texel_count() as u32;
@@ -50,7 +51,7 @@ pub fn eval_kernel_rate(
         mirror: Vec3::ZERO,
         file: None,
     };
-    let ev = GpuEvaluator::new(ctx, &material)?;
+    let ev = GpuEvaluator::with_basis(ctx, &material, basis)?;
     let u = |i: u32| micro::micro_word(i) as f32 / 4_294_967_296.0;
     let dir = |a: f32, b: f32| {
         let z = 0.02 + 0.98 * a;
@@ -180,9 +181,9 @@ pub fn roofline(runner: &mut Runner<'_>, size: (u32, u32)) -> Result<Roofline> {
         for kind in DEMO_MATERIALS {
             let (spmm, _) = o.demo.files(kind, false)?;
             let model = runner.cache.spmm(kind.name(), &spmm)?;
-            let stats = SpmmStats::of(&model)?;
+            let stats = SpmmStats::of(&model, o.gpu_basis)?;
             eprintln!("roofline: evaluation kernel on {}", kind.name());
-            let rate = eval_kernel_rate(ctx, kind.name(), model, o.eval_queries)?;
+            let rate = eval_kernel_rate(ctx, kind.name(), model, o.gpu_basis, o.eval_queries)?;
             inverse_rates.push(1.0 / rate);
             materials.push(material_cost(kind.name(), &stats, gbs, gflops, Some(rate)));
             all_stats.push(stats);

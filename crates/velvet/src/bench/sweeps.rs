@@ -223,7 +223,8 @@ impl<'a> Runner<'a> {
     }
 
     fn renderer(&self, prepared: &PreparedScene) -> velvet_gpu::Result<Renderer> {
-        Renderer::for_scene(self.ctx, prepared, RendererOptions::default())
+        let opts = RendererOptions { basis: self.opts.gpu_basis, ..Default::default() };
+        Renderer::for_scene(self.ctx, prepared, opts)
     }
 
     /// Records a point that could not be measured.
@@ -572,6 +573,7 @@ impl<'a> Runner<'a> {
                     redraws: o.frames.max(8),
                     interface: mode,
                     seed: 1,
+                    gpu_basis: o.gpu_basis,
                 };
                 let t = headless::measure(self.ctx, loaded, prepared.clone(), &hopts)?;
                 let per_frame: Vec<f64> =

@@ -10,7 +10,7 @@ use velvet_viewer::{CompareMode, LoadedScene, ViewerOptions};
 
 use crate::cmd::render::parse_size;
 use crate::scenes::{
-    DemoArgs, DemoCache, DemoMaterials, bind_demo_materials, is_builtin, load_scene,
+    DemoArgs, DemoCache, DemoMaterials, GpuBasisArgs, bind_demo_materials, is_builtin, load_scene,
 };
 
 #[derive(Debug, clap::Args)]
@@ -29,6 +29,8 @@ pub struct Args {
     pub placeholders: bool,
     #[command(flatten)]
     pub demo: DemoArgs,
+    #[command(flatten)]
+    pub gpu: GpuBasisArgs,
     /// Random seed of the sample sequences (as for `velvet render`).
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -114,6 +116,7 @@ pub fn run(a: Args) -> Result<()> {
         size: a.size.is_some().then_some(size),
         adapter: a.adapter,
         seed: a.seed,
+        gpu_basis: a.gpu.gpu_basis,
         screenshot_after: a.screenshot_after,
         screenshot: a.screenshot,
         exit_after_screenshot: a.exit,
