@@ -744,6 +744,9 @@ pub struct SpmmEvalCost {
     /// Of `bytes`, what the dictionary lobe records and the light table's records contribute
     /// (a few kB per material, cache resident in practice).
     pub table_bytes: f64,
+    /// Of `bytes`, what one of the [`costs::TAPS`] residual taps reads (basis, and with more
+    /// than [`costs::SHARED_COEFFS`] components the coefficients).
+    pub tap_bytes: f64,
     /// Flops per hit: the view-side `dir_weights`.
     pub hit_flops: f64,
     /// Heap bytes per hit: texel, kept lobes and coefficients, both tables' headers, the
@@ -826,6 +829,7 @@ impl SpmmEvalCost {
             flops: f(EVAL) + analytic_flops + light_flops + residual_flops,
             bytes: 4.0 * (w(EVAL) + analytic_words + light_words + residual_words),
             table_bytes: 4.0 * (stats.lobes_per_texel * w(LOBE_EVAL) + light_words),
+            tap_bytes: 4.0 * (w(RESIDUAL_PER_TAP) + tap_words),
             hit_flops: view_flops,
             hit_bytes: 4.0 * hit_words,
         }
@@ -1253,6 +1257,7 @@ mod tests {
         let u4 = SpmmStats { basis: BasisFormat::Snorm8, ..s4.clone() };
         let cu4 = SpmmEvalCost::of(&u4, None);
         assert_eq!(cu4.bytes, c.bytes);
+        assert_eq!((c4.tap_bytes, cu4.tap_bytes), (32.0, 16.0));
         assert_eq!(cu4.flops - c.flops, 9.0 * 16.0);
         assert_eq!(cu4.hit_bytes - c4.hit_bytes, 4.0);
         // K = 8: 27 bytes in two loads (f16: 27 halves in four).

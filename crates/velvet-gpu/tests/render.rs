@@ -264,3 +264,56 @@ fn spmm_renders_close_to_its_raw_btf() {
     eprintln!("SPMM vs raw BTF render: PSNR {p:.1} dB (peak {peak:.3})");
     assert!(p >= 30.0, "SPMM render PSNR {p:.1} dB against the raw BTF");
 }
+
+#[test]
+fn the_8bit_basis_renders_as_its_dequantised_model() {
+    use velvet_gpu::GpuBasis;
+    use velvet_gpu::basis::dequantised;
+    use velvet_spmm::model::BasisPrecision;
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = velvet_btf::Sampling::ubo2003();
+    let model = common::random_spmm(9, 8, s.clone(), s, 5, 3, BasisPrecision::F16);
+    let deq = dequantised(&model).unwrap();
+    let mut scene = BuiltinScene::Plane { tilt_deg: 30.0 }.scene(settings(32, 1)).unwrap();
+    scene.ambient = AmbientLight { color: Vec3::splat(0.05), ao_distance: 0.05 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let render = |model: &velvet_spmm::model::Spmm, basis: GpuBasis| {
+        let m = vec![ResolvedMaterial {
+            name: "spmm0".into(),
+            data: MaterialData::Spmm {
+                model: Arc::new(model.clone()),
+                tile_mm: 4.0,
+                rotation_deg: 0.0,
+                residual: true,
+            },
+            mirror: Vec3::ZERO,
+            file: None,
+        }];
+        let opts = RendererOptions { seed: 3, basis, ..Default::default() };
+        let mut r = Renderer::new(
+            &ctx,
+            &g,
+            &m,
+            scene.camera,
+            &scene.lights,
+            scene.ambient,
+            scene.render,
+            opts,
+        )
+        .unwrap();
+        r.render(1, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let u8_image = render(&model, GpuBasis::Snorm8);
+    let reference = render(&deq, GpuBasis::Stored);
+    let stored = render(&model, GpuBasis::Stored);
+    let peak = reference.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+    assert!(peak > 0.01, "the plane is lit (peak {peak})");
+    let diff = |a: &[[f32; 3]], b: &[[f32; 3]]| {
+        a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    };
+    let (d_ref, d_stored) = (diff(&u8_image, &reference), diff(&u8_image, &stored));
+    eprintln!("8-bit basis render: {d_ref:e} from the dequantised model, {d_stored:e} from f16");
+    assert!(d_ref <= 1e-4 * peak, "{d_ref:e} from the dequantised model's render (peak {peak})");
+    assert!(d_stored > d_ref, "the 8-bit render is no closer to its reference than to f16");
+}

@@ -49,6 +49,8 @@ fn tiny_bench_writes_csv_json_and_charts() {
         "1",
         "--sweep",
         "lights,features",
+        "--gpu-basis",
+        "u8",
         "-o",
         "out",
     ];
@@ -60,6 +62,7 @@ fn tiny_bench_writes_csv_json_and_charts() {
     let json: Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
     assert_eq!(json["settings"]["sweeps"], json!(["lights", "features"]));
+    assert_eq!(json["settings"]["gpu_basis"], "u8");
     assert_eq!(json["command_line"][1], "bench");
     assert!(json["adapter"]["name"].as_str().is_some_and(|n| !n.is_empty()));
     assert!(json["date_utc"].as_str().is_some_and(|t| t.len() == 20 && t.ends_with('Z')));
@@ -232,6 +235,7 @@ fn bad_options_are_refused_by_name() {
         (vec!["bench", "--size", "0x10"], "--size"),
         (vec!["bench", "--frames", "0"], "--frames"),
         (vec!["bench", "--light-layout", "ring"], "--light-layout"),
+        (vec!["bench", "--gpu-basis", "f8"], "--gpu-basis"),
     ] {
         let out = velvet(&args, d);
         assert!(!out.status.success(), "{args:?} should fail");
