@@ -101,8 +101,9 @@ fn check_spmm(
             worst_stored =
                 worst_stored.max(rel_err(*g, model.eval(&interp, texel, q.wi, q.wo, res)));
         }
-        // The 8-bit basis is measurably not the stored one: the tolerance tells them apart.
-        if basis == GpuBasis::Snorm8 && residual {
+        // The 8-bit basis is measurably not the stored one: the tolerance tells them apart
+        // (with components; the random means alone are too small to show it).
+        if basis == GpuBasis::Snorm8 && residual && k > 0 {
             assert!(worst_stored > 1e-4, "8-bit basis within {worst_stored:e} of the stored one");
         }
         eprintln!(
@@ -122,9 +123,10 @@ fn spmm_eval_matches_the_cpu_specification() {
 
 #[test]
 fn spmm_eval_with_the_8bit_basis_matches_the_dequantised_model() {
-    // One 16-byte load per tap (K = 4), two (K = 5, 8), and the heap path past 8 components;
-    // from an f16 and an f32 model.
+    // The mean alone (K = 0), one 16-byte load per tap (K = 4), two (K = 5, 8), and the heap
+    // path past 8 components; from an f16 and an f32 model.
     let o = ContextOptions::default();
+    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 0, 2, false);
     check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 4, 4, false);
     check_spmm(&o, BasisPrecision::F32, GpuBasis::Snorm8, 5, 4, false);
     check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 8, 4, false);
