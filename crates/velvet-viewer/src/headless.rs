@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use glam::Vec2;
 use velvet_gpu::wgpu;
-use velvet_gpu::{GpuContext, GpuError, PreparedScene, map_read};
+use velvet_gpu::{GpuBasis, GpuContext, GpuError, PreparedScene, map_read};
 
 use crate::error::Result;
 use crate::redraw::{self, LastPass, Shown};
@@ -97,6 +97,8 @@ pub struct HeadlessOptions {
     pub interface: Interface,
     /// Seed of the sample sequence.
     pub seed: u32,
+    /// How SPMM residual bases are stored on the GPU.
+    pub gpu_basis: GpuBasis,
 }
 
 /// What a headless measurement measured, one entry per timed redraw where not said otherwise.
@@ -198,7 +200,7 @@ pub fn measure(
     opts: &HeadlessOptions,
 ) -> Result<HeadlessTimes> {
     let (w, h) = (opts.size.0.max(1), opts.size.1.max(1));
-    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), opts.seed)?;
+    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), opts.seed, opts.gpu_basis)?;
     // The accumulation never stops on its own here.
     ws.max_samples = u32::MAX;
     let mut egui = (opts.interface != Interface::Off).then(|| Egui::new(ctx, &ws, (w, h), opts));
@@ -534,6 +536,7 @@ mod tests {
             redraws: 6,
             interface,
             seed: 1,
+            gpu_basis: GpuBasis::Stored,
         };
         measure(ctx, loaded, prepared, &opts).unwrap()
     }
