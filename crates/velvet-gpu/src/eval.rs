@@ -11,8 +11,8 @@ use crate::basis::GpuBasis;
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::gpu_util::{
-    compute_pipeline, heap_bind_group, heap_layout, read_buffer, storage_buffer, storage_entry,
-    uniform_entry,
+    Specialization, compute_pipeline, heap_bind_group, heap_layout, read_buffer, storage_buffer,
+    storage_entry, uniform_entry,
 };
 use crate::heap::Heap;
 use crate::layout::GpuEvalQuery;
@@ -74,7 +74,7 @@ impl GpuEvaluator {
             &shaders::eval_module(),
             "spmm_eval_main",
             &[&hl, &query_layout],
-            Some(heap.split()),
+            Some(Specialization::of(&packed.materials, heap.split())),
         );
         let heap_group = heap_bind_group(device, &hl, &heap, &materials);
         Ok(GpuEvaluator {

@@ -4,7 +4,9 @@ use wgpu::util::DeviceExt;
 
 use crate::error::{GpuError, Result};
 use crate::heap::{Heap, HeapSplit};
-use crate::layout::HEAP_BINDINGS;
+use crate::layout::{
+    GpuMaterial, HEAP_BINDINGS, MAT_BASIS_F16, MAT_BASIS_SNORM8, MaterialKindId, SHARED_COEFFS,
+};
 
 /// A storage-buffer layout entry for compute.
 pub(crate) fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
@@ -72,14 +74,66 @@ pub(crate) fn heap_bind_group(
     })
 }
 
-/// A compute pipeline from WGSL source with the heap's pipeline constants.
+/// The pipeline constants of a kernel that reads the material heap (`heap.wgsl`): the heap's
+/// split, and which material kinds, residual basis formats and residual paths the packed
+/// materials use. The driver compiles only the code they need, so a scene does not pay (in
+/// registers, hence occupancy) for paths none of its materials take.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Specialization {
+    pub split: HeapSplit,
+    /// `MATERIAL_KINDS`: bit `1 << kind` for each [`crate::layout::MaterialKindId`] present.
+    pub kinds: u32,
+    /// `BASIS_FORMATS`: bit 1 f16, 2 f32, 4 snorm8, for each SPMM residual basis format present.
+    pub basis_formats: u32,
+    /// `WIDE_COMPONENTS`: some SPMM has more than [`SHARED_COEFFS`] components.
+    pub wide_components: bool,
+}
+
+impl Specialization {
+    /// Every path compiled in.
+    pub fn general(split: HeapSplit) -> Specialization {
+        Specialization { split, kinds: 0x1f, basis_formats: 7, wide_components: true }
+    }
+
+    /// Just the paths `materials` take.
+    pub fn of(materials: &[GpuMaterial], split: HeapSplit) -> Specialization {
+        let mut s = Specialization { split, kinds: 0, basis_formats: 0, wide_components: false };
+        for m in materials {
+            s.kinds |= 1 << m.kind.min(31);
+            if m.kind == MaterialKindId::Spmm as u32 {
+                s.basis_formats |= if m.flags & MAT_BASIS_F16 != 0 {
+                    1
+                } else if m.flags & MAT_BASIS_SNORM8 != 0 {
+                    4
+                } else {
+                    2
+                };
+                s.wide_components |= m.components > SHARED_COEFFS;
+            }
+        }
+        s
+    }
+
+    fn constants(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("HEAP_SHIFT", self.split.shift as f64),
+            ("HEAP_SLICES", self.split.slices as f64),
+            ("MATERIAL_KINDS", self.kinds as f64),
+            ("BASIS_FORMATS", self.basis_formats as f64),
+            ("WIDE_COMPONENTS", if self.wide_components { 1.0 } else { 0.0 }),
+        ]
+    }
+}
+
+/// A compute pipeline from WGSL source; `spec` gives the heap's pipeline constants (None for
+/// a kernel without the heap).
 pub(crate) fn compute_pipeline(
     device: &wgpu::Device,
     label: &str,
     source: &str,
     entry: &str,
     layouts: &[&wgpu::BindGroupLayout],
-    split: Option<HeapSplit>,
+    spec: Option<Specialization>,
 ) -> wgpu::ComputePipeline {
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some(label),
@@ -91,10 +145,7 @@ pub(crate) fn compute_pipeline(
         bind_group_layouts: &opts,
         immediate_size: 0,
     });
-    let constants: Vec<(&str, f64)> = match split {
-        Some(s) => vec![("HEAP_SHIFT", s.shift as f64), ("HEAP_SLICES", s.slices as f64)],
-        None => Vec::new(),
-    };
+    let constants: Vec<(&str, f64)> = spec.map(|s| s.constants()).unwrap_or_default();
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(label),
         layout: Some(&layout),
@@ -160,4 +211,36 @@ pub fn map_read(device: &wgpu::Device, buffer: &wgpu::Buffer) -> Result<Vec<u8>>
         .to_vec();
     buffer.unmap();
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mat(kind: MaterialKindId, flags: u32, components: u32) -> GpuMaterial {
+        GpuMaterial { kind: kind as u32, flags, components, ..Default::default() }
+    }
+
+    #[test]
+    fn specialization_names_what_the_materials_use() {
+        let split = HeapSplit { shift: 28, slices: 1 };
+        let lambert = [mat(MaterialKindId::Lambert, 0, 0)];
+        let s = Specialization::of(&lambert, split);
+        assert_eq!((s.kinds, s.basis_formats, s.wide_components), (1, 0, false));
+        let mixed = [
+            mat(MaterialKindId::Lambert, 0, 0),
+            mat(MaterialKindId::Spmm, MAT_BASIS_F16, 5),
+            mat(MaterialKindId::Spmm, MAT_BASIS_SNORM8, SHARED_COEFFS),
+            mat(MaterialKindId::Btf, 0, 0),
+        ];
+        let s = Specialization::of(&mixed, split);
+        assert_eq!(s.kinds, 1 | 1 << 3 | 1 << 4);
+        assert_eq!((s.basis_formats, s.wide_components), (1 | 4, false));
+        let wide = [mat(MaterialKindId::Spmm, 0, SHARED_COEFFS + 1)];
+        let s = Specialization::of(&wide, split);
+        assert_eq!((s.basis_formats, s.wide_components), (2, true));
+        let g = Specialization::general(split);
+        assert_eq!((g.kinds, g.basis_formats, g.wide_components), (0x1f, 7, true));
+        assert_eq!(g.constants().len(), 5);
+    }
 }

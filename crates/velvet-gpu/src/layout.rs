@@ -97,6 +97,10 @@ pub const fn basis_pair_words(k1: usize, format: BasisFormat) -> usize {
 /// Storage bindings the heap can be split across (`heap.wgsl`).
 pub const HEAP_BINDINGS: usize = 8;
 
+/// Residual coefficients an SPMM hit keeps in registers (`spmm.wgsl`); a model with more
+/// components takes the general path, which reads them from the heap.
+pub const SHARED_COEFFS: u32 = 8;
+
 /// The residual component limit meaning "all" (`spmm.wgsl`).
 pub const ALL_COMPONENTS: u32 = u32::MAX;
 

@@ -25,7 +25,7 @@ pub use basis::GpuBasis;
 pub use context::{ContextOptions, GpuContext, NO_ADAPTER_HELP, context_or_skip, list_adapters};
 pub use error::{GpuError, Result};
 pub use eval::{EvalQuery, GpuEvaluator, GpuHit, GpuTracer};
-pub use gpu_util::map_read;
+pub use gpu_util::{Specialization, map_read};
 pub use layout::{ALL_COMPONENTS, GpuMaterial, GpuRayCounters};
 pub use material::{
     MaterialCache, MaterialData, ResolvedMaterial, pack_materials, resolve_materials,

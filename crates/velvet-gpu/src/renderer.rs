@@ -18,8 +18,8 @@ use crate::basis::GpuBasis;
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::gpu_util::{
-    compute_pipeline, heap_bind_group, heap_layout, map_read, read_buffer, storage_buffer,
-    storage_entry, uniform_entry,
+    Specialization, compute_pipeline, heap_bind_group, heap_layout, map_read, read_buffer,
+    storage_buffer, storage_entry, uniform_entry,
 };
 use crate::heap::Heap;
 use crate::layout::{
@@ -196,7 +196,7 @@ impl Renderer {
             &shaders::frame_module(),
             "trace_frame",
             &[&heap_layout, &scene_layout, &accum_layout],
-            Some(heap.split()),
+            Some(Specialization::of(&packed.materials, heap.split())),
         );
         let tonemap_pipeline = compute_pipeline(
             d,
@@ -541,6 +541,11 @@ impl Renderer {
         Ok(())
     }
 
+    /// The pipeline constants the frame kernel is compiled with for the current materials.
+    pub fn specialization(&self) -> Specialization {
+        Specialization::of(&self.packed.materials, self.heap.split())
+    }
+
     /// Changes the tone-mapping operator (no restart: it is applied after accumulation).
     pub fn set_tone_map(&mut self, op: ToneMap) {
         self.opts.tone_map = op;
@@ -553,14 +558,15 @@ impl Renderer {
     pub fn set_materials(&mut self, materials: &[ResolvedMaterial]) -> Result<()> {
         let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
-        if heap.split() != self.heap.split() {
+        let spec = Specialization::of(&packed.materials, heap.split());
+        if spec != self.specialization() {
             self.frame_pipeline = compute_pipeline(
                 &self.device,
                 "trace_frame",
                 &shaders::frame_module(),
                 "trace_frame",
                 &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
-                Some(heap.split()),
+                Some(spec),
             );
             self.count_pipeline = None;
         }
@@ -770,7 +776,7 @@ impl Renderer {
                 &module,
                 "trace_frame",
                 &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
-                Some(self.heap.split()),
+                Some(self.specialization()),
             ));
         }
         self.queue.write_buffer(&self.counters, 0, bytemuck::bytes_of(&GpuRayCounters::default()));

@@ -100,7 +100,8 @@ fn make_shade(m: Material, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f3
     sh.y = -s * t + c * b;
     sh.wo = vec3f(dot(wo_world, sh.x), dot(wo_world, sh.y), dot(wo_world, n));
     sh.texel = 0u;
-    if (m.kind == KIND_SPMM || m.kind == KIND_BTF) {
+    if ((MATERIAL_KINDS & ((1u << KIND_SPMM) | (1u << KIND_BTF))) != 0u
+        && (m.kind == KIND_SPMM || m.kind == KIND_BTF)) {
         // Texture-space metres to tiles, rotated with the pattern; v up, texel row 0 on top.
         let st = uv * (uv_scale * m.f0.w);
         let a = c * st.x + s * st.y;
@@ -108,9 +109,9 @@ fn make_shade(m: Material, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f3
         let tx = min(u32(fract(a) * f32(m.width)), m.width - 1u);
         let ty = min(u32((1.0 - fract(bb)) * f32(m.height)), m.height - 1u);
         sh.texel = ty * m.width + tx;
-        if (m.kind == KIND_SPMM) {
+        if ((MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u && m.kind == KIND_SPMM) {
             sh.spmm = spmm_hit(m, sh.texel, sh.wo);
-        } else {
+        } else if ((MATERIAL_KINDS & (1u << KIND_BTF)) != 0u) {
             sh.vw = dir_weights(m.view_table, sh.wo);
             sh.lt = load_table(m.light_table);
         }
@@ -142,14 +143,24 @@ fn shade_eval(sh: Shade, wi_world: vec3f) -> vec3f {
         case 0u: {
             return sh.m.albedo.xyz * (FRAC_1_PI * wi.z);
         }
+        // Kinds no bound material has are compiled out (MATERIAL_KINDS).
         case 1u: {
-            return ggx_brdf(sh.m, wi, sh.wo) * wi.z;
+            if ((MATERIAL_KINDS & (1u << KIND_GGX)) != 0u) {
+                return ggx_brdf(sh.m, wi, sh.wo) * wi.z;
+            }
+            return vec3f(0.0);
         }
         case 3u: {
-            return spmm_eval_hit(sh.m, sh.spmm, wi, sh.wo, frame.components);
+            if ((MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u) {
+                return spmm_eval_hit(sh.m, sh.spmm, wi, sh.wo, frame.components);
+            }
+            return vec3f(0.0);
         }
         case 4u: {
-            return btf_eval(sh.m, sh.texel, sh.vw, sh.lt, wi);
+            if ((MATERIAL_KINDS & (1u << KIND_BTF)) != 0u) {
+                return btf_eval(sh.m, sh.texel, sh.vw, sh.lt, wi);
+            }
+            return vec3f(0.0);
         }
         default: {
             return vec3f(0.0);

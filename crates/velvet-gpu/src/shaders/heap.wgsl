@@ -13,6 +13,13 @@
 
 override HEAP_SHIFT: u32 = 28u;
 override HEAP_SLICES: u32 = 1u;
+// What the bound materials use (`gpu_util::Specialization`): code for anything else is left
+// out when the pipeline is compiled. MATERIAL_KINDS: bit 1 << KIND_* per kind present;
+// BASIS_FORMATS: 1 f16, 2 f32, 4 snorm8 per SPMM basis format present; WIDE_COMPONENTS: some
+// SPMM has more than SHARED_COEFFS components. The defaults compile everything.
+override MATERIAL_KINDS: u32 = 0x1fu;
+override BASIS_FORMATS: u32 = 7u;
+override WIDE_COMPONENTS: bool = true;
 
 const PI: f32 = 3.14159265358979;
 const FRAC_1_PI: f32 = 0.318309886183791;

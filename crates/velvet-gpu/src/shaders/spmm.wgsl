@@ -304,13 +304,15 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
                 continue;
             }
             let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
-            var r: vec3f;
-            if (in_registers) {
-                if (f16_basis) {
+            // Formats and paths no bound material uses are compiled out (BASIS_FORMATS,
+            // WIDE_COMPONENTS).
+            var r = vec3f(0.0);
+            if (!WIDE_COMPONENTS || in_registers) {
+                if ((BASIS_FORMATS & 1u) != 0u && f16_basis) {
                     r = tap_f16(pair_base, ca, cb, kk);
-                } else if (snorm8_basis) {
+                } else if ((BASIS_FORMATS & 4u) != 0u && snorm8_basis) {
                     r = tap_snorm8(pair_base, h.mean, ca, cb, kk);
-                } else {
+                } else if ((BASIS_FORMATS & 2u) != 0u) {
                     r = tap_f32(pair_base, ca, cb, kk);
                 }
             } else {
