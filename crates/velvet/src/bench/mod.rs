@@ -112,6 +112,8 @@ pub struct Options {
     pub sizes: Vec<(u32, u32)>,
     pub frames: u32,
     pub warmup: u32,
+    /// Warm-up continues until this much wall time has passed, milliseconds.
+    pub warmup_ms: f64,
     pub batch: u32,
     pub scenes: Vec<String>,
     pub light_counts: Vec<u32>,
@@ -215,6 +217,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             sizes: opts.sizes.iter().map(|&(w, h)| [w, h]).collect(),
             frames: opts.frames,
             warmup: opts.warmup,
+            warmup_ms: opts.warmup_ms,
             batch: opts.batch,
             scenes: opts.scenes.clone(),
             light_counts: opts.light_counts.clone(),

@@ -165,6 +165,10 @@ pub struct Settings {
     pub sizes: Vec<[u32; 2]>,
     pub frames: u32,
     pub warmup: u32,
+    /// Warm-up went on until this much wall time had passed, milliseconds (0 in records made
+    /// before it existed).
+    #[serde(default)]
+    pub warmup_ms: f64,
     /// Frames per submission (one wall-clock sample each).
     pub batch: u32,
     pub scenes: Vec<String>,

@@ -240,8 +240,13 @@ impl<'a> Runner<'a> {
     fn measure(&mut self, r: &mut Renderer, base: Base) -> Result<usize> {
         let o = self.opts;
         let ts = self.ctx.timestamps;
+        let start = std::time::Instant::now();
         if o.warmup > 0 {
             r.render(o.warmup, false)?;
+        }
+        // Until the GPU has worked long enough to leave its idle clocks.
+        while o.warmup > 0 && start.elapsed().as_secs_f64() * 1e3 < o.warmup_ms {
+            r.render(o.warmup.max(o.batch), false)?;
         }
         let (mut gpu, mut wall) = (Vec::new(), Vec::new());
         let mut left = o.frames;

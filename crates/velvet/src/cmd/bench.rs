@@ -24,6 +24,11 @@ pub struct Args {
     /// Untimed frames before each point.
     #[arg(long, default_value_t = 8, value_name = "N")]
     pub warmup: u32,
+    /// Untimed frames continue until the GPU has rendered this long, milliseconds: a GPU
+    /// comes out of the idle between points (pipeline builds, uploads) at low clocks and takes
+    /// a while to reach its working ones.
+    #[arg(long, default_value_t = 200.0, value_name = "MS")]
+    pub warmup_ms: f64,
     /// Frames per submission (one wall-clock sample each).
     #[arg(long, default_value_t = 8, value_name = "N")]
     pub batch: u32,
@@ -126,6 +131,7 @@ pub fn options(a: &Args) -> Result<Options> {
         sizes: sizes(&a.size, "--size")?,
         frames: a.frames,
         warmup: a.warmup,
+        warmup_ms: a.warmup_ms,
         batch: a.batch,
         scenes: list(&a.scenes, "--scenes")?,
         light_counts,
