@@ -17,7 +17,12 @@ pub const WARMUP_PASSES: u64 = 3;
 pub const MAX_FRAMES_PER_REDRAW: u32 = 16;
 /// Frames per redraw at most while the user moves something: few, so that a move shows on the
 /// next redraw.
-pub const MAX_FRAMES_WHILE_MOVING: u32 = 4;
+pub const MAX_FRAMES_WHILE_MOVING: u32 = 8;
+/// GPU time a redraw lasts at least while the user moves something, milliseconds (a thousand
+/// redraws a second, far above any display's refresh): short frames are batched so that what
+/// each redraw costs besides its frames (the interface's pass and its draw over the image) is
+/// spread over several.
+pub const MIN_MOVING_REDRAW_MS: f64 = 1.0;
 /// Wall time a redraw aims at while the image converges, milliseconds.
 pub const TARGET_REDRAW_MS: f64 = 40.0;
 
@@ -104,10 +109,12 @@ pub fn pass_needed(now: Instant, new_input: bool, shown: &Shown, last: Option<&L
 
 /// Frames to add in one redraw, at most `wanted` (the frames the accumulation still wants).
 ///
-/// While the user moves something (`interacting`), enough frames that the interface's CPU time
-/// per redraw (`ui_ms`, an average of recent passes) is at most the frames' GPU time
-/// (`frame_gpu_ms` per frame): `ceil(ui_ms / frame_gpu_ms)`, from 1 to
-/// [`MAX_FRAMES_WHILE_MOVING`], 1 while either is unknown. Otherwise as many frames as fit in
+/// While the user moves something (`interacting`), enough frames (`frame_gpu_ms` each) that
+/// the redraw's GPU time is at least [`MIN_MOVING_REDRAW_MS`] and at least twice the
+/// interface's CPU time per redraw (`ui_ms`, an average of recent passes; the CPU prepares the
+/// next redraw while the GPU runs this one, so it then never waits for the interface):
+/// `max(ceil(MIN_MOVING_REDRAW_MS / f), ceil(2 ui_ms / f))`, from 1 to
+/// [`MAX_FRAMES_WHILE_MOVING`]; 1 while the frame time is unknown. Otherwise as many frames as fit in
 /// [`TARGET_REDRAW_MS`] at the measured wall time per frame (`frame_wall_ms`), from 1 to
 /// [`MAX_FRAMES_PER_REDRAW`].
 pub fn frames_per_redraw(
@@ -119,8 +126,9 @@ pub fn frames_per_redraw(
 ) -> u32 {
     let batch = if interacting {
         match (ui_ms, frame_gpu_ms) {
-            (Some(ui), Some(f)) if ui.is_finite() && f > 0.0 => {
-                (ui / f).ceil().clamp(1.0, MAX_FRAMES_WHILE_MOVING as f64) as u32
+            (ui, Some(f)) if f > 0.0 && ui.is_none_or(f64::is_finite) => {
+                let n = (MIN_MOVING_REDRAW_MS / f).max(2.0 * ui.unwrap_or(0.0) / f);
+                n.ceil().clamp(1.0, MAX_FRAMES_WHILE_MOVING as f64) as u32
             }
             _ => 1,
         }
@@ -223,18 +231,21 @@ mod tests {
     #[test]
     fn frames_while_moving_cover_the_interface_and_stay_few() {
         let f = |ui, gpu| frames_per_redraw(true, 1000, ui, gpu, Some(100.0));
-        // Unknown costs: one frame.
-        assert_eq!(f(None, Some(0.5)), 1);
+        // Unknown frame time: one frame.
         assert_eq!(f(Some(0.6), None), 1);
         assert_eq!(f(Some(0.6), Some(0.0)), 1);
-        // Interface cheaper than a frame: one frame.
-        assert_eq!(f(Some(0.0), Some(0.5)), 1);
-        assert_eq!(f(Some(0.3), Some(0.5)), 1);
-        assert_eq!(f(Some(0.5), Some(0.5)), 1);
-        // The smallest n with n frames' GPU time at least the interface's CPU time.
-        assert_eq!(f(Some(0.6), Some(0.54)), 2);
-        assert_eq!(f(Some(1.1), Some(0.5)), 3);
-        assert_eq!(f(Some(2.0), Some(0.5)), 4);
+        // Short frames: at least MIN_MOVING_REDRAW_MS of them, with or without the interface.
+        assert_eq!(f(None, Some(0.5)), 2);
+        assert_eq!(f(Some(0.0), Some(0.5)), 2);
+        assert_eq!(f(Some(0.5), Some(0.5)), 2);
+        assert_eq!(f(None, Some(0.3)), 4);
+        // The smallest n with n frames' GPU time at least twice the interface's CPU time.
+        assert_eq!(f(Some(0.6), Some(0.54)), 3);
+        assert_eq!(f(Some(1.1), Some(0.5)), 5);
+        assert_eq!(f(Some(2.0), Some(0.5)), 8);
+        // Long frames: one, unless the interface is longer still.
+        assert_eq!(f(Some(0.5), Some(5.0)), 1);
+        assert_eq!(f(Some(6.0), Some(5.0)), 3);
         // Capped.
         assert_eq!(f(Some(2.1), Some(0.5)), MAX_FRAMES_WHILE_MOVING);
         assert_eq!(f(Some(500.0), Some(0.5)), MAX_FRAMES_WHILE_MOVING);
