@@ -102,9 +102,38 @@ pub fn run(a_path: &Path, b_path: &Path) -> Result<()> {
 }
 
 fn commit(r: &Record) -> String {
-    match (&r.git_commit, r.git_dirty) {
-        (Some(c), Some(true)) => format!("{} + changes", &c[..c.len().min(10)]),
-        (Some(c), _) => c[..c.len().min(10)].to_string(),
+    let short = |c: &str| c[..c.len().min(10)].to_string();
+    let tree = match (&r.git_commit, r.git_dirty) {
+        (Some(c), Some(true)) => format!("{} + changes", short(c)),
+        (Some(c), _) => short(c),
         (None, _) => "no commit".into(),
+    };
+    match &r.build_commit {
+        Some(b) if r.git_commit.as_deref() != Some(b.as_str()) => {
+            format!("built at {}, run in {tree}", short(b))
+        }
+        _ => tree,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commits_name_the_build_where_it_differs_from_the_tree() {
+        let json = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../docs/bench/h200-2026-12-13-a7a65f9.json"
+        ))
+        .unwrap();
+        let mut r: Record = serde_json::from_str(&json).unwrap();
+        // Records made before the build commit was kept read as None.
+        assert_eq!(r.build_commit, None);
+        assert_eq!(commit(&r), "7164984251 + changes");
+        r.build_commit = Some("a7a65f9aaaaaaaaa".into());
+        assert_eq!(commit(&r), "built at a7a65f9aaa, run in 7164984251 + changes");
+        r.build_commit = r.git_commit.clone();
+        assert_eq!(commit(&r), "7164984251 + changes");
     }
 }

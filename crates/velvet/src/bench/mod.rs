@@ -201,6 +201,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
         velvet_version: env!("CARGO_PKG_VERSION").into(),
         git_commit,
         git_dirty,
+        build_commit: Some(env!("VELVET_BUILD_COMMIT")).filter(|c| !c.is_empty()).map(String::from),
         date_utc,
         command_line: std::env::args().collect(),
         adapter: Adapter {

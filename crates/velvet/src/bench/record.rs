@@ -348,6 +348,10 @@ pub struct Record {
     pub git_commit: Option<String>,
     /// Whether tracked files differed from that commit.
     pub git_dirty: Option<bool>,
+    /// The commit checked out when the binary was built (its working tree may have differed);
+    /// None for records made before it was kept, or a build outside a checkout.
+    #[serde(default)]
+    pub build_commit: Option<String>,
     /// When the run started, ISO 8601, UTC.
     pub date_utc: String,
     pub command_line: Vec<String>,
