@@ -974,6 +974,13 @@ impl Lobe {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use crate::frame::dir_from_theta_phi;
+    use glam::{DVec3, Quat};
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
+    use std::f32::consts::{FRAC_PI_2, FRAC_PI_6};
+    use std::f64::consts::PI as PI64;
 
     #[test]
     fn half_width_matches_closed_forms() {
@@ -1049,13 +1056,6 @@ mod tests {
         }
         assert_eq!(LobeModel::BlinnPhong.resolvable_range(0, 0.0), (1.0, 10000.0));
     }
-    use super::*;
-    use crate::frame::dir_from_theta_phi;
-    use glam::{DVec3, Quat};
-    use rand::{Rng, SeedableRng};
-    use rand_pcg::Pcg64Mcg;
-    use std::f32::consts::{FRAC_PI_2, FRAC_PI_6};
-    use std::f64::consts::PI as PI64;
 
     fn rng(seed: u64) -> Pcg64Mcg {
         Pcg64Mcg::seed_from_u64(seed)

@@ -90,11 +90,6 @@ pub struct Specialization {
 }
 
 impl Specialization {
-    /// Every path compiled in.
-    pub fn general(split: HeapSplit) -> Specialization {
-        Specialization { split, kinds: 0x1f, basis_formats: 7, wide_components: true }
-    }
-
     /// Just the paths `materials` take.
     pub fn of(materials: &[GpuMaterial], split: HeapSplit) -> Specialization {
         let mut s = Specialization { split, kinds: 0, basis_formats: 0, wide_components: false };
@@ -239,8 +234,10 @@ mod tests {
         let wide = [mat(MaterialKindId::Spmm, 0, SHARED_COEFFS + 1)];
         let s = Specialization::of(&wide, split);
         assert_eq!((s.basis_formats, s.wide_components), (2, true));
-        let g = Specialization::general(split);
-        assert_eq!((g.kinds, g.basis_formats, g.wide_components), (0x1f, 7, true));
-        assert_eq!(g.constants().len(), 5);
+        // Every constant set is an override `heap.wgsl` declares.
+        for (name, _) in s.constants() {
+            let decl = format!("override {name}:");
+            assert!(crate::shaders::HEAP.contains(&decl), "heap.wgsl lacks `{decl}`");
+        }
     }
 }

@@ -424,6 +424,7 @@ impl App {
                 let st = &mut g.ui;
                 g.egui_ctx.run_ui(raw, |root| ui::show(root, &mut view, st, &mut act))
             };
+            g.last_pass = Some(LastPass::from_output(now, g.last_pass.as_ref(), shown, &full));
             g.egui_state.handle_platform_output(&g.window, full.platform_output);
             let ppp = full.pixels_per_point;
             g.jobs = g.egui_ctx.tessellate(full.shapes, ppp);
@@ -431,12 +432,6 @@ impl App {
                 size_in_pixels: [g.config.width, g.config.height],
                 pixels_per_point: ppp,
             };
-            let delay = full
-                .viewport_output
-                .get(&egui::ViewportId::ROOT)
-                .map_or(Duration::MAX, |v| v.repaint_delay);
-            let changed = !full.textures_delta.is_empty();
-            g.last_pass = Some(LastPass::new(now, g.last_pass.as_ref(), shown, delay, changed));
             textures_delta = full.textures_delta;
             g.stats.passes.add(now, 1);
         }

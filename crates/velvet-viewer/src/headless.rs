@@ -16,7 +16,7 @@
 //! pointer movements (so its pass runs every redraw, as in the window), and the frames per
 //! redraw follow [`crate::redraw::frames_per_redraw`].
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use glam::Vec2;
 use velvet_gpu::wgpu;
@@ -481,16 +481,11 @@ impl Egui {
         };
         let st = &mut self.ui;
         let full = self.ctx.run_ui(raw, |root| ui::show(root, &mut view, st, &mut act));
+        self.last_pass = Some(LastPass::from_output(now, self.last_pass.as_ref(), shown, &full));
         let ppp = full.pixels_per_point;
         self.jobs = self.ctx.tessellate(full.shapes, ppp);
         self.screen =
             egui_wgpu::ScreenDescriptor { size_in_pixels: [size.0, size.1], pixels_per_point: ppp };
-        let delay = full
-            .viewport_output
-            .get(&egui::ViewportId::ROOT)
-            .map_or(Duration::MAX, |v| v.repaint_delay);
-        let changed = !full.textures_delta.is_empty();
-        self.last_pass = Some(LastPass::new(now, self.last_pass.as_ref(), shown, delay, changed));
         Pass { ran: true, textures: full.textures_delta, interacting: act.interacting }
     }
 

@@ -85,6 +85,21 @@ impl LastPass {
         }
     }
 
+    /// The record of the pass started at `at` showing `shown` that produced `output`: its
+    /// repaint request (the root viewport's `repaint_delay`) and whether it changed textures.
+    pub fn from_output(
+        at: Instant,
+        previous: Option<&LastPass>,
+        shown: Shown,
+        output: &egui::FullOutput,
+    ) -> LastPass {
+        let delay = output
+            .viewport_output
+            .get(&egui::ViewportId::ROOT)
+            .map_or(Duration::MAX, |v| v.repaint_delay);
+        LastPass::new(at, previous, shown, delay, !output.textures_delta.is_empty())
+    }
+
     /// How long until the pass egui asked for is due (`Duration::MAX` when it asked for none).
     pub fn repaint_delay(&self, now: Instant) -> Duration {
         self.repaint_at.map_or(Duration::MAX, |t| t.saturating_duration_since(now))
@@ -114,9 +129,9 @@ pub fn pass_needed(now: Instant, new_input: bool, shown: &Shown, last: Option<&L
 /// interface's CPU time per redraw (`ui_ms`, an average of recent passes; the CPU prepares the
 /// next redraw while the GPU runs this one, so it then never waits for the interface):
 /// `max(ceil(MIN_MOVING_REDRAW_MS / f), ceil(2 ui_ms / f))`, from 1 to
-/// [`MAX_FRAMES_WHILE_MOVING`]; 1 while the frame time is unknown. Otherwise as many frames as fit in
-/// [`TARGET_REDRAW_MS`] at the measured wall time per frame (`frame_wall_ms`), from 1 to
-/// [`MAX_FRAMES_PER_REDRAW`].
+/// [`MAX_FRAMES_WHILE_MOVING`]; 1 while the frame time is unknown. Otherwise as many frames as
+/// fit in [`TARGET_REDRAW_MS`] at the measured wall time per frame (`frame_wall_ms`), from 1
+/// to [`MAX_FRAMES_PER_REDRAW`].
 pub fn frames_per_redraw(
     interacting: bool,
     wanted: u32,

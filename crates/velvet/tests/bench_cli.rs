@@ -278,8 +278,9 @@ fn viewer_sweep_times_the_interface_off_screen() {
         let per_redraw = p["extra"]["frames_per_redraw"].as_f64().unwrap();
         let moving = p["params"]["motion"] == "moving";
         if moving {
-            // The policy: enough frames to cover the interface, at most 4.
-            assert!((1.0..=4.0).contains(&per_redraw), "{p}");
+            // The policy: enough frames to cover the interface, a few at most.
+            let cap = velvet_viewer::redraw::MAX_FRAMES_WHILE_MOVING as f64;
+            assert!((1.0..=cap).contains(&per_redraw), "{p}");
         } else {
             assert_eq!(p["params"]["motion"], "converging", "{p}");
             assert_eq!(per_redraw, 16.0, "{p}");

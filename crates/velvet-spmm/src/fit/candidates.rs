@@ -101,6 +101,12 @@ impl LobeBounds {
         LobeBounds { min_half_width, ranges }
     }
 
+    /// Bounds for lobes at least `fraction` times as wide as the coarser of the two
+    /// samplings' spacings ([`sampling_spacing`]).
+    pub fn for_samplings(views: &Sampling, lights: &Sampling, fraction: f32) -> LobeBounds {
+        LobeBounds::new(fraction * sampling_spacing(views).max(sampling_spacing(lights)))
+    }
+
     /// The range of parameter `i` of `model`.
     pub fn range(&self, model: LobeModel, i: usize) -> (f32, f32) {
         self.ranges[model as usize][i.min(2)]

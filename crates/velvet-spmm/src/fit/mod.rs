@@ -568,9 +568,8 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
     // 3. Candidates.
     let tilts = candidates::tilt_grid(opts.tilt_step_deg, opts.tilt_rings);
     progress.stage("candidates", 1);
-    let spacing =
-        candidates::sampling_spacing(btf.views()).max(candidates::sampling_spacing(btf.lights()));
-    let bounds = candidates::LobeBounds::new(opts.min_lobe_width * spacing);
+    let bounds =
+        candidates::LobeBounds::for_samplings(btf.views(), btf.lights(), opts.min_lobe_width);
     let cand = Candidates::build(&grid, &tilts, &bounds);
     progress.advance(1);
 
@@ -1047,9 +1046,8 @@ mod tests {
         let btf = generate(MaterialKind::FloorTile, &gopts, &|_, _| {}).unwrap();
         let opts = FitOptions { clusters: 4, ..FitOptions::default() };
         let spmm = fit(&btf, &opts, &NoProgress).unwrap();
-        let spacing = candidates::sampling_spacing(btf.views())
-            .max(candidates::sampling_spacing(btf.lights()));
-        let bounds = candidates::LobeBounds::new(opts.min_lobe_width * spacing);
+        let bounds =
+            candidates::LobeBounds::for_samplings(btf.views(), btf.lights(), opts.min_lobe_width);
         for t in 0..spmm.texel_count() {
             for (lobe, _) in spmm.lobes_of(t) {
                 for &(i, axis, _) in lobe.model.width_params() {

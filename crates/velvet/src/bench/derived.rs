@@ -167,31 +167,28 @@ pub fn derive(points: &[Point]) -> Derived {
 mod tests {
     use super::*;
     use crate::bench::record::Spread;
+    use crate::bench::sweeps::Base;
     use serde_json::json;
 
-    fn point(sweep: &str, scene: &str, params: &[(&str, serde_json::Value)], ms: f64) -> Point {
-        Point {
-            sweep: sweep.into(),
-            scene: scene.into(),
-            label: String::new(),
-            params: params.iter().map(|(k, v)| (k.to_string(), v.clone())).collect(),
+    fn point(
+        sweep: &'static str,
+        scene: &str,
+        params: &[(&str, serde_json::Value)],
+        ms: f64,
+    ) -> Point {
+        let s = velvet_scene::RenderSettings {
             width: 8,
             height: 8,
             specular_depth: 0,
             ambient_occlusion: false,
-            components: None,
+            residual_components: None,
+            ..Default::default()
+        };
+        Point {
             frames: 1,
-            warmup: 0,
             timing: "gpu-timestamps".into(),
             gpu_ms: Spread::of(&[ms]),
-            wall_ms: None,
-            counts: None,
-            rays_per_s: None,
-            spmm_evals_per_s: None,
-            material_bytes: None,
-            extra: BTreeMap::new(),
-            note: None,
-            skipped: None,
+            ..Base::new(sweep, scene, String::new(), params).point(&s)
         }
     }
 
