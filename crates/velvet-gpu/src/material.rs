@@ -385,7 +385,9 @@ pub struct PackedMaterials {
     pub spmm: Vec<Option<SpmmOffsets>>,
 }
 
-/// Packs resolved materials (material id = index), SPMM residual bases as `basis` says.
+/// Packs resolved materials (material id = index), SPMM residual bases as `basis` says. Slots
+/// bound to the same loaded SPMM or BTF (the same `Arc`) share one copy of its data on the
+/// heap; each keeps its own tiling, rotation, mirror and residual switch.
 ///
 /// # Errors
 /// [`GpuError::TooLarge`] when the data exceeds the layout's limits.
@@ -396,6 +398,9 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
     let mut tables = TableCache::default();
     let mut out = Vec::with_capacity(materials.len().max(1));
     let mut spmm = Vec::with_capacity(materials.len());
+    // Data already packed, by the address of the loaded model: its material fields as packed
+    // (before the slot's own settings) and its SPMM offsets.
+    let mut packed: HashMap<usize, (GpuMaterial, Option<SpmmOffsets>)> = HashMap::new();
     for r in materials {
         let mut g = GpuMaterial::default();
         let rotation = |deg: f32| deg.to_radians().sin_cos();
@@ -412,7 +417,14 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
             }
             MaterialData::Mirror => g.kind = MaterialKindId::Mirror as u32,
             MaterialData::Spmm { model, tile_mm, rotation_deg, residual } => {
-                offsets = Some(pack_spmm(&mut heap, &mut tables, &r.name, model, basis, &mut g)?);
+                let key = Arc::as_ptr(model) as usize;
+                if let Some((shared, off)) = packed.get(&key) {
+                    (g, offsets) = (*shared, *off);
+                } else {
+                    offsets =
+                        Some(pack_spmm(&mut heap, &mut tables, &r.name, model, basis, &mut g)?);
+                    packed.insert(key, (g, offsets));
+                }
                 if !residual {
                     g.flags |= MAT_RESIDUAL_OFF;
                 }
@@ -420,7 +432,13 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
                 (g.rot_sin, g.mirror[3]) = rotation(*rotation_deg);
             }
             MaterialData::Btf { btf, tile_mm, rotation_deg } => {
-                pack_btf(&mut heap, &mut tables, &r.name, btf, &mut g)?;
+                let key = Arc::as_ptr(btf) as usize;
+                if let Some((shared, _)) = packed.get(&key) {
+                    g = *shared;
+                } else {
+                    pack_btf(&mut heap, &mut tables, &r.name, btf, &mut g)?;
+                    packed.insert(key, (g, None));
+                }
                 g.f0[3] = 1000.0 / tile_mm;
                 (g.rot_sin, g.mirror[3]) = rotation(*rotation_deg);
             }

@@ -5,6 +5,7 @@
 //! Every change of camera, lights, ambient light, materials or settings restarts the
 //! accumulation; [`Renderer::render`] adds frames (several per submission) and tone maps.
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use glam::Vec3;
@@ -26,7 +27,9 @@ use crate::layout::{
     ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial, GpuRayCounters,
     GpuTonemap,
 };
-use crate::material::{PackedMaterials, ResolvedMaterial, lobe_words, pack_materials};
+use crate::material::{
+    MaterialData, PackedMaterials, ResolvedMaterial, lobe_words, pack_materials,
+};
 use crate::shaders;
 use crate::tonemap::ToneMap;
 
@@ -98,6 +101,9 @@ pub struct Renderer {
     tonemap_pipeline: wgpu::ComputePipeline,
     heap: Heap,
     packed: PackedMaterials,
+    /// The materials `packed` was made from (kept so that an edit of data shared by several
+    /// slots can re-pack the scene with that slot alone changed).
+    resolved: Vec<ResolvedMaterial>,
     materials_buf: wgpu::Buffer,
     heap_group: wgpu::BindGroup,
     triangles: wgpu::Buffer,
@@ -297,6 +303,7 @@ impl Renderer {
             tonemap_pipeline,
             heap,
             packed,
+            resolved: materials.to_vec(),
             materials_buf,
             heap_group,
             triangles,
@@ -579,17 +586,33 @@ impl Renderer {
             heap_bind_group(&self.device, &self.heap_layout, &heap, &self.materials_buf);
         self.heap = heap;
         self.packed = packed;
+        self.resolved = materials.to_vec();
         self.restart();
         Ok(())
     }
 
     /// Uploads the lobe weights and dictionary of material `id` from `model`, which must have
     /// the layout of the SPMM packed there (an edit of it: same texels, lobe counts and
-    /// dictionary sizes). Only those arrays travel; restarts.
+    /// dictionary sizes). Only those arrays travel; restarts. Where other slots share the
+    /// packed data with `id` (bound to the same loaded SPMM), the scene is re-packed instead
+    /// with `id` alone bound to a copy of `model`, so that the others stay as they were.
     ///
     /// # Errors
     /// When `id` is not an SPMM material or the layouts differ.
     pub fn update_spmm(&mut self, id: usize, model: &Spmm, residual: bool) -> Result<()> {
+        let own = self.packed.spmm.get(id).copied().flatten();
+        let shared =
+            own.is_some() && self.packed.spmm.iter().enumerate().any(|(j, o)| j != id && *o == own);
+        if shared && let MaterialData::Spmm { tile_mm, rotation_deg, .. } = self.resolved[id].data {
+            let mut materials = self.resolved.clone();
+            materials[id].data = MaterialData::Spmm {
+                model: Arc::new(model.clone()),
+                tile_mm,
+                rotation_deg,
+                residual,
+            };
+            return self.set_materials(&materials);
+        }
         let g = *self
             .packed
             .materials

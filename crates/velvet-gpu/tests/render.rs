@@ -317,3 +317,68 @@ fn the_8bit_basis_renders_as_its_dequantised_model() {
     assert!(d_ref <= 1e-4 * peak, "{d_ref:e} from the dequantised model's render (peak {peak})");
     assert!(d_stored > d_ref, "the 8-bit render is no closer to its reference than to f16");
 }
+
+#[test]
+fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
+    use velvet_spmm::model::BasisPrecision;
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = velvet_btf::Sampling::ubo2003();
+    let model = Arc::new(common::random_spmm(8, 8, s.clone(), s, 3, 2, BasisPrecision::F16));
+    let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(32, 1)).unwrap();
+    scene.ambient = AmbientLight { color: Vec3::splat(0.05), ao_distance: 0.05 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let slot = |name: &str, model: &Arc<velvet_spmm::model::Spmm>, tile_mm: f32| ResolvedMaterial {
+        name: name.into(),
+        data: MaterialData::Spmm {
+            model: model.clone(),
+            tile_mm,
+            rotation_deg: 0.0,
+            residual: true,
+        },
+        mirror: Vec3::ZERO,
+        file: None,
+    };
+    let new = |m: &[ResolvedMaterial]| {
+        let opts = RendererOptions { seed: 3, ..Default::default() };
+        let mut r = Renderer::new(
+            &ctx,
+            &g,
+            m,
+            scene.camera,
+            &scene.lights,
+            scene.ambient,
+            scene.render,
+            opts,
+        )
+        .unwrap();
+        r.render(1, false).unwrap();
+        let image = r.read_linear().unwrap();
+        (r, image)
+    };
+    let max_diff = |a: &[[f32; 3]], b: &[[f32; 3]]| {
+        a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    };
+    let copy = Arc::new((*model).clone());
+    let (mut shared, shared_image) = new(&[slot("spmm0", &model, 4.0), slot("spmm1", &model, 6.0)]);
+    let (apart, apart_image) = new(&[slot("spmm0", &model, 4.0), slot("spmm1", &copy, 6.0)]);
+    let one_copy = model.payload_bytes();
+    assert!(
+        apart.material_bytes() >= shared.material_bytes() + one_copy / 2,
+        "two slots of one SPMM take {} bytes, of two copies {}",
+        shared.material_bytes(),
+        apart.material_bytes()
+    );
+    let d = max_diff(&shared_image, &apart_image);
+    assert_eq!(d, 0.0, "shared data renders as two copies do (max difference {d:e})");
+    // An edit of one slot of the shared data: the other slot keeps the original.
+    let mut edited = (*model).clone();
+    edited.scale_weights(|_| [0.25, 0.5, 2.0]);
+    shared.update_spmm(0, &edited, true).unwrap();
+    shared.render(1, false).unwrap();
+    let edited_image = shared.read_linear().unwrap();
+    let edited = Arc::new(edited);
+    let (_, want) = new(&[slot("spmm0", &edited, 4.0), slot("spmm1", &model, 6.0)]);
+    assert!(max_diff(&edited_image, &shared_image) > 1e-3, "the edit shows");
+    let d = max_diff(&edited_image, &want);
+    assert_eq!(d, 0.0, "the edit changed slot 0 only (max difference {d:e})");
+}

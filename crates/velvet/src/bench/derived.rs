@@ -104,7 +104,8 @@ pub fn spmm_spread(points: &[Point]) -> Vec<SpmmSpread> {
         let t1 = v.iter().find(|(x, _)| *x == 1.0).map_or(0.0, |p| p.1);
         let shading = groups
             .get(&("lambert".to_string(), *width, *height))
-            .filter(|_| variant != "lambert")
+            // The distinct variant keeps its spheres at every N: T itself is the figure.
+            .filter(|_| variant != "lambert" && variant != "distinct")
             .and_then(|base| {
                 let s: Option<Vec<(f64, f64)>> = v
                     .iter()

@@ -150,7 +150,7 @@ pub fn print_derived(d: &Derived) {
                 _ => String::new(),
             };
             println!(
-                "  {:<7} {}x{}  T(1) {} ms: {:.1}% (at N = {}){shading}",
+                "  {:<8} {}x{}  T(1) {} ms: {:.1}% (at N = {}){shading}",
                 s.variant,
                 s.width,
                 s.height,

@@ -1,6 +1,7 @@
 //! The sweeps: scenes built for each point, frames timed, rays counted.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use glam::{Vec2, Vec3};
@@ -15,6 +16,7 @@ use velvet_scene::{
     BuiltinScene, Material, MeshInstance, MeshSource, PointLight, RenderSettings, Scene, Shape,
     Transform,
 };
+use velvet_spmm::model::Spmm;
 
 use velvet_viewer::LoadedScene;
 use velvet_viewer::headless::{self, HeadlessOptions, Interface, Motion};
@@ -32,7 +34,10 @@ pub const STRIP_HEIGHT: f32 = 0.002;
 /// How the spheres of the spmms sweep get their materials.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SpmmVariant {
-    /// Sphere i: demo material i % 4, each sphere its own GPU copy.
+    /// The same spheres at every N (as many as the sweep's largest N), sphere i bound to GPU
+    /// copy i % N of the wool SPMM: N distinct SPMMs in GPU memory, nothing else changes.
+    Distinct,
+    /// N spheres, sphere i: demo material i % 4, each sphere its own GPU copy.
     Cycle,
     /// Every sphere its own GPU copy of the wool SPMM (the cost of copies alone).
     Same,
@@ -44,6 +49,7 @@ pub enum SpmmVariant {
 impl SpmmVariant {
     pub fn name(self) -> &'static str {
         match self {
+            SpmmVariant::Distinct => "distinct",
             SpmmVariant::Cycle => "cycle",
             SpmmVariant::Same => "same",
             SpmmVariant::Lambert => "lambert",
@@ -182,6 +188,22 @@ pub struct Runner<'a> {
 impl std::fmt::Debug for Runner<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Runner").field("points", &self.points.len()).finish_non_exhaustive()
+    }
+}
+
+/// Binds slot `spmm{k}` of `prepared` to GPU copy `group(k)` of its SPMM: slots of one group
+/// share one copy of the data, different groups get separate copies (packing shares the data
+/// of slots bound to one loaded model).
+fn gpu_copies(prepared: &mut PreparedScene, group: impl Fn(usize) -> usize) {
+    let mut copies: HashMap<(usize, usize), Arc<Spmm>> = HashMap::new();
+    for m in &mut prepared.materials {
+        let Some(k) = m.name.strip_prefix("spmm").and_then(|s| s.parse::<usize>().ok()) else {
+            continue;
+        };
+        if let MaterialData::Spmm { model, .. } = &mut m.data {
+            let key = (Arc::as_ptr(model) as usize, group(k));
+            *model = copies.entry(key).or_insert_with(|| Arc::new((**model).clone())).clone();
+        }
     }
 }
 
@@ -328,29 +350,39 @@ impl<'a> Runner<'a> {
         Ok(())
     }
 
-    /// Frame time against the number of distinct SPMMs at constant SPMM coverage
-    /// (`spheres:N`, every sphere its own material slot), with the Lambertian spheres as the
-    /// baseline.
+    /// Frame time against the number of distinct SPMMs at constant SPMM coverage: the same
+    /// spheres bound to N distinct GPU copies (variant `distinct`), and `spheres:N` with every
+    /// sphere its own copy (`cycle`, `same`), with the Lambertian spheres as their baseline.
     pub fn spmms(&mut self, size: (u32, u32)) -> Result<()> {
         let opts = self.opts;
         let variants: &[SpmmVariant] = if opts.placeholders {
             &[SpmmVariant::Lambert]
         } else {
-            &[SpmmVariant::Cycle, SpmmVariant::Same, SpmmVariant::Lambert]
+            &[SpmmVariant::Distinct, SpmmVariant::Cycle, SpmmVariant::Same, SpmmVariant::Lambert]
         };
         let max_binding = self.ctx.max_binding_bytes();
+        let spheres = opts.spmm_counts.iter().copied().max().unwrap_or(1);
         for &variant in variants {
             for &n in &opts.spmm_counts {
-                let spec = format!("spheres:{n}");
+                let spec = match variant {
+                    SpmmVariant::Distinct => format!("spheres:{spheres}"),
+                    _ => format!("spheres:{n}"),
+                };
+                let label = match variant {
+                    SpmmVariant::Distinct => format!("{spheres} spheres, {n} SPMMs (distinct)"),
+                    _ => {
+                        format!("{n} sphere{} ({})", if n == 1 { "" } else { "s" }, variant.name())
+                    }
+                };
                 let base = Base::new(
                     "spmms",
                     &spec,
-                    format!("{n} sphere{} ({})", if n == 1 { "" } else { "s" }, variant.name()),
+                    label,
                     &[("spmms", json!(n)), ("variant", json!(variant.name()))],
                 );
                 let materials = match variant {
-                    SpmmVariant::Cycle | SpmmVariant::Same => DemoMaterials::Spmm,
                     SpmmVariant::Lambert => DemoMaterials::Placeholders,
+                    _ => DemoMaterials::Spmm,
                 };
                 let mut scene = match self.scene_with(&spec, size, materials) {
                     Ok(s) => s,
@@ -359,16 +391,23 @@ impl<'a> Runner<'a> {
                         continue;
                     }
                 };
-                if variant == SpmmVariant::Same {
+                if matches!(variant, SpmmVariant::Same | SpmmVariant::Distinct) {
                     let wool = opts.demo.material(MaterialKind::Wool, false)?;
-                    for k in 0..n {
+                    let slots = if variant == SpmmVariant::Distinct { spheres } else { n };
+                    for k in 0..slots {
                         scene.set_material(&format!("spmm{k}"), wool.clone());
                     }
                 }
-                let prepared = self.prepare(scene)?;
+                let mut prepared = self.prepare(scene)?;
+                match variant {
+                    SpmmVariant::Distinct => gpu_copies(&mut prepared, |k| k % n as usize),
+                    SpmmVariant::Cycle | SpmmVariant::Same => gpu_copies(&mut prepared, |k| k),
+                    SpmmVariant::Lambert => {}
+                }
                 let mut r = self.renderer(&prepared)?;
                 let i = self.measure(&mut r, base)?;
                 let (distinct, copies) = match variant {
+                    SpmmVariant::Distinct => (1, n),
                     SpmmVariant::Cycle => (n.min(DEMO_MATERIALS.len() as u32), n),
                     SpmmVariant::Same => (1, n),
                     SpmmVariant::Lambert => (0, 0),
@@ -389,6 +428,10 @@ impl<'a> Runner<'a> {
                     String::new()
                 };
                 p.note = Some(match variant {
+                    SpmmVariant::Distinct => format!(
+                        "{spheres} spheres, sphere i bound to GPU copy i % {n} of wool: \
+                         {spmms} in GPU memory{split}"
+                    ),
                     SpmmVariant::Cycle => format!(
                         "sphere i has demo material i % 4 ({distinct} distinct of 4), each \
                          sphere its own GPU copy: {spmms} in GPU memory{split}"
@@ -402,13 +445,15 @@ impl<'a> Runner<'a> {
                 });
             }
         }
-        self.note(
-            "spmms sweep: only the four demo materials exist, so sphere i gets a separate GPU \
-             copy of demo material i % 4 (variant cycle; packing never dedupes) or of wool \
-             (variant same); variant lambert renders the same spheres Lambertian (the cost of \
-             the geometry and rays alone); the spheres' total screen coverage is constant"
-                .into(),
-        );
+        self.note(format!(
+            "spmms sweep: only the four demo materials exist, so N distinct SPMMs are N \
+             separate GPU copies (slots bound to one copy share its data). Variant distinct: \
+             the same {spheres} spheres at every N, sphere i bound to copy i % N of wool (only \
+             the number of SPMMs in GPU memory changes). Variants cycle and same: N spheres \
+             (smaller as N grows), sphere i its own copy of demo material i % 4 (cycle) or of \
+             wool (same); variant lambert renders those spheres Lambertian (the cost of the \
+             geometry and rays alone). The spheres' total screen coverage is constant"
+        ));
         Ok(())
     }
 
