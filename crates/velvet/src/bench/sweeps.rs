@@ -194,9 +194,9 @@ impl std::fmt::Debug for Runner<'_> {
 /// Binds slot `spmm{k}` of `prepared` to GPU copy `group(k)` of its SPMM: slots of one group
 /// share one copy of the data, different groups get separate copies (packing shares the data
 /// of slots bound to one loaded model).
-fn gpu_copies(prepared: &mut PreparedScene, group: impl Fn(usize) -> usize) {
+fn gpu_copies(materials: &mut [ResolvedMaterial], group: impl Fn(usize) -> usize) {
     let mut copies: HashMap<(usize, usize), Arc<Spmm>> = HashMap::new();
-    for m in &mut prepared.materials {
+    for m in materials {
         let Some(k) = m.name.strip_prefix("spmm").and_then(|s| s.parse::<usize>().ok()) else {
             continue;
         };
@@ -400,8 +400,12 @@ impl<'a> Runner<'a> {
                 }
                 let mut prepared = self.prepare(scene)?;
                 match variant {
-                    SpmmVariant::Distinct => gpu_copies(&mut prepared, |k| k % n as usize),
-                    SpmmVariant::Cycle | SpmmVariant::Same => gpu_copies(&mut prepared, |k| k),
+                    SpmmVariant::Distinct => {
+                        gpu_copies(&mut prepared.materials, |k| k % n as usize);
+                    }
+                    SpmmVariant::Cycle | SpmmVariant::Same => {
+                        gpu_copies(&mut prepared.materials, |k| k);
+                    }
                     SpmmVariant::Lambert => {}
                 }
                 let mut r = self.renderer(&prepared)?;
@@ -708,6 +712,47 @@ impl<'a> Runner<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gpu_copies_binds_each_group_to_its_own_copy() {
+        use velvet_btf::generate::{GenerateOptions, generate};
+        let kind = MaterialKind::Wool;
+        let btf = generate(
+            kind,
+            &GenerateOptions { size: 4, ..GenerateOptions::for_material(kind) },
+            &|_, _| {},
+        )
+        .unwrap();
+        let fit = velvet_spmm::fit::FitOptions { clusters: 2, ..Default::default() };
+        let model =
+            Arc::new(velvet_spmm::fit::fit(&btf, &fit, &velvet_spmm::fit::NoProgress).unwrap());
+        let slot = |name: &str| ResolvedMaterial {
+            name: name.into(),
+            data: MaterialData::Spmm {
+                model: model.clone(),
+                tile_mm: 10.0,
+                rotation_deg: 0.0,
+                residual: true,
+            },
+            mirror: Vec3::ZERO,
+            file: None,
+        };
+        let ptr = |m: &ResolvedMaterial| match &m.data {
+            MaterialData::Spmm { model, .. } => Arc::as_ptr(model),
+            _ => std::ptr::null(),
+        };
+        let mut slots: Vec<ResolvedMaterial> = (0..6).map(|k| slot(&format!("spmm{k}"))).collect();
+        slots.push(slot("floor"));
+        gpu_copies(&mut slots, |k| k % 3);
+        let p: Vec<_> = slots.iter().map(ptr).collect();
+        for k in 0..6 {
+            assert_ne!(p[k], Arc::as_ptr(&model), "slot {k} has a copy, not the loaded model");
+            for j in 0..6 {
+                assert_eq!(p[k] == p[j], k % 3 == j % 3, "slots {k} and {j}");
+            }
+        }
+        assert_eq!(p[6], Arc::as_ptr(&model), "a slot not named spmmK keeps its model");
+    }
 
     #[test]
     fn lights_around_keeps_the_scene_lights_and_their_total() {
