@@ -136,6 +136,13 @@ fn tiny_bench_writes_csv_json_and_charts() {
         let name = e.unwrap().file_name().to_string_lossy().into_owned();
         assert!(!name.starts_with(".velvet-"), "{name}");
     }
+
+    // The record's charts drawn again elsewhere are the same image.
+    let out = velvet(&["bench", "--plot", "out/bench.json", "-o", "again"], d);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let again = image::open(d.join("again/lights.png")).expect("lights.png drawn again");
+    assert_eq!(again.to_rgb8().as_raw(), png.to_rgb8().as_raw());
+    assert!(!d.join("again/spmms.png").exists());
 }
 
 /// A point of a record as `velvet bench` writes it.

@@ -251,3 +251,21 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
     );
     Ok(record)
 }
+
+/// `velvet bench --plot RECORD.json -o DIR`: the charts of a record drawn again into `dir`
+/// (created if missing), as the run that measured it drew them.
+///
+/// # Errors
+/// When the record cannot be read or a chart cannot be written.
+pub fn replot(record: &std::path::Path, dir: &std::path::Path) -> Result<()> {
+    let r = compare::read_record(record)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let plots = plots::write_plots(dir, &r.points)?;
+    if plots.is_empty() {
+        bail!("{} has no points of a charted sweep", record.display());
+    }
+    for p in &plots {
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
+}

@@ -29,6 +29,12 @@ fn unit(series: &[Series]) -> (f64, &'static str) {
     if max < 1.0 { (1e3, "us") } else { (1.0, "ms") }
 }
 
+/// Which clock timed the points of `sweep`: "wall-clock" where any of them was timed by it.
+fn clock(points: &[Point], sweep: &str) -> &'static str {
+    let wall = points.iter().any(|p| p.sweep == sweep && p.timing == "wall-clock");
+    if wall { "wall-clock" } else { "GPU" }
+}
+
 fn chart(
     dir: &Path,
     file: &str,
@@ -97,7 +103,6 @@ fn size(p: &Point) -> String {
 /// Writes the charts of the sweeps present in `points` into `dir`; returns their paths.
 pub fn write_plots(dir: &Path, points: &[Point]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
-    let clock = if points.iter().any(|p| p.timing == "wall-clock") { "wall-clock" } else { "GPU" };
     let lights = grouped(
         points,
         "lights",
@@ -110,7 +115,7 @@ pub fn write_plots(dir: &Path, points: &[Point]) -> Result<Vec<PathBuf>> {
         "Frame time vs point lights",
         "point lights",
         false,
-        clock,
+        clock(points, "lights"),
         lights,
     )?);
     let spmms = grouped(
@@ -123,9 +128,9 @@ pub fn write_plots(dir: &Path, points: &[Point]) -> Result<Vec<PathBuf>> {
         dir,
         "spmms.png",
         "Frame time vs distinct SPMMs (constant coverage)",
-        "spheres, each its own material slot",
+        "SPMMs (distinct: the same 16 spheres; cycle, same, lambert: N spheres)",
         false,
-        clock,
+        clock(points, "spmms"),
         spmms,
     )?);
     let coverage = grouped(
@@ -140,7 +145,7 @@ pub fn write_plots(dir: &Path, points: &[Point]) -> Result<Vec<PathBuf>> {
         "Frame time vs SPMM coverage",
         "pixels whose primary ray hits an SPMM (%)",
         false,
-        clock,
+        clock(points, "coverage"),
         coverage,
     )?);
     let resolution = grouped(
@@ -155,7 +160,7 @@ pub fn write_plots(dir: &Path, points: &[Point]) -> Result<Vec<PathBuf>> {
         "Frame time vs resolution",
         "megapixels",
         true,
-        clock,
+        clock(points, "resolution"),
         resolution,
     )?);
     let mut components = grouped(
@@ -190,7 +195,7 @@ pub fn write_plots(dir: &Path, points: &[Point]) -> Result<Vec<PathBuf>> {
         "Frame time vs residual components",
         "residual components K",
         false,
-        clock,
+        clock(points, "components"),
         components,
     )?);
     Ok(out)

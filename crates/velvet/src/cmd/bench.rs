@@ -83,6 +83,9 @@ pub struct Args {
     /// Compare two records instead of measuring: B / A point by point.
     #[arg(long, num_args = 2, value_names = ["A.json", "B.json"])]
     pub compare: Option<Vec<PathBuf>>,
+    /// Draw the charts of a record (`bench.json`) into `--output` instead of measuring.
+    #[arg(long, value_name = "RECORD.json", conflicts_with = "compare")]
+    pub plot: Option<PathBuf>,
 }
 
 fn list<T: std::str::FromStr>(s: &str, what: &str) -> Result<Vec<T>> {
@@ -152,6 +155,9 @@ pub fn options(a: &Args) -> Result<Options> {
 pub fn run(a: Args) -> Result<()> {
     if let Some(files) = &a.compare {
         return bench::compare::run(&files[0], &files[1]);
+    }
+    if let Some(record) = &a.plot {
+        return bench::replot(record, &a.output);
     }
     let opts = options(&a)?;
     let ctx = match a.max_binding_mib {
