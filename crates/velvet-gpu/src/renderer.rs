@@ -329,9 +329,8 @@ impl Renderer {
     }
 
     fn make_lights(d: &wgpu::Device, lights: &[PointLight]) -> wgpu::Buffer {
-        let l: Vec<GpuLight> = coherent_order(lights)
-            .into_iter()
-            .map(|i| &lights[i])
+        let l: Vec<GpuLight> = lights
+            .iter()
             .map(|l| GpuLight {
                 position: l.position.extend(1.0).to_array(),
                 intensity: l.radiant_intensity().extend(0.0).to_array(),
@@ -897,36 +896,6 @@ pub struct PreparedScene {
     pub materials: Vec<ResolvedMaterial>,
 }
 
-/// The order in which the frame kernel visits `lights`: a greedy nearest-neighbour chain from
-/// the first light (each next light the nearest not yet visited), so that lights close together
-/// follow one another. The kernel fetches an SPMM's residual taps once for a run of lights
-/// whose directions share a light-side triangle (frame.wgsl); the sum does not depend on the
-/// order. More than [`MAX_ORDERED_LIGHTS`] lights keep their order (the chain is quadratic).
-pub fn coherent_order(lights: &[PointLight]) -> Vec<usize> {
-    let n = lights.len();
-    if n > MAX_ORDERED_LIGHTS {
-        return (0..n).collect();
-    }
-    let mut order = Vec::with_capacity(n);
-    let mut left: Vec<usize> = (1..n).collect();
-    if n > 0 {
-        order.push(0);
-    }
-    while !left.is_empty() {
-        let at = lights[*order.last().expect("not empty")].position;
-        let (k, _) = left
-            .iter()
-            .enumerate()
-            .map(|(k, &i)| (k, lights[i].position.distance_squared(at)))
-            .fold((0, f32::INFINITY), |best, c| if c.1 < best.1 { c } else { best });
-        order.push(left.remove(k));
-    }
-    order
-}
-
-/// Most lights [`coherent_order`] orders.
-pub const MAX_ORDERED_LIGHTS: usize = 4096;
-
 impl PreparedScene {
     /// Builds the geometry and loads the materials of `scene` (files through `cache`).
     ///
@@ -963,29 +932,5 @@ impl Renderer {
             s.render,
             opts,
         )
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn at(x: f32) -> PointLight {
-        PointLight { position: Vec3::new(x, 1.0, 0.0), color: Vec3::ONE, intensity: 1.0 }
-    }
-
-    #[test]
-    fn coherent_order_chains_nearest_lights_from_the_first() {
-        assert!(coherent_order(&[]).is_empty());
-        assert_eq!(coherent_order(&[at(3.0)]), [0]);
-        let lights: Vec<_> = [0.0, 10.0, 1.0, 9.0, 2.0].into_iter().map(at).collect();
-        assert_eq!(coherent_order(&lights), [0, 2, 4, 3, 1]);
-        // A NaN position still yields a permutation.
-        let odd = [at(0.0), at(f32::NAN), at(1.0)];
-        let mut o = coherent_order(&odd);
-        o.sort_unstable();
-        assert_eq!(o, [0, 1, 2]);
-        let many: Vec<_> = (0..MAX_ORDERED_LIGHTS + 1).map(|i| at(-(i as f32))).collect();
-        assert_eq!(coherent_order(&many), (0..many.len()).collect::<Vec<_>>());
     }
 }

@@ -119,24 +119,6 @@ fn make_shade(m: Material, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f3
     return sh;
 }
 
-// Light-side weights of an SPMM hit's residual not yet fetched (see the light loop): the
-// light-side triangle's vertices and, per vertex, the sum over its lights of colour * weight.
-struct Pending {
-    ids: vec3<u32>,
-    w0: vec3f,
-    w1: vec3f,
-    w2: vec3f,
-    live: bool,
-}
-
-// The residual of the pending lights (0 when none are pending).
-fn flush(sh: Shade, p: Pending) -> vec3f {
-    if (!p.live) {
-        return vec3f(0.0);
-    }
-    return spmm_residual_rgb(sh.m, sh.spmm, p.ids, p.w0, p.w1, p.w2, frame.components);
-}
-
 // GGX (Walter et al. 2007) with separable Smith G1 and Schlick F over a Lambertian base.
 fn ggx_brdf(m: Material, wi: vec3f, wo: vec3f) -> vec3f {
     let a2 = max(m.albedo.w * m.albedo.w, 1e-8);
@@ -258,13 +240,6 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         // Shading work only where something consumes it (no lights and no AO: none).
         if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
             let sh = make_shade(mat, n, t, b, uv, uv_scale, wo_world);
-            // An SPMM's residual is linear in the light-side weights: lights in a row whose
-            // directions fall in the same light-side triangle add their colour-weighted weights
-            // to one pending set, and its 9 taps are fetched once, when the triangle changes
-            // and after the last light (spmm_residual_rgb).
-            let merge = (MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u && sh.m.kind == KIND_SPMM
-                && (sh.m.flags & MAT_RESIDUAL_OFF) == 0u && sh.wo.z > 0.0;
-            var pend = Pending(vec3<u32>(0u), vec3f(0.0), vec3f(0.0), vec3f(0.0), false);
             for (var li = 0u; li < frame.light_count; li++) {
                 let lt = lights[li];
                 let to_light = lt.position.xyz - offset;
@@ -280,27 +255,8 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                     continue;
                 }
                 n_evals += 1u;
-                let c = throughput * lt.intensity.xyz / d2;
-                if (!merge) {
-                    radiance = radiance + c * shade_eval(sh, wi);
-                    continue;
-                }
-                let wl = vec3f(dot(wi, sh.x), dot(wi, sh.y), dot(wi, sh.n));
-                if (wl.z <= 0.0) {
-                    continue;
-                }
-                radiance = radiance + c * spmm_analytic(sh.m, sh.spmm, wl, sh.wo);
-                let lw = dir_weights_t(sh.spmm.lt, wl);
-                if (pend.live && all(lw.ids == pend.ids)) {
-                    pend.w0 += c * lw.w.x;
-                    pend.w1 += c * lw.w.y;
-                    pend.w2 += c * lw.w.z;
-                } else {
-                    radiance = radiance + flush(sh, pend);
-                    pend = Pending(lw.ids, c * lw.w.x, c * lw.w.y, c * lw.w.z, true);
-                }
+                radiance = radiance + throughput * lt.intensity.xyz * shade_eval(sh, wi) / d2;
             }
-            radiance = radiance + flush(sh, pend);
             let amb = frame.ambient.xyz;
             if (ao_on) {
                 // Cosine-distributed direction about n (Malley's method).

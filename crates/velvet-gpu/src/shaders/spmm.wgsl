@@ -275,23 +275,6 @@ fn tap_snorm8(pair_base: u32, a0: f32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
 // The residual interpolated with the 9 taps (view weights `h.vw`, light weights `lw`), with the
 // first `k_limit` components (clamped to K); taps of weight 0 are skipped.
 fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f {
-    return spmm_residual_rgb(m, h, lw.ids, vec3f(lw.w.x), vec3f(lw.w.y), vec3f(lw.w.z), k_limit);
-}
-
-// The residual's 9 taps at the view weights `h.vw` and the light-side vertices `ids` with RGB
-// weights `l0`, `l1`, `l2`: sum over the taps of (view weight * light weight) * tap. With
-// the weights of one light (the same in every channel) this is `spmm_residual`; the frame
-// kernel passes the sum over several lights of light colour * light weight, for lights whose
-// directions fall in the same light-side triangle, and so fetches their taps once.
-fn spmm_residual_rgb(
-    m: Material,
-    h: SpmmHit,
-    ids: vec3<u32>,
-    l0: vec3f,
-    l1: vec3f,
-    l2: vec3f,
-    k_limit: u32,
-) -> vec3f {
     let kk = min(k_limit, m.components);
     let f16_basis = (m.flags & MAT_BASIS_F16) != 0u;
     let snorm8_basis = (m.flags & MAT_BASIS_SNORM8) != 0u;
@@ -316,17 +299,11 @@ fn spmm_residual_rgb(
     var s = vec3f(0.0);
     for (var va = 0u; va < 3u; va++) {
         for (var lb = 0u; lb < 3u; lb++) {
-            var lw = l0;
-            if (lb == 1u) {
-                lw = l1;
-            } else if (lb == 2u) {
-                lw = l2;
-            }
-            let w = h.vw.w[va] * lw;
-            if (all(w == vec3f(0.0))) {
+            let w = h.vw.w[va] * lw.w[lb];
+            if (w == 0.0) {
                 continue;
             }
-            let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + ids[lb]) * per_pair;
+            let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
             // Formats and paths no bound material uses are compiled out (BASIS_FORMATS,
             // WIDE_COMPONENTS).
             var r = vec3f(0.0);
