@@ -382,3 +382,68 @@ fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
     let d = max_diff(&edited_image, &want);
     assert_eq!(d, 0.0, "the edit changed slot 0 only (max difference {d:e})");
 }
+
+#[test]
+fn lights_add_up() {
+    use velvet_spmm::model::BasisPrecision;
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = velvet_btf::Sampling::ubo2003();
+    let model = Arc::new(common::random_spmm(8, 8, s.clone(), s, 3, 3, BasisPrecision::F16));
+    let mut scene = BuiltinScene::Plane { tilt_deg: 25.0 }.scene(settings(40, 1)).unwrap();
+    scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let m = vec![ResolvedMaterial {
+        name: "spmm0".into(),
+        data: MaterialData::Spmm { model, tile_mm: 5.0, rotation_deg: 0.0, residual: true },
+        mirror: Vec3::ZERO,
+        file: None,
+    }];
+    let light = |x: f32, z: f32, color: Vec3| PointLight {
+        position: Vec3::new(x, 0.15, z),
+        color,
+        intensity: 0.2,
+    };
+    // Two lights a millimetre apart (the same light-side triangle nearly everywhere), then one
+    // far away, then one next to the first again.
+    let lights = [
+        light(0.02, 0.01, Vec3::new(1.0, 0.5, 0.25)),
+        light(0.021, 0.01, Vec3::new(0.25, 1.0, 0.5)),
+        light(-0.1, -0.08, Vec3::new(0.5, 0.25, 1.0)),
+        light(0.02, 0.011, Vec3::ONE),
+    ];
+    let mut r = Renderer::new(
+        &ctx,
+        &g,
+        &m,
+        scene.camera,
+        &lights,
+        scene.ambient,
+        scene.render,
+        RendererOptions { jitter: false, ..Default::default() },
+    )
+    .unwrap();
+    let mut render = |lights: &[PointLight]| {
+        r.set_lights(lights);
+        r.render(1, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let all = render(&lights);
+    let mut sum = vec![[0.0f32; 3]; all.len()];
+    for l in &lights {
+        for (s, v) in sum.iter_mut().zip(render(std::slice::from_ref(l))) {
+            for c in 0..3 {
+                s[c] += v[c];
+            }
+        }
+    }
+    let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+    assert!(peak > 0.01, "the plane is lit (peak {peak})");
+    let d = all
+        .iter()
+        .flatten()
+        .zip(sum.iter().flatten())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    eprintln!("four lights against the sum of each alone: max difference {d:e} (peak {peak})");
+    assert!(d <= 1e-5 * peak, "{d:e} from the sum of single-light renders (peak {peak})");
+}
