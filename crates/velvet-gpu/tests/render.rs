@@ -38,10 +38,25 @@ fn renderer(
     let m = resolve_materials(&g.materials, &mut MaterialCache::new()).unwrap();
     let opts =
         RendererOptions { jitter, seed: 1, tone_map: ToneMap::PbrNeutral, ..Default::default() };
-    let r =
-        Renderer::new(ctx, &g, &m, scene.camera, &scene.lights, scene.ambient, scene.render, opts)
-            .unwrap();
+    let r = scene_renderer(ctx, &g, &m, scene, opts);
     (r, g)
+}
+
+/// A renderer of `g` with materials `m` and `scene`'s camera, lights, ambient light and settings.
+fn scene_renderer(
+    ctx: &velvet_gpu::GpuContext,
+    g: &SceneGeometry,
+    m: &[ResolvedMaterial],
+    scene: &Scene,
+    opts: RendererOptions,
+) -> Renderer {
+    Renderer::new(ctx, g, m, scene.camera, &scene.lights, scene.ambient, scene.render, opts)
+        .unwrap()
+}
+
+/// The largest absolute difference of two images' channels.
+fn max_diff(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
+    a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
 /// The plane scene with a Lambertian material, one light and no ambient light.
@@ -238,22 +253,18 @@ fn spmm_renders_close_to_its_raw_btf() {
         residual: true,
     });
     let render = |m: &[ResolvedMaterial]| {
-        let mut r = Renderer::new(
+        let mut r = scene_renderer(
             &ctx,
             &g,
             m,
-            scene.camera,
-            &scene.lights,
-            scene.ambient,
-            scene.render,
+            &scene,
             RendererOptions {
                 jitter: true,
                 seed: 3,
                 tone_map: ToneMap::PbrNeutral,
                 ..Default::default()
             },
-        )
-        .unwrap();
+        );
         r.render(4, false).unwrap();
         r.read_linear().unwrap()
     };
@@ -290,17 +301,7 @@ fn the_8bit_basis_renders_as_its_dequantised_model() {
             file: None,
         }];
         let opts = RendererOptions { seed: 3, basis, ..Default::default() };
-        let mut r = Renderer::new(
-            &ctx,
-            &g,
-            &m,
-            scene.camera,
-            &scene.lights,
-            scene.ambient,
-            scene.render,
-            opts,
-        )
-        .unwrap();
+        let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
         r.render(1, false).unwrap();
         r.read_linear().unwrap()
     };
@@ -309,10 +310,7 @@ fn the_8bit_basis_renders_as_its_dequantised_model() {
     let stored = render(&model, GpuBasis::Stored);
     let peak = reference.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
     assert!(peak > 0.01, "the plane is lit (peak {peak})");
-    let diff = |a: &[[f32; 3]], b: &[[f32; 3]]| {
-        a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
-    };
-    let (d_ref, d_stored) = (diff(&u8_image, &reference), diff(&u8_image, &stored));
+    let (d_ref, d_stored) = (max_diff(&u8_image, &reference), max_diff(&u8_image, &stored));
     eprintln!("8-bit basis render: {d_ref:e} from the dequantised model, {d_stored:e} from f16");
     assert!(d_ref <= 1e-4 * peak, "{d_ref:e} from the dequantised model's render (peak {peak})");
     assert!(d_stored > d_ref, "the 8-bit render is no closer to its reference than to f16");
@@ -340,23 +338,10 @@ fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
     };
     let new = |m: &[ResolvedMaterial]| {
         let opts = RendererOptions { seed: 3, ..Default::default() };
-        let mut r = Renderer::new(
-            &ctx,
-            &g,
-            m,
-            scene.camera,
-            &scene.lights,
-            scene.ambient,
-            scene.render,
-            opts,
-        )
-        .unwrap();
+        let mut r = scene_renderer(&ctx, &g, m, &scene, opts);
         r.render(1, false).unwrap();
         let image = r.read_linear().unwrap();
         (r, image)
-    };
-    let max_diff = |a: &[[f32; 3]], b: &[[f32; 3]]| {
-        a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
     };
     let copy = Arc::new((*model).clone());
     let (mut shared, shared_image) = new(&[slot("spmm0", &model, 4.0), slot("spmm1", &model, 6.0)]);
@@ -411,17 +396,13 @@ fn lights_add_up() {
         light(-0.1, -0.08, Vec3::new(0.5, 0.25, 1.0)),
         light(0.02, 0.011, Vec3::ONE),
     ];
-    let mut r = Renderer::new(
+    let mut r = scene_renderer(
         &ctx,
         &g,
         &m,
-        scene.camera,
-        &lights,
-        scene.ambient,
-        scene.render,
+        &scene,
         RendererOptions { jitter: false, ..Default::default() },
-    )
-    .unwrap();
+    );
     let mut render = |lights: &[PointLight]| {
         r.set_lights(lights);
         r.render(1, false).unwrap();
@@ -438,12 +419,7 @@ fn lights_add_up() {
     }
     let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
     assert!(peak > 0.01, "the plane is lit (peak {peak})");
-    let d = all
-        .iter()
-        .flatten()
-        .zip(sum.iter().flatten())
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let d = max_diff(&all, &sum);
     eprintln!("four lights against the sum of each alone: max difference {d:e} (peak {peak})");
     assert!(d <= 1e-5 * peak, "{d:e} from the sum of single-light renders (peak {peak})");
 }
