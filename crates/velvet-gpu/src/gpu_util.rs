@@ -4,9 +4,7 @@ use wgpu::util::DeviceExt;
 
 use crate::error::{GpuError, Result};
 use crate::heap::{Heap, HeapSplit};
-use crate::layout::{
-    GpuMaterial, HEAP_BINDINGS, MAT_BASIS_F16, MAT_BASIS_SNORM8, MaterialKindId, SHARED_COEFFS,
-};
+use crate::layout::{BasisFormat, GpuMaterial, HEAP_BINDINGS, MaterialKindId, SHARED_COEFFS};
 
 /// A storage-buffer layout entry for compute.
 pub(crate) fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
@@ -96,13 +94,7 @@ impl Specialization {
         for m in materials {
             s.kinds |= 1 << m.kind.min(31);
             if m.kind == MaterialKindId::Spmm as u32 {
-                s.basis_formats |= if m.flags & MAT_BASIS_F16 != 0 {
-                    1
-                } else if m.flags & MAT_BASIS_SNORM8 != 0 {
-                    4
-                } else {
-                    2
-                };
+                s.basis_formats |= BasisFormat::of_flags(m.flags).specialization_bit();
                 s.wide_components |= m.components > SHARED_COEFFS;
             }
         }
@@ -211,6 +203,7 @@ pub fn map_read(device: &wgpu::Device, buffer: &wgpu::Buffer) -> Result<Vec<u8>>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layout::{MAT_BASIS_F16, MAT_BASIS_SNORM8};
 
     fn mat(kind: MaterialKindId, flags: u32, components: u32) -> GpuMaterial {
         GpuMaterial { kind: kind as u32, flags, components, ..Default::default() }

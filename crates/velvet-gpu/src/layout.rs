@@ -72,6 +72,35 @@ impl BasisFormat {
         }
     }
 
+    /// Its [`GpuMaterial::flags`] bit ([`MAT_BASIS_F16`], [`MAT_BASIS_SNORM8`]; none for f32).
+    pub const fn flag(self) -> u32 {
+        match self {
+            BasisFormat::F32 => 0,
+            BasisFormat::F16 => MAT_BASIS_F16,
+            BasisFormat::Snorm8 => MAT_BASIS_SNORM8,
+        }
+    }
+
+    /// The format [`GpuMaterial::flags`] name.
+    pub const fn of_flags(flags: u32) -> BasisFormat {
+        if flags & MAT_BASIS_F16 != 0 {
+            BasisFormat::F16
+        } else if flags & MAT_BASIS_SNORM8 != 0 {
+            BasisFormat::Snorm8
+        } else {
+            BasisFormat::F32
+        }
+    }
+
+    /// Its bit of the `BASIS_FORMATS` pipeline constant (`heap.wgsl`): 1 f16, 2 f32, 4 snorm8.
+    pub const fn specialization_bit(self) -> u32 {
+        match self {
+            BasisFormat::F16 => 1,
+            BasisFormat::F32 => 2,
+            BasisFormat::Snorm8 => 4,
+        }
+    }
+
     /// Coefficient words per texel of a model with `k` components: K, or K + 1 with the mean's
     /// scale for [`BasisFormat::Snorm8`] (`spmm.wgsl` computes the same).
     pub const fn coeff_stride(self, k: usize) -> usize {
@@ -276,4 +305,20 @@ pub struct GpuTestRay {
     pub origin: [f32; 4],
     /// Direction; w = t_max.
     pub dir: [f32; 4],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn basis_formats_round_trip_through_the_material_flags() {
+        let all = [BasisFormat::F32, BasisFormat::F16, BasisFormat::Snorm8];
+        for f in all {
+            assert_eq!(BasisFormat::of_flags(f.flag()), f);
+            assert_eq!(BasisFormat::of_flags(f.flag() | MAT_RESIDUAL_OFF), f);
+        }
+        let bits: Vec<u32> = all.iter().map(|f| f.specialization_bit()).collect();
+        assert_eq!(bits.iter().fold(0, |a, b| a | b), 7, "{bits:?}: one bit each");
+    }
 }

@@ -16,8 +16,8 @@ use crate::basis::{GpuBasis, pack_snorm8_pair, quantise_basis};
 use crate::error::{GpuError, Result};
 use crate::heap::HeapBuilder;
 use crate::layout::{
-    BasisFormat, GpuMaterial, LOBE_WORDS, MAT_BASIS_F16, MAT_BASIS_SNORM8, MAT_RESIDUAL_OFF,
-    MaterialKindId, TABLE_WORDS, basis_pair_words,
+    BasisFormat, GpuMaterial, LOBE_WORDS, MAT_RESIDUAL_OFF, MaterialKindId, TABLE_WORDS,
+    basis_pair_words,
 };
 
 /// What a material slot renders with, files loaded.
@@ -332,11 +332,7 @@ fn pack_spmm(
             }
         }
     }
-    g.flags |= match format {
-        BasisFormat::F32 => 0,
-        BasisFormat::F16 => MAT_BASIS_F16,
-        BasisFormat::Snorm8 => MAT_BASIS_SNORM8,
-    };
+    g.flags |= format.flag();
     g.view_table = tables.get(heap, m.views())?;
     g.light_table = tables.get(heap, m.lights())?;
     Ok(SpmmOffsets { weights: g.weights, dict: g.dict })
@@ -385,6 +381,26 @@ pub struct PackedMaterials {
     pub spmm: Vec<Option<SpmmOffsets>>,
 }
 
+/// Material fields and SPMM offsets of data already packed, by the address of the loaded model.
+type Packed = HashMap<usize, (GpuMaterial, Option<SpmmOffsets>)>;
+
+/// The data of the model at address `key` packed once: the first time `pack` fills `g` (and
+/// returns the SPMM offsets, if any), later times `g` gets the fields packed then.
+fn pack_once(
+    packed: &mut Packed,
+    key: usize,
+    g: &mut GpuMaterial,
+    pack: impl FnOnce(&mut GpuMaterial) -> Result<Option<SpmmOffsets>>,
+) -> Result<Option<SpmmOffsets>> {
+    if let Some(&(shared, offsets)) = packed.get(&key) {
+        *g = shared;
+        return Ok(offsets);
+    }
+    let offsets = pack(g)?;
+    packed.insert(key, (*g, offsets));
+    Ok(offsets)
+}
+
 /// Packs resolved materials (material id = index), SPMM residual bases as `basis` says. Slots
 /// bound to the same loaded SPMM or BTF (the same `Arc`) share one copy of its data on the
 /// heap; each keeps its own tiling, rotation, mirror and residual switch.
@@ -398,9 +414,8 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
     let mut tables = TableCache::default();
     let mut out = Vec::with_capacity(materials.len().max(1));
     let mut spmm = Vec::with_capacity(materials.len());
-    // Data already packed, by the address of the loaded model: its material fields as packed
-    // (before the slot's own settings) and its SPMM offsets.
-    let mut packed: HashMap<usize, (GpuMaterial, Option<SpmmOffsets>)> = HashMap::new();
+    // Data already packed: its material fields before the slot's own settings.
+    let mut packed = Packed::new();
     for r in materials {
         let mut g = GpuMaterial::default();
         let rotation = |deg: f32| deg.to_radians().sin_cos();
@@ -417,14 +432,9 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
             }
             MaterialData::Mirror => g.kind = MaterialKindId::Mirror as u32,
             MaterialData::Spmm { model, tile_mm, rotation_deg, residual } => {
-                let key = Arc::as_ptr(model) as usize;
-                if let Some((shared, off)) = packed.get(&key) {
-                    (g, offsets) = (*shared, *off);
-                } else {
-                    offsets =
-                        Some(pack_spmm(&mut heap, &mut tables, &r.name, model, basis, &mut g)?);
-                    packed.insert(key, (g, offsets));
-                }
+                offsets = pack_once(&mut packed, Arc::as_ptr(model) as usize, &mut g, |g| {
+                    pack_spmm(&mut heap, &mut tables, &r.name, model, basis, g).map(Some)
+                })?;
                 if !residual {
                     g.flags |= MAT_RESIDUAL_OFF;
                 }
@@ -432,13 +442,9 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
                 (g.rot_sin, g.mirror[3]) = rotation(*rotation_deg);
             }
             MaterialData::Btf { btf, tile_mm, rotation_deg } => {
-                let key = Arc::as_ptr(btf) as usize;
-                if let Some((shared, _)) = packed.get(&key) {
-                    g = *shared;
-                } else {
-                    pack_btf(&mut heap, &mut tables, &r.name, btf, &mut g)?;
-                    packed.insert(key, (g, None));
-                }
+                pack_once(&mut packed, Arc::as_ptr(btf) as usize, &mut g, |g| {
+                    pack_btf(&mut heap, &mut tables, &r.name, btf, g).map(|()| None)
+                })?;
                 g.f0[3] = 1000.0 / tile_mm;
                 (g.rot_sin, g.mirror[3]) = rotation(*rotation_deg);
             }
