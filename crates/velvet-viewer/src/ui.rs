@@ -104,17 +104,17 @@ impl Default for UiState {
 impl UiState {
     /// Shows an information message (and prints it).
     pub fn info(&mut self, text: impl Into<String>) {
-        let text = text.into();
-        eprintln!("{text}");
-        self.messages.push(Message { at: Instant::now(), text, error: false });
-        self.posted += 1;
+        self.post(text.into(), false);
     }
 
     /// Shows an error message (and prints it).
     pub fn error(&mut self, text: impl Into<String>) {
-        let text = text.into();
-        eprintln!("error: {text}");
-        self.messages.push(Message { at: Instant::now(), text, error: true });
+        self.post(text.into(), true);
+    }
+
+    fn post(&mut self, text: String, error: bool) {
+        eprintln!("{}{text}", if error { "error: " } else { "" });
+        self.messages.push(Message { at: Instant::now(), text, error });
         self.posted += 1;
     }
 

@@ -39,7 +39,7 @@ pub enum SpmmVariant {
     Distinct,
     /// N spheres, sphere i: demo material i % 4, each sphere its own GPU copy.
     Cycle,
-    /// Every sphere its own GPU copy of the wool SPMM (the cost of copies alone).
+    /// N spheres, each its own GPU copy of the wool SPMM (copies and smaller spheres together).
     Same,
     /// Every sphere Lambertian: the same geometry and rays without SPMMs (the baseline the
     /// SPMM shading cost is measured against).
@@ -191,9 +191,9 @@ impl std::fmt::Debug for Runner<'_> {
     }
 }
 
-/// Binds slot `spmm{k}` of `prepared` to GPU copy `group(k)` of its SPMM: slots of one group
-/// share one copy of the data, different groups get separate copies (packing shares the data
-/// of slots bound to one loaded model).
+/// Binds SPMM slot `spmm{k}` of `materials` to GPU copy `group(k)` of its model: slots of one
+/// group share one copy of the data, different groups get separate copies (packing shares the
+/// data of slots bound to one loaded model).
 fn gpu_copies(materials: &mut [ResolvedMaterial], group: impl Fn(usize) -> usize) {
     let mut copies: HashMap<(usize, usize), Arc<Spmm>> = HashMap::new();
     for m in materials {

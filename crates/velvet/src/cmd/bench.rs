@@ -26,7 +26,7 @@ pub struct Args {
     pub warmup: u32,
     /// Untimed frames continue until the GPU has rendered this long, milliseconds: a GPU
     /// comes out of the idle between points (pipeline builds, uploads) at low clocks and takes
-    /// a while to reach its working ones.
+    /// a while to reach its working ones. No warm-up at all with `--warmup 0`.
     #[arg(long, default_value_t = 200.0, value_name = "MS")]
     pub warmup_ms: f64,
     /// Frames per submission (one wall-clock sample each).
