@@ -423,3 +423,66 @@ fn lights_add_up() {
     eprintln!("four lights against the sum of each alone: max difference {d:e} (peak {peak})");
     assert!(d <= 1e-5 * peak, "{d:e} from the sum of single-light renders (peak {peak})");
 }
+
+#[test]
+fn shadow_packets_see_what_one_walk_per_light_sees() {
+    use rand::{Rng, SeedableRng};
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let mut scene = BuiltinScene::Cornell.scene(settings(40, 1)).unwrap();
+    scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let m = resolve_materials(&g.materials, &mut MaterialCache::new()).unwrap();
+    // Eleven lights (a full packet and a part of one) anywhere in and around the box: some
+    // behind its walls, some behind the blocks, some below surfaces they would light.
+    let (lo, hi) = g.bounds;
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+    let lights: Vec<PointLight> = (0..11)
+        .map(|i| PointLight {
+            position: lo - 0.1 * (hi - lo)
+                + 1.2 * (hi - lo) * Vec3::new(rng.random(), rng.random(), rng.random()),
+            color: Vec3::new(1.0, 0.3 + 0.05 * i as f32, 0.6),
+            intensity: 0.5,
+        })
+        .collect();
+    // The scene exercises both answers: a good share of the shadow rays from what the camera
+    // sees are blocked, and a good share are not (CPU traversal).
+    let f = scene.camera.frame(1.0);
+    let (mut blocked, mut rays) = (0, 0);
+    for y in (0..40).step_by(4) {
+        for x in (0..40).step_by(4) {
+            let ray = f.pixel_ray(x as f32 + 0.5, y as f32 + 0.5, 40, 40);
+            let Some(hit) = g.closest_hit(&ray) else { continue };
+            let p = ray.at(hit.t) - 1e-4 * ray.dir;
+            for l in &lights {
+                let to = l.position - p;
+                let mut shadow = velvet_scene::Ray::new(p, to.normalize());
+                shadow.t_max = to.length();
+                rays += 1;
+                blocked += g.any_hit(&shadow) as u32;
+            }
+        }
+    }
+    assert!(
+        blocked * 10 > rays && blocked * 10 < rays * 9,
+        "{blocked} of {rays} shadow rays blocked"
+    );
+    let render = |packets: bool| {
+        let opts = RendererOptions { jitter: false, shadow_packets: packets, ..Default::default() };
+        let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
+        r.set_lights(&lights);
+        assert_eq!(r.frame_kernel().shadow_packets, packets);
+        r.render(1, false).unwrap();
+        let img = r.read_linear().unwrap();
+        r.set_lights(&lights[..1]);
+        assert!(!r.frame_kernel().shadow_packets, "one light walks alone");
+        img
+    };
+    let packets = render(true);
+    let single = render(false);
+    let peak = single.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+    assert!(peak > 0.01, "the box is lit (peak {peak})");
+    let d = max_diff(&packets, &single);
+    eprintln!("shadow packets against one walk per light: max difference {d:e} (peak {peak})");
+    // A shadow ray answered differently would change its pixel by that light's whole share.
+    assert!(d <= 1e-5 * peak, "{d:e} between packets and single walks (peak {peak})");
+}
