@@ -54,7 +54,7 @@ pub struct RendererOptions {
     /// How SPMM residual bases are stored on the GPU (kept by [`Renderer::set_materials`]).
     pub basis: GpuBasis,
     /// With two point lights or more, trace the shadow rays of a hit's lights as packets of
-    /// up to 4 that walk the BVH together (the same answers as one walk per light, fewer node
+    /// up to 8 that walk the BVH together (the same answers as one walk per light, fewer node
     /// fetches and steps); off, one walk per light.
     pub shadow_packets: bool,
 }

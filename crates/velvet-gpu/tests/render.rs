@@ -432,7 +432,7 @@ fn shadow_packets_see_what_one_walk_per_light_sees() {
     scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
     let g = SceneGeometry::build(&scene).unwrap();
     let m = resolve_materials(&g.materials, &mut MaterialCache::new()).unwrap();
-    // Eleven lights (two full packets and a part of one) anywhere in and around the box: some
+    // Eleven lights (a full packet and a part of one) anywhere in and around the box: some
     // behind its walls, some behind the blocks, some below surfaces they would light.
     let (lo, hi) = g.bounds;
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);

@@ -50,7 +50,7 @@ pub struct GpuBasisArgs {
 /// `bench`), to compare with the default packets.
 #[derive(Clone, Copy, Debug, clap::Args)]
 pub struct ShadowArgs {
-    /// Trace every light's shadow ray on its own instead of in packets of up to 4 that walk the
+    /// Trace every light's shadow ray on its own instead of in packets of up to 8 that walk the
     /// BVH together (the same image; for comparing the two)
     #[arg(long)]
     pub no_shadow_packets: bool,

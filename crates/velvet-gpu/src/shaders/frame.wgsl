@@ -136,22 +136,6 @@ fn ggx_brdf(m: Material, wi: vec3f, wo: vec3f) -> vec3f {
     return m.albedo.xyz * FRAC_1_PI + f * (d * g1i * g1o / (4.0 * wi.z * wo.z));
 }
 
-// The shadow ray from `offset` to light `li` (unit direction, w = its t_max), as the one-walk
-// loop computes it; w = -1 where there is no such light or it is below the surface.
-fn light_ray(li: u32, offset: vec3f, ng: vec3f) -> vec4f {
-    if (li >= frame.light_count) {
-        return vec4f(0.0, 0.0, 1.0, -1.0);
-    }
-    let to_light = lights[li].position.xyz - offset;
-    let d2 = dot(to_light, to_light);
-    let d = sqrt(d2);
-    let wi = to_light / d;
-    if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
-        return vec4f(0.0, 0.0, 1.0, -1.0);
-    }
-    return vec4f(wi, d * (1.0 - 1e-4));
-}
-
 // "Reflectance times cosine" of the hit for light direction `wi_world` (unit).
 fn shade_eval(sh: Shade, wi_world: vec3f) -> vec3f {
     let wi = vec3f(dot(wi_world, sh.x), dot(wi_world, sh.y), dot(wi_world, sh.n));
@@ -262,23 +246,31 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (SHADOW_PACKETS) {
                 // The lights SHADOW_PACKET at a time: their shadow rays walk the BVH together.
                 for (var l0 = 0u; l0 < frame.light_count; l0 += SHADOW_PACKET) {
-                    let r0 = light_ray(l0, offset, ng);
-                    let r1 = light_ray(l0 + 1u, offset, ng);
-                    let r2 = light_ray(l0 + 2u, offset, ng);
-                    let r3 = light_ray(l0 + 3u, offset, ng);
-                    let p = Packet(r0, r1, r2, r3);
-                    let want = select(0u, 1u, r0.w >= 0.0) | select(0u, 2u, r1.w >= 0.0)
-                        | select(0u, 4u, r2.w >= 0.0) | select(0u, 8u, r3.w >= 0.0);
+                    let n = min(SHADOW_PACKET, frame.light_count - l0);
+                    var rays: array<vec4f, SHADOW_PACKET>;
+                    var want = 0u;
+                    for (var i = 0u; i < SHADOW_PACKET; i++) {
+                        if (i < n) {
+                            let to_light = lights[l0 + i].position.xyz - offset;
+                            let d2 = dot(to_light, to_light);
+                            let d = sqrt(d2);
+                            let wi = to_light / d;
+                            if (!(dot(wi, ng) <= 0.0 || d2 <= 0.0)) {
+                                want |= 1u << i;
+                                rays[i] = vec4f(wi, d * (1.0 - 1e-4));
+                            }
+                        }
+                    }
                     n_shadow += countOneBits(want);
-                    let visible = any_hit_packet(offset, p, want, 0.0, frame.node_count);
+                    let visible = any_hit_packet(offset, &rays, want, 0.0, frame.node_count);
                     for (var i = 0u; i < SHADOW_PACKET; i++) {
                         if (((visible >> i) & 1u) != 0u) {
                             let lt = lights[l0 + i];
                             let to_light = lt.position.xyz - offset;
                             let d2 = dot(to_light, to_light);
                             n_evals += 1u;
-                            radiance = radiance + throughput * lt.intensity.xyz
-                                * shade_eval(sh, packet_ray(p, i).xyz) / d2;
+                            radiance = radiance
+                                + throughput * lt.intensity.xyz * shade_eval(sh, rays[i].xyz) / d2;
                         }
                     }
                 }

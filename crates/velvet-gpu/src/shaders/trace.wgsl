@@ -211,44 +211,7 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
 // Shadow-ray packets: up to SHADOW_PACKET rays from one origin (a hit's point lights) walk the
 // BVH together, so that each node is fetched, and each step of the walk taken, once for all of
 // them; each ray is still tested only against the boxes and triangles its own walk reaches.
-// The rays are named fields, read through switches, never an array: on NVIDIA an array
-// indexed in a loop lives in local memory, which made an 8-ray version slower than one walk
-// per light.
-const SHADOW_PACKET: u32 = 4u;
-
-// Up to four rays: unit direction, w = t_max (the origin and t_min are shared).
-struct Packet {
-    r0: vec4f,
-    r1: vec4f,
-    r2: vec4f,
-    r3: vec4f,
-}
-
-fn packet_ray(p: Packet, i: u32) -> vec4f {
-    switch (i) {
-        case 0u: { return p.r0; }
-        case 1u: { return p.r1; }
-        case 2u: { return p.r2; }
-        default: { return p.r3; }
-    }
-}
-
-// The rays' `safe_inverse` directions.
-struct PacketInv {
-    i0: vec3f,
-    i1: vec3f,
-    i2: vec3f,
-    i3: vec3f,
-}
-
-fn packet_inv(q: PacketInv, i: u32) -> vec3f {
-    switch (i) {
-        case 0u: { return q.i0; }
-        case 1u: { return q.i1; }
-        case 2u: { return q.i2; }
-        default: { return q.i3; }
-    }
-}
+const SHADOW_PACKET: u32 = 8u;
 
 // The rays of `live` that enter box `n`: bit i for ray i; `first` is the entry distance of
 // the lowest of them (the walk's near-child order).
@@ -257,13 +220,20 @@ struct PacketSlab {
     first: f32,
 }
 
-fn packet_slab(n: BvhNode, origin: vec3f, p: Packet, q: PacketInv, live: u32, t_min: f32) -> PacketSlab {
+fn packet_slab(
+    n: BvhNode,
+    origin: vec3f,
+    rays: ptr<function, array<vec4f, SHADOW_PACKET>>,
+    inv: ptr<function, array<vec3f, SHADOW_PACKET>>,
+    live: u32,
+    t_min: f32,
+) -> PacketSlab {
     var out = PacketSlab(0u, 3.0e38);
     let lo_o = n.min.xyz - origin;
     let hi_o = n.max.xyz - origin;
     for (var i = 0u; i < SHADOW_PACKET; i++) {
         if (((live >> i) & 1u) != 0u) {
-            let t = slab_from(lo_o, hi_o, packet_inv(q, i), t_min, packet_ray(p, i).w);
+            let t = slab_from(lo_o, hi_o, (*inv)[i], t_min, (*rays)[i].w);
             if (t >= 0.0) {
                 if (out.mask == 0u) {
                     out.first = t;
@@ -275,29 +245,32 @@ fn packet_slab(n: BvhNode, origin: vec3f, p: Packet, q: PacketInv, live: u32, t_
     return out;
 }
 
-// Any-hit queries of the rays of `want` (bit i: ray i of `p`) from `origin` over
-// (t_min, t_max of the ray); bit i of the result is set when ray i of `want` hits nothing.
-// Every ray meets the same boxes and triangles, with the same arithmetic, as
-// `traverse(ray, true, ..)` on its own, so the answers are the same.
-fn any_hit_packet(origin: vec3f, p: Packet, want: u32, t_min: f32, node_count: u32) -> u32 {
+// Any-hit queries of the rays of `want` (bit i: ray i) from `origin` along the unit
+// directions `rays[i].xyz` over (t_min, rays[i].w); bit i of the result is set when ray i of
+// `want` hits nothing. Every ray meets the same boxes and triangles, with the same arithmetic,
+// as `traverse(ray, true, ..)` on its own, so the answers are the same.
+fn any_hit_packet(
+    origin: vec3f,
+    rays: ptr<function, array<vec4f, SHADOW_PACKET>>,
+    want: u32,
+    t_min: f32,
+    node_count: u32,
+) -> u32 {
     if (node_count == 0u || want == 0u) {
         return want;
     }
-    let q = PacketInv(
-        safe_inverse(p.r0.xyz),
-        safe_inverse(p.r1.xyz),
-        safe_inverse(p.r2.xyz),
-        safe_inverse(p.r3.xyz),
-    );
+    var inv: array<vec3f, SHADOW_PACKET>;
+    for (var i = 0u; i < SHADOW_PACKET; i++) {
+        inv[i] = safe_inverse((*rays)[i].xyz);
+    }
     var visible = want;
-    var mask = packet_slab(nodes[0], origin, p, q, want, t_min).mask;
-    // Node index and the rays that entered it, SHADOW_PACKET bits from bit 27 (a node buffer
-    // within a binding, under 4 GiB of 32-byte nodes, has fewer than 2^27 nodes).
-    var stack: array<u32, BVH_MAX_DEPTH>;
+    var mask = packet_slab(nodes[0], origin, rays, &inv, want, t_min).mask;
+    // (node, rays that entered it)
+    var stack: array<vec2<u32>, BVH_MAX_DEPTH>;
     var sp = 0u;
     var node_index = 0u;
     loop {
-        // Rays found blocked since this node was pushed are done.
+        // Rays found occluded since this node was pushed are done.
         mask &= visible;
         if (mask != 0u) {
             let node = nodes[node_index];
@@ -310,7 +283,7 @@ fn any_hit_packet(origin: vec3f, p: Packet, want: u32, t_min: f32, node_count: u
                     let setup = tri_setup(triangles[k], origin);
                     for (var i = 0u; i < SHADOW_PACKET; i++) {
                         if (((mask >> i) & 1u) != 0u) {
-                            let r = packet_ray(p, i);
+                            let r = (*rays)[i];
                             let h = intersect_from(setup, Ray(origin, r.xyz, t_min, r.w), r.w);
                             if (h.x >= 0.0 && h.x > t_min) {
                                 mask &= ~(1u << i);
@@ -325,12 +298,11 @@ fn any_hit_packet(origin: vec3f, p: Packet, want: u32, t_min: f32, node_count: u
             } else {
                 let left = index;
                 let right = index + 1u;
-                let sl = packet_slab(nodes[left], origin, p, q, mask, t_min);
-                let sr = packet_slab(nodes[right], origin, p, q, mask, t_min);
+                let sl = packet_slab(nodes[left], origin, rays, &inv, mask, t_min);
+                let sr = packet_slab(nodes[right], origin, rays, &inv, mask, t_min);
                 if (sl.mask != 0u && sr.mask != 0u) {
                     let left_first = sl.first <= sr.first;
-                    let far = select(left | (sl.mask << 27u), right | (sr.mask << 27u), left_first);
-                    stack[sp] = far;
+                    stack[sp] = select(vec2<u32>(left, sl.mask), vec2<u32>(right, sr.mask), left_first);
                     sp += 1u;
                     node_index = select(right, left, left_first);
                     mask = select(sr.mask, sl.mask, left_first);
@@ -352,8 +324,8 @@ fn any_hit_packet(origin: vec3f, p: Packet, want: u32, t_min: f32, node_count: u
             break;
         }
         sp -= 1u;
-        node_index = stack[sp] & 0x07ffffffu;
-        mask = stack[sp] >> 27u;
+        node_index = stack[sp].x;
+        mask = stack[sp].y;
     }
     return visible;
 }
