@@ -101,7 +101,7 @@ impl Specialization {
         s
     }
 
-    pub(crate) fn constants(&self) -> Vec<(&'static str, f64)> {
+    fn constants(&self) -> Vec<(&'static str, f64)> {
         vec![
             ("HEAP_SHIFT", self.split.shift as f64),
             ("HEAP_SLICES", self.split.slices as f64),
@@ -122,20 +122,6 @@ pub(crate) fn compute_pipeline(
     layouts: &[&wgpu::BindGroupLayout],
     spec: Option<Specialization>,
 ) -> wgpu::ComputePipeline {
-    let constants: Vec<(&str, f64)> = spec.map(|s| s.constants()).unwrap_or_default();
-    compute_pipeline_with(device, label, source, entry, layouts, &constants)
-}
-
-/// A compute pipeline from WGSL source with the given pipeline constants (every name must be an
-/// `override` of the module).
-pub(crate) fn compute_pipeline_with(
-    device: &wgpu::Device,
-    label: &str,
-    source: &str,
-    entry: &str,
-    layouts: &[&wgpu::BindGroupLayout],
-    constants: &[(&str, f64)],
-) -> wgpu::ComputePipeline {
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some(label),
         source: wgpu::ShaderSource::Wgsl(source.into()),
@@ -146,13 +132,14 @@ pub(crate) fn compute_pipeline_with(
         bind_group_layouts: &opts,
         immediate_size: 0,
     });
+    let constants: Vec<(&str, f64)> = spec.map(|s| s.constants()).unwrap_or_default();
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(label),
         layout: Some(&layout),
         module: &module,
         entry_point: Some(entry),
         compilation_options: wgpu::PipelineCompilationOptions {
-            constants,
+            constants: &constants,
             zero_initialize_workgroup_memory: false,
         },
         cache: None,

@@ -19,8 +19,8 @@ use crate::basis::GpuBasis;
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::gpu_util::{
-    Specialization, compute_pipeline, compute_pipeline_with, heap_bind_group, heap_layout,
-    map_read, read_buffer, storage_buffer, storage_entry, uniform_entry,
+    Specialization, compute_pipeline, heap_bind_group, heap_layout, map_read, read_buffer,
+    storage_buffer, storage_entry, uniform_entry,
 };
 use crate::heap::Heap;
 use crate::layout::{
@@ -53,10 +53,6 @@ pub struct RendererOptions {
     pub tone_map: ToneMap,
     /// How SPMM residual bases are stored on the GPU (kept by [`Renderer::set_materials`]).
     pub basis: GpuBasis,
-    /// With two point lights or more, trace the shadow rays of a hit's lights as packets of
-    /// up to 8 that walk the BVH together (the same answers as one walk per light, fewer node
-    /// fetches and steps); off, one walk per light.
-    pub shadow_packets: bool,
 }
 
 impl Default for RendererOptions {
@@ -66,25 +62,7 @@ impl Default for RendererOptions {
             seed: 1,
             tone_map: ToneMap::PbrNeutral,
             basis: GpuBasis::Stored,
-            shadow_packets: true,
         }
-    }
-}
-
-/// What the frame kernel is compiled for: the heap's specialisation and whether shadow rays go
-/// in packets (`SHADOW_PACKETS` in frame.wgsl).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FrameKernel {
-    pub spec: Specialization,
-    pub shadow_packets: bool,
-}
-
-impl FrameKernel {
-    fn constants(&self, count_rays: bool) -> Vec<(&'static str, f64)> {
-        let mut c = self.spec.constants();
-        c.push(("SHADOW_PACKETS", if self.shadow_packets { 1.0 } else { 0.0 }));
-        c.push(("COUNT_RAYS", if count_rays { 1.0 } else { 0.0 }));
-        c
     }
 }
 
@@ -118,8 +96,6 @@ pub struct Renderer {
     accum_layout: wgpu::BindGroupLayout,
     tonemap_layout: wgpu::BindGroupLayout,
     frame_pipeline: wgpu::ComputePipeline,
-    /// What `frame_pipeline` (and `count_pipeline`) were compiled for.
-    frame_kernel: FrameKernel,
     count_pipeline: Option<wgpu::ComputePipeline>,
     counters: wgpu::Buffer,
     tonemap_pipeline: wgpu::ComputePipeline,
@@ -220,12 +196,14 @@ impl Renderer {
         let materials_buf =
             storage_buffer(d, "velvet materials", bytemuck::cast_slice(&packed.materials));
         let heap_group = heap_bind_group(d, &heap_layout, &heap, &materials_buf);
-        let frame_kernel = FrameKernel {
-            spec: Specialization::of(&packed.materials, heap.split()),
-            shadow_packets: opts.shadow_packets && lights.len() >= 2,
-        };
-        let frame_pipeline =
-            frame_pipeline(d, &[&heap_layout, &scene_layout, &accum_layout], frame_kernel, false);
+        let frame_pipeline = compute_pipeline(
+            d,
+            "trace_frame",
+            &shaders::frame_module(),
+            "trace_frame",
+            &[&heap_layout, &scene_layout, &accum_layout],
+            Some(Specialization::of(&packed.materials, heap.split())),
+        );
         let tonemap_pipeline = compute_pipeline(
             d,
             "tonemap",
@@ -320,7 +298,6 @@ impl Renderer {
             accum_layout,
             tonemap_layout,
             frame_pipeline,
-            frame_kernel,
             count_pipeline: None,
             counters,
             tonemap_pipeline,
@@ -521,7 +498,6 @@ impl Renderer {
     /// Replaces the lights; restarts.
     pub fn set_lights(&mut self, lights: &[PointLight]) {
         self.lights = lights.to_vec();
-        self.update_frame_kernel();
         self.lights_buf = Self::make_lights(&self.device, lights);
         self.scene_group = Self::make_scene_group(
             &self.device,
@@ -572,28 +548,9 @@ impl Renderer {
         Ok(())
     }
 
-    /// What the frame kernel is compiled for (the current materials and lights).
-    pub fn frame_kernel(&self) -> FrameKernel {
-        self.frame_kernel
-    }
-
-    /// Recompiles the frame kernel where the materials or the number of lights call for other
-    /// constants.
-    fn update_frame_kernel(&mut self) {
-        let k = FrameKernel {
-            spec: Specialization::of(&self.packed.materials, self.heap.split()),
-            shadow_packets: self.opts.shadow_packets && self.lights.len() >= 2,
-        };
-        if k != self.frame_kernel {
-            self.frame_pipeline = frame_pipeline(
-                &self.device,
-                &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
-                k,
-                false,
-            );
-            self.frame_kernel = k;
-            self.count_pipeline = None;
-        }
+    /// The pipeline constants the frame kernel is compiled with for the current materials.
+    pub fn specialization(&self) -> Specialization {
+        Specialization::of(&self.packed.materials, self.heap.split())
     }
 
     /// Changes the tone-mapping operator (no restart: it is applied after accumulation).
@@ -608,6 +565,18 @@ impl Renderer {
     pub fn set_materials(&mut self, materials: &[ResolvedMaterial]) -> Result<()> {
         let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
+        let spec = Specialization::of(&packed.materials, heap.split());
+        if spec != self.specialization() {
+            self.frame_pipeline = compute_pipeline(
+                &self.device,
+                "trace_frame",
+                &shaders::frame_module(),
+                "trace_frame",
+                &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
+                Some(spec),
+            );
+            self.count_pipeline = None;
+        }
         self.materials_buf = storage_buffer(
             &self.device,
             "velvet materials",
@@ -618,7 +587,6 @@ impl Renderer {
         self.heap = heap;
         self.packed = packed;
         self.resolved = materials.to_vec();
-        self.update_frame_kernel();
         self.restart();
         Ok(())
     }
@@ -823,11 +791,15 @@ impl Renderer {
     /// On a device failure.
     pub fn count_rays(&mut self) -> Result<GpuRayCounters> {
         if self.count_pipeline.is_none() {
-            self.count_pipeline = Some(frame_pipeline(
+            let module = shaders::frame_module()
+                .replace("override COUNT_RAYS: bool = false;", "override COUNT_RAYS: bool = true;");
+            self.count_pipeline = Some(compute_pipeline(
                 &self.device,
+                "trace_frame_count",
+                &module,
+                "trace_frame",
                 &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
-                self.frame_kernel,
-                true,
+                Some(self.specialization()),
             ));
         }
         self.queue.write_buffer(&self.counters, 0, bytemuck::bytes_of(&GpuRayCounters::default()));
@@ -961,23 +933,4 @@ impl Renderer {
             opts,
         )
     }
-}
-
-/// The frame kernel (`trace_frame`) compiled for `kernel`; `count_rays` builds the benchmark's
-/// counting variant.
-fn frame_pipeline(
-    device: &wgpu::Device,
-    layouts: &[&wgpu::BindGroupLayout],
-    kernel: FrameKernel,
-    count_rays: bool,
-) -> wgpu::ComputePipeline {
-    let label = if count_rays { "trace_frame_count" } else { "trace_frame" };
-    compute_pipeline_with(
-        device,
-        label,
-        &shaders::frame_module(),
-        "trace_frame",
-        layouts,
-        &kernel.constants(count_rays),
-    )
 }

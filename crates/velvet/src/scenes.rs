@@ -46,16 +46,6 @@ pub struct GpuBasisArgs {
     pub gpu_basis: GpuBasis,
 }
 
-/// The command-line option that traces shadow rays one walk per light (`velvet render`,
-/// `bench`), to compare with the default packets.
-#[derive(Clone, Copy, Debug, clap::Args)]
-pub struct ShadowArgs {
-    /// Trace every light's shadow ray on its own instead of in packets of up to 8 that walk the
-    /// BVH together (the same image; for comparing the two)
-    #[arg(long)]
-    pub no_shadow_packets: bool,
-}
-
 impl DemoArgs {
     /// The demo cache these options name.
     pub fn cache(&self) -> DemoCache {

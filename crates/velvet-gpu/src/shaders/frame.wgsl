@@ -45,9 +45,6 @@ struct FrameUniform {
 }
 
 override COUNT_RAYS: bool = false;
-// Shadow rays of up to SHADOW_PACKET lights walk the BVH together (`any_hit_packet`); off,
-// one walk per light (`traverse`). The renderer turns it on for two lights or more.
-override SHADOW_PACKETS: bool = false;
 
 struct RayCounters {
     primary: atomic<u32>,
@@ -243,55 +240,22 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         // Shading work only where something consumes it (no lights and no AO: none).
         if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
             let sh = make_shade(mat, n, t, b, uv, uv_scale, wo_world);
-            if (SHADOW_PACKETS) {
-                // The lights SHADOW_PACKET at a time: their shadow rays walk the BVH together.
-                for (var l0 = 0u; l0 < frame.light_count; l0 += SHADOW_PACKET) {
-                    let n = min(SHADOW_PACKET, frame.light_count - l0);
-                    var rays: array<vec4f, SHADOW_PACKET>;
-                    var want = 0u;
-                    for (var i = 0u; i < SHADOW_PACKET; i++) {
-                        if (i < n) {
-                            let to_light = lights[l0 + i].position.xyz - offset;
-                            let d2 = dot(to_light, to_light);
-                            let d = sqrt(d2);
-                            let wi = to_light / d;
-                            if (!(dot(wi, ng) <= 0.0 || d2 <= 0.0)) {
-                                want |= 1u << i;
-                                rays[i] = vec4f(wi, d * (1.0 - 1e-4));
-                            }
-                        }
-                    }
-                    n_shadow += countOneBits(want);
-                    let visible = any_hit_packet(offset, &rays, want, 0.0, frame.node_count);
-                    for (var i = 0u; i < SHADOW_PACKET; i++) {
-                        if (((visible >> i) & 1u) != 0u) {
-                            let lt = lights[l0 + i];
-                            let to_light = lt.position.xyz - offset;
-                            let d2 = dot(to_light, to_light);
-                            n_evals += 1u;
-                            radiance = radiance
-                                + throughput * lt.intensity.xyz * shade_eval(sh, rays[i].xyz) / d2;
-                        }
-                    }
+            for (var li = 0u; li < frame.light_count; li++) {
+                let lt = lights[li];
+                let to_light = lt.position.xyz - offset;
+                let d2 = dot(to_light, to_light);
+                let d = sqrt(d2);
+                let wi = to_light / d;
+                if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
+                    continue;
                 }
-            } else {
-                for (var li = 0u; li < frame.light_count; li++) {
-                    let lt = lights[li];
-                    let to_light = lt.position.xyz - offset;
-                    let d2 = dot(to_light, to_light);
-                    let d = sqrt(d2);
-                    let wi = to_light / d;
-                    if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
-                        continue;
-                    }
-                    let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true, frame.node_count);
-                    n_shadow += 1u;
-                    if (shadow.triangle != NO_HIT) {
-                        continue;
-                    }
-                    n_evals += 1u;
-                    radiance = radiance + throughput * lt.intensity.xyz * shade_eval(sh, wi) / d2;
+                let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true, frame.node_count);
+                n_shadow += 1u;
+                if (shadow.triangle != NO_HIT) {
+                    continue;
                 }
+                n_evals += 1u;
+                radiance = radiance + throughput * lt.intensity.xyz * shade_eval(sh, wi) / d2;
             }
             let amb = frame.ambient.xyz;
             if (ao_on) {

@@ -62,14 +62,8 @@ fn safe_inverse(d: vec3f) -> vec3f {
 
 // Slab test; the entry distance, or -1 when missed.
 fn slab(n: BvhNode, origin: vec3f, inv_dir: vec3f, t_min: f32, t_max: f32) -> f32 {
-    return slab_from(n.min.xyz - origin, n.max.xyz - origin, inv_dir, t_min, t_max);
-}
-
-// The slab test with the box's corners relative to the ray's origin (`lo_o`, `hi_o`), which
-// rays from one origin share.
-fn slab_from(lo_o: vec3f, hi_o: vec3f, inv_dir: vec3f, t_min: f32, t_max: f32) -> f32 {
-    let t0 = lo_o * inv_dir;
-    let t1 = hi_o * inv_dir;
+    let t0 = (n.min.xyz - origin) * inv_dir;
+    let t1 = (n.max.xyz - origin) * inv_dir;
     let lo = min(t0, t1);
     let hi = max(t0, t1);
     let near = max(max(max(lo.x, lo.y), lo.z), t_min);
@@ -100,49 +94,6 @@ fn intersect(tri: Triangle, ray: Ray, t_max: f32) -> vec3f {
         return vec3f(-1.0);
     }
     let t = dot(e2, qvec) * inv_det;
-    if (t > ray.t_min && t < t_max) {
-        return vec3f(t, u, v);
-    }
-    return vec3f(-1.0);
-}
-
-// What `intersect` computes from the triangle and the ray's origin alone, which rays from one
-// origin share (`intersect_from` is `intersect` with these given: the same operations).
-struct TriSetup {
-    e1: vec3f,
-    e2: vec3f,
-    tvec: vec3f,   // origin - p0
-    qvec: vec3f,   // tvec x e1
-    e1e2: f32,     // |e1|^2 |e2|^2
-    t_num: f32,    // e2 . qvec
-}
-
-fn tri_setup(tri: Triangle, origin: vec3f) -> TriSetup {
-    let p0 = tri.p0.xyz;
-    let e1 = tri.p1.xyz - p0;
-    let e2 = tri.p2.xyz - p0;
-    let tvec = origin - p0;
-    let qvec = cross(tvec, e1);
-    return TriSetup(e1, e2, tvec, qvec, dot(e1, e1) * dot(e2, e2), dot(e2, qvec));
-}
-
-fn intersect_from(s: TriSetup, ray: Ray, t_max: f32) -> vec3f {
-    let pvec = cross(ray.dir, s.e2);
-    let det = dot(s.e1, pvec);
-    let scale2 = s.e1e2 * dot(ray.dir, ray.dir);
-    if (!(det * det > DET_EPS * DET_EPS * scale2)) {
-        return vec3f(-1.0);
-    }
-    let inv_det = 1.0 / det;
-    let u = dot(s.tvec, pvec) * inv_det;
-    if (u < 0.0 || u > 1.0) {
-        return vec3f(-1.0);
-    }
-    let v = dot(ray.dir, s.qvec) * inv_det;
-    if (v < 0.0 || u + v > 1.0) {
-        return vec3f(-1.0);
-    }
-    let t = s.t_num * inv_det;
     if (t > ray.t_min && t < t_max) {
         return vec3f(t, u, v);
     }
@@ -206,126 +157,4 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
         node_index = stack[sp];
     }
     return best;
-}
-
-// Shadow-ray packets: up to SHADOW_PACKET rays from one origin (a hit's point lights) walk the
-// BVH together, so that each node is fetched, and each step of the walk taken, once for all of
-// them; each ray is still tested only against the boxes and triangles its own walk reaches.
-const SHADOW_PACKET: u32 = 8u;
-
-// The rays of `live` that enter box `n`: bit i for ray i; `first` is the entry distance of
-// the lowest of them (the walk's near-child order).
-struct PacketSlab {
-    mask: u32,
-    first: f32,
-}
-
-fn packet_slab(
-    n: BvhNode,
-    origin: vec3f,
-    rays: ptr<function, array<vec4f, SHADOW_PACKET>>,
-    inv: ptr<function, array<vec3f, SHADOW_PACKET>>,
-    live: u32,
-    t_min: f32,
-) -> PacketSlab {
-    var out = PacketSlab(0u, 3.0e38);
-    let lo_o = n.min.xyz - origin;
-    let hi_o = n.max.xyz - origin;
-    for (var i = 0u; i < SHADOW_PACKET; i++) {
-        if (((live >> i) & 1u) != 0u) {
-            let t = slab_from(lo_o, hi_o, (*inv)[i], t_min, (*rays)[i].w);
-            if (t >= 0.0) {
-                if (out.mask == 0u) {
-                    out.first = t;
-                }
-                out.mask |= 1u << i;
-            }
-        }
-    }
-    return out;
-}
-
-// Any-hit queries of the rays of `want` (bit i: ray i) from `origin` along the unit
-// directions `rays[i].xyz` over (t_min, rays[i].w); bit i of the result is set when ray i of
-// `want` hits nothing. Every ray meets the same boxes and triangles, with the same arithmetic,
-// as `traverse(ray, true, ..)` on its own, so the answers are the same.
-fn any_hit_packet(
-    origin: vec3f,
-    rays: ptr<function, array<vec4f, SHADOW_PACKET>>,
-    want: u32,
-    t_min: f32,
-    node_count: u32,
-) -> u32 {
-    if (node_count == 0u || want == 0u) {
-        return want;
-    }
-    var inv: array<vec3f, SHADOW_PACKET>;
-    for (var i = 0u; i < SHADOW_PACKET; i++) {
-        inv[i] = safe_inverse((*rays)[i].xyz);
-    }
-    var visible = want;
-    var mask = packet_slab(nodes[0], origin, rays, &inv, want, t_min).mask;
-    // (node, rays that entered it)
-    var stack: array<vec2<u32>, BVH_MAX_DEPTH>;
-    var sp = 0u;
-    var node_index = 0u;
-    loop {
-        // Rays found occluded since this node was pushed are done.
-        mask &= visible;
-        if (mask != 0u) {
-            let node = nodes[node_index];
-            let index = bitcast<u32>(node.min.w);
-            let count = bitcast<u32>(node.max.w);
-            if (count > 0u) {
-                // `mask` keeps the rays of this leaf not yet blocked.
-                let entered = mask;
-                for (var k = index; k < index + count; k++) {
-                    let setup = tri_setup(triangles[k], origin);
-                    for (var i = 0u; i < SHADOW_PACKET; i++) {
-                        if (((mask >> i) & 1u) != 0u) {
-                            let r = (*rays)[i];
-                            let h = intersect_from(setup, Ray(origin, r.xyz, t_min, r.w), r.w);
-                            if (h.x >= 0.0 && h.x > t_min) {
-                                mask &= ~(1u << i);
-                            }
-                        }
-                    }
-                    if (mask == 0u) {
-                        break;
-                    }
-                }
-                visible &= ~(entered & ~mask);
-            } else {
-                let left = index;
-                let right = index + 1u;
-                let sl = packet_slab(nodes[left], origin, rays, &inv, mask, t_min);
-                let sr = packet_slab(nodes[right], origin, rays, &inv, mask, t_min);
-                if (sl.mask != 0u && sr.mask != 0u) {
-                    let left_first = sl.first <= sr.first;
-                    stack[sp] = select(vec2<u32>(left, sl.mask), vec2<u32>(right, sr.mask), left_first);
-                    sp += 1u;
-                    node_index = select(right, left, left_first);
-                    mask = select(sr.mask, sl.mask, left_first);
-                    continue;
-                }
-                if (sl.mask != 0u) {
-                    node_index = left;
-                    mask = sl.mask;
-                    continue;
-                }
-                if (sr.mask != 0u) {
-                    node_index = right;
-                    mask = sr.mask;
-                    continue;
-                }
-            }
-        }
-        if (visible == 0u || sp == 0u) {
-            break;
-        }
-        sp -= 1u;
-        node_index = stack[sp].x;
-        mask = stack[sp].y;
-    }
-    return visible;
 }

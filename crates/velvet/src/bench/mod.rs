@@ -126,8 +126,6 @@ pub struct Options {
     pub demo: DemoCache,
     /// How SPMM residual bases are stored on the GPU.
     pub gpu_basis: GpuBasis,
-    /// Shadow rays in packets (the default) or one walk per light.
-    pub shadow_packets: bool,
     pub stream_mib: u64,
     pub eval_queries: u32,
     /// The heap's binding size cap, MiB, if lowered from the device's limit.
@@ -231,7 +229,6 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             placeholders: opts.placeholders,
             material_size: opts.demo.size,
             gpu_basis: opts.gpu_basis.name().into(),
-            shadow_packets: opts.shadow_packets,
             stream_mib: opts.stream_mib,
             eval_queries: opts.eval_queries,
             max_binding_mib: opts.max_binding_mib,

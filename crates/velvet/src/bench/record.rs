@@ -188,10 +188,6 @@ pub struct Settings {
     /// `--gpu-basis`: `stored` (the files' f16 or f32; records without this field) or `u8`.
     #[serde(default = "stored_basis")]
     pub gpu_basis: String,
-    /// Shadow rays of two lights or more traced in packets (`--no-shadow-packets` turns it
-    /// off; records without this field come from builds that had none).
-    #[serde(default)]
-    pub shadow_packets: bool,
     /// Requested streaming buffer of the roofline sweep, MiB.
     pub stream_mib: u64,
     /// Queries of the evaluation-kernel measurement of the roofline sweep.

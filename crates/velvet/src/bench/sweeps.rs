@@ -245,11 +245,7 @@ impl<'a> Runner<'a> {
     }
 
     fn renderer(&self, prepared: &PreparedScene) -> velvet_gpu::Result<Renderer> {
-        let opts = RendererOptions {
-            basis: self.opts.gpu_basis,
-            shadow_packets: self.opts.shadow_packets,
-            ..Default::default()
-        };
+        let opts = RendererOptions { basis: self.opts.gpu_basis, ..Default::default() };
         Renderer::for_scene(self.ctx, prepared, opts)
     }
 

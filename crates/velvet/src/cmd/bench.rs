@@ -7,7 +7,7 @@ use velvet_gpu::{ContextOptions, GpuContext};
 
 use crate::bench::{self, LightLayout, Options, Sweep};
 use crate::cmd::render::{gpu, parse_size};
-use crate::scenes::{DemoArgs, GpuBasisArgs, ShadowArgs};
+use crate::scenes::{DemoArgs, GpuBasisArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -45,8 +45,6 @@ pub struct Args {
     pub demo: DemoArgs,
     #[command(flatten)]
     pub gpu: GpuBasisArgs,
-    #[command(flatten)]
-    pub shadow: ShadowArgs,
     /// Scenes of the lights and features sweeps: built-in names or scene files.
     #[arg(long, default_value = "cornell,plane,spheres:4,drape", value_name = "LIST")]
     pub scenes: String,
@@ -147,7 +145,6 @@ pub fn options(a: &Args) -> Result<Options> {
         placeholders: a.placeholders,
         demo: a.demo.cache(),
         gpu_basis: a.gpu.gpu_basis,
-        shadow_packets: !a.shadow.no_shadow_packets,
         stream_mib: a.stream_mib.max(1),
         eval_queries: a.eval_queries.clamp(1, 65_535 * 64),
         max_binding_mib: a.max_binding_mib,

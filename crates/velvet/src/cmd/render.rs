@@ -9,7 +9,7 @@ use velvet_gpu::{
 };
 
 use crate::display::{parse_pair, write_image, write_png_rgba8};
-use crate::scenes::{DemoArgs, DemoMaterials, GpuBasisArgs, ShadowArgs, load_scene};
+use crate::scenes::{DemoArgs, DemoMaterials, GpuBasisArgs, load_scene};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -52,8 +52,6 @@ pub struct Args {
     pub demo: DemoArgs,
     #[command(flatten)]
     pub gpu: GpuBasisArgs,
-    #[command(flatten)]
-    pub shadow: ShadowArgs,
     /// Random seed of the sample sequences.
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -116,12 +114,7 @@ pub fn run(a: Args) -> Result<()> {
     let mut renderer = Renderer::for_scene(
         &ctx,
         &prepared,
-        RendererOptions {
-            seed: a.seed,
-            basis: a.gpu.gpu_basis,
-            shadow_packets: !a.shadow.no_shadow_packets,
-            ..Default::default()
-        },
+        RendererOptions { seed: a.seed, basis: a.gpu.gpu_basis, ..Default::default() },
     )?;
     let setup = t0.elapsed();
     let times = renderer.render(settings.frames, ctx.timestamps)?;
