@@ -1,11 +1,16 @@
 //! How the residual basis is stored on the GPU ([`GpuBasis`], chosen at upload), and the CPU
 //! specification of the 8-bit basis: [`quantise_vector`] is the quantisation the packer
-//! applies, [`dequantised`] the model whose basis holds exactly the values the GPU decodes (the
-//! reference the GPU is tested against). The byte layout is in [`crate::layout`].
+//! applies (the one of `velvet_spmm::snorm8`, which the `.spmm` format's snorm8 bases use too),
+//! [`dequantised`] the model whose basis holds exactly the values the GPU decodes (the
+//! reference the GPU is tested against). A model stored with an snorm8 basis already holds the
+//! decoded values: quantising them again gives back its stored codes and scales, so it packs
+//! as [`BasisFormat::Snorm8`] with [`GpuBasis::Stored`] and is its own reference. The byte
+//! layout is in [`crate::layout`].
 
 use std::str::FromStr;
 
 use velvet_spmm::model::{BasisPrecision, Spmm};
+pub use velvet_spmm::snorm8::{QuantisedVector, decode, quantise_vector};
 
 use crate::error::{GpuError, Result};
 use crate::layout::BasisFormat;
@@ -13,7 +18,7 @@ use crate::layout::BasisFormat;
 /// Which residual basis the GPU holds.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum GpuBasis {
-    /// The model's own precision (f16 or f32, as stored in the `.spmm` file).
+    /// The model's own precision (f16, f32 or snorm8, as stored in the `.spmm` file).
     #[default]
     Stored,
     /// snorm8 with one scale per cluster and vector ([`BasisFormat::Snorm8`]).
@@ -35,6 +40,7 @@ impl GpuBasis {
             (GpuBasis::Snorm8, _) => BasisFormat::Snorm8,
             (GpuBasis::Stored, BasisPrecision::F16) => BasisFormat::F16,
             (GpuBasis::Stored, BasisPrecision::F32) => BasisFormat::F32,
+            (GpuBasis::Stored, BasisPrecision::Snorm8) => BasisFormat::Snorm8,
         }
     }
 }
@@ -52,33 +58,6 @@ impl FromStr for GpuBasis {
             }
         }
     }
-}
-
-/// One basis vector quantised to snorm8: entry i decodes to [`decode`]`(codes[i], scale)`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct QuantisedVector {
-    /// `max |v|` (0 for a zero vector).
-    pub scale: f32,
-    /// `round(127 v / scale)`, in -127..=127 (0 for a zero vector).
-    pub codes: Vec<i8>,
-}
-
-/// Quantises `v` (all entries finite) with one scale `s = max |v|`: code `round(127 v / s)`,
-/// so `|v - decode(code, s)| <= s / 254` up to float rounding.
-pub fn quantise_vector(v: &[f32]) -> QuantisedVector {
-    let scale = v.iter().fold(0f32, |m, x| m.max(x.abs()));
-    let codes = if scale > 0.0 {
-        v.iter().map(|&x| (127.0 * x / scale).round().clamp(-127.0, 127.0) as i8).collect()
-    } else {
-        vec![0; v.len()]
-    };
-    QuantisedVector { scale, codes }
-}
-
-/// The value the GPU decodes from `code` at `scale`: WGSL `unpack4x8snorm` gives `code / 127`,
-/// which the taps weight with the coefficient times `scale`.
-pub fn decode(code: i8, scale: f32) -> f32 {
-    scale * (code as f32 / 127.0)
 }
 
 /// The snorm8 byte of `code` (two's complement, as `unpack4x8snorm` reads it).
@@ -121,7 +100,8 @@ pub fn quantise_basis(model: &Spmm) -> Vec<Vec<QuantisedVector>> {
 
 /// `model` with its residual basis replaced by what the GPU decodes from the 8-bit basis, as
 /// f32 (every other part unchanged): `velvet_spmm`'s CPU evaluation of it is what the GPU
-/// computes with [`GpuBasis::Snorm8`], up to float rounding.
+/// computes with [`GpuBasis::Snorm8`], up to float rounding. For a model stored as snorm8 the
+/// values are its own.
 ///
 /// # Errors
 /// When the rebuilt model does not validate (it always should).
@@ -144,6 +124,7 @@ mod tests {
     use crate::layout::basis_pair_words;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
+    use velvet_spmm::model::{SpmmCluster, SpmmParts, TexelPrecision};
 
     #[test]
     fn quantisation_error_is_within_half_a_step() {
@@ -165,6 +146,79 @@ mod tests {
             // The largest entry decodes exactly to itself.
             let i = v.iter().position(|x| x.abs() == max).unwrap();
             assert_eq!(decode(q.codes[i], q.scale).abs(), max);
+        }
+    }
+
+    /// A small model of `k` components over a 5 x 4 direction grid, its basis at `precision`
+    /// and its texel data at `texel` (no lobes: the basis is what matters here).
+    fn small_model(k: usize, precision: BasisPrecision, texel: TexelPrecision) -> Spmm {
+        let mut rng = Pcg64Mcg::seed_from_u64(17);
+        let sampling = |n: usize| {
+            let a: Vec<[f32; 2]> = (0..n).map(|i| [0.2 * i as f32, 1.3 * i as f32]).collect();
+            velvet_btf::Sampling::from_angles(&a).unwrap()
+        };
+        let (views, lights) = (sampling(5), sampling(4));
+        let vpt = views.len() * lights.len() * 3;
+        let clusters = (0..3)
+            .map(|c| SpmmCluster {
+                lobes: Vec::new(),
+                mean: (0..vpt).map(|_| rng.random_range(-0.02f32..0.05)).collect(),
+                // Cluster 2's first component is all zero.
+                components: (0..k * vpt)
+                    .map(|i| if c == 2 && i < vpt { 0.0 } else { rng.random_range(-0.3f32..0.3) })
+                    .collect(),
+            })
+            .collect();
+        let texels = 6;
+        Spmm::from_parts(SpmmParts {
+            width: 3,
+            height: 2,
+            views,
+            lights,
+            components: k,
+            basis_precision: precision,
+            texel_precision: texel,
+            clusters,
+            cluster_ids: (0..texels).map(|t| (t % 3) as u8).collect(),
+            lobe_counts: vec![0; texels],
+            lobe_indices: Vec::new(),
+            lobe_weights: Vec::new(),
+            coefficients: (0..texels * k).map(|_| rng.random_range(-2.0f32..2.0)).collect(),
+            meta: Default::default(),
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_stored_snorm8_basis_quantises_back_to_its_own_codes_and_scales() {
+        for k in [0, 1, 4, 9] {
+            let exact = small_model(k, BasisPrecision::F32, TexelPrecision::F32);
+            let stored = small_model(k, BasisPrecision::Snorm8, TexelPrecision::F16);
+            assert_eq!(GpuBasis::Stored.format(stored.basis_precision()), BasisFormat::Snorm8);
+            // The codes and scales the file stores are those of the original values; the
+            // packer quantises the decoded values the model holds and gets them back, bit for
+            // bit.
+            let from_values = quantise_basis(&exact);
+            let again = quantise_basis(&stored);
+            assert_eq!(again, from_values, "K {k}");
+            for (c, vectors) in again.iter().enumerate() {
+                for (j, v) in vectors.iter().enumerate() {
+                    let held = if j == 0 {
+                        stored.cluster_mean(c)
+                    } else {
+                        stored.cluster_component(c, j - 1)
+                    };
+                    let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&v.decoded()), bits(held), "K {k} cluster {c} vector {j}");
+                }
+            }
+            if k > 0 {
+                assert_eq!(again[2][1].scale, 0.0);
+            }
+            // Its dequantised model is the model itself (at f32).
+            let d = dequantised(&stored).unwrap();
+            assert_eq!(d.residual_basis(), stored.residual_basis());
+            assert_eq!(d.all_coefficients(), stored.all_coefficients());
         }
     }
 
@@ -226,5 +280,7 @@ mod tests {
         assert_eq!(GpuBasis::Stored.format(BasisPrecision::F16), BasisFormat::F16);
         assert_eq!(GpuBasis::Stored.format(BasisPrecision::F32), BasisFormat::F32);
         assert_eq!(GpuBasis::Snorm8.format(BasisPrecision::F32), BasisFormat::Snorm8);
+        assert_eq!(GpuBasis::Stored.format(BasisPrecision::Snorm8), BasisFormat::Snorm8);
+        assert_eq!(GpuBasis::Snorm8.format(BasisPrecision::Snorm8), BasisFormat::Snorm8);
     }
 }

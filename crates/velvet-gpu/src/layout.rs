@@ -14,8 +14,8 @@
 //! | cluster id | texel | u8 (4 per word) | `clusters` |
 //! | lobe count m | texel | u8 | `counts` |
 //! | lobe index into the cluster's dictionary | lobe slot (`max_lobes` per texel, fixed stride) | u16 (2 per word) | `indices` |
-//! | lobe weight | lobe slot | 3 x f32 (RGB) | `weights` |
-//! | residual coefficients | texel | K x f32; an 8-bit basis adds the texel's cluster mean scale (K + 1 words, the scale last) and stores each coefficient times its component's scale | `coeffs` |
+//! | lobe weight | lobe slot | 3 x f32 (RGB; f16 weights of the file are exact in f32) | `weights` |
+//! | residual coefficients | texel | K x f32 (also for a model that stores them as f16: the values are exact in f32); an 8-bit basis adds the texel's cluster mean scale (K + 1 words, the scale last) and stores each coefficient times its component's scale | `coeffs` |
 //! | first dictionary lobe | cluster | u32 | `dict_offsets` |
 //! | dictionary lobe | lobe | [`LOBE_WORDS`] words: model, kernel constants, frame | `dict` |
 //! | residual basis | cluster x (view, light) pair | the pair's K + 1 RGB vectors, mean first: f16 packed 3 halves per vector, RGBA f32 (4 words per vector), or snorm8 packed 3 bytes per vector ([`BasisFormat::Snorm8`]); each pair padded to [`basis_pair_words`] | `basis` |
@@ -30,8 +30,11 @@
 //!
 //! # The 8-bit basis
 //!
-//! With [`crate::basis::GpuBasis::Snorm8`] (chosen at upload; the `.spmm` file keeps its f16
-//! or f32 basis) each basis entry is one signed byte read with WGSL `unpack4x8snorm`, byte
+//! With [`crate::basis::GpuBasis::Snorm8`] (chosen at upload, whatever the `.spmm` file
+//! stores), or for a model whose file stores an snorm8 basis
+//! (`velvet_spmm::model::BasisPrecision::Snorm8`, packed from the same codes and scales with
+//! [`crate::basis::GpuBasis::Stored`]), each basis entry is one signed byte read with WGSL
+//! `unpack4x8snorm`, byte
 //! `3 k + channel` of its pair (4 per word, low byte first). Vector k of cluster c has one scale
 //! `s_k = max |B_k|` over all its pairs and channels, and code `round(127 B / s_k)`, so the GPU
 //! decodes `s_k * code / 127` ([`crate::basis::quantise_vector`]). The scales never reach the

@@ -268,7 +268,9 @@ fn pack_spmm(
     let format = basis.format(m.basis_precision());
     let k = m.components();
     // The 8-bit basis: per cluster its K + 1 quantised vectors; the texels' coefficients carry
-    // the component scales, and the mean's scale follows them (see `layout`).
+    // the component scales, and the mean's scale follows them (see `layout`). A model stored
+    // as snorm8 holds the decoded values, which quantise back to its stored codes and scales.
+    // Lobe weights and coefficients stored as f16 are held as the f32 values they are.
     let snorm8 = format == BasisFormat::Snorm8;
     let quantised = if snorm8 { quantise_basis(m) } else { Vec::new() };
     g.coeffs = if snorm8 {
@@ -462,4 +464,135 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
         out.push(GpuMaterial::default());
     }
     Ok(PackedMaterials { materials: out, heap, spmm })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::layout::MAT_BASIS_SNORM8;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
+    use velvet_brdf::{Lobe, LobeModel};
+    use velvet_spmm::model::{BasisPrecision, SpmmCluster, SpmmParts, TexelPrecision};
+
+    /// A model over a 4 x 3 direction grid with `k` components, two lobes per cluster and up
+    /// to two per texel.
+    fn model(k: usize, precision: BasisPrecision, texel: TexelPrecision) -> Spmm {
+        let mut rng = Pcg64Mcg::seed_from_u64(3);
+        let sampling = |n: usize| {
+            let a: Vec<[f32; 2]> = (0..n).map(|i| [0.25 * i as f32, 1.1 * i as f32]).collect();
+            Sampling::from_angles(&a).unwrap()
+        };
+        let (views, lights) = (sampling(4), sampling(3));
+        let vpt = views.len() * lights.len() * 3;
+        let lobe = |t: f32| Lobe::with_tilt(LobeModel::BlinnPhong, [20.0, 0.0, 0.0], t, 0.5);
+        let clusters = (0..2)
+            .map(|_| SpmmCluster {
+                lobes: vec![lobe(0.1), lobe(0.3)],
+                mean: (0..vpt).map(|_| rng.random_range(-0.05f32..0.05)).collect(),
+                components: (0..k * vpt).map(|_| rng.random_range(-0.2f32..0.2)).collect(),
+            })
+            .collect();
+        let texels = 8;
+        let lobe_counts: Vec<u8> = (0..texels).map(|t| (t % 3) as u8).collect();
+        let m: usize = lobe_counts.iter().map(|&x| x as usize).sum();
+        Spmm::from_parts(SpmmParts {
+            width: 4,
+            height: 2,
+            views,
+            lights,
+            components: k,
+            basis_precision: precision,
+            texel_precision: texel,
+            clusters,
+            cluster_ids: (0..texels).map(|t| (t % 2) as u8).collect(),
+            lobe_counts,
+            lobe_indices: (0..m).map(|i| (i % 2) as u16).collect(),
+            lobe_weights: (0..m).map(|_| [0.123_456_7, rng.random(), rng.random()]).collect(),
+            coefficients: (0..texels * k).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
+            meta: Default::default(),
+        })
+        .unwrap()
+    }
+
+    fn pack(model: Spmm, basis: GpuBasis) -> PackedMaterials {
+        let r = ResolvedMaterial {
+            name: "m".into(),
+            data: MaterialData::Spmm {
+                model: Arc::new(model),
+                tile_mm: 10.0,
+                rotation_deg: 0.0,
+                residual: true,
+            },
+            mirror: Vec3::ZERO,
+            file: None,
+        };
+        pack_materials(&[r], basis).unwrap()
+    }
+
+    #[test]
+    fn a_stored_snorm8_model_with_f16_texel_data_packs_as_snorm8() {
+        for k in [0, 3, 8] {
+            let m = model(k, BasisPrecision::Snorm8, TexelPrecision::F16);
+            let stored = pack(m.clone(), GpuBasis::Stored);
+            let g = stored.materials[0];
+            assert_eq!(BasisFormat::of_flags(g.flags), BasisFormat::Snorm8);
+            assert_ne!(g.flags & MAT_BASIS_SNORM8, 0);
+            // The same heap as quantising at upload, and as the same values held at f32.
+            assert_eq!(stored.heap.words(), pack(m.clone(), GpuBasis::Snorm8).heap.words());
+            let mut parts = m.clone().into_parts();
+            parts.basis_precision = BasisPrecision::F32;
+            parts.texel_precision = TexelPrecision::F32;
+            let f32_model = Spmm::from_parts(parts).unwrap();
+            assert_eq!(stored.heap.words(), pack(f32_model, GpuBasis::Snorm8).heap.words());
+            // Weights and coefficients (times the component scales; the mean's scale last)
+            // are the f16 values as f32.
+            let w = stored.heap.words();
+            let q = quantise_basis(&m);
+            let max_lobes = g.max_lobes as usize;
+            for t in 0..m.texel_count() {
+                for (j, i) in m.lobe_range(t).enumerate() {
+                    let at = g.weights as usize + 3 * (t * max_lobes + j);
+                    for ch in 0..3 {
+                        let x = m.lobe_weights()[i][ch];
+                        assert_eq!(f16::from_f32(x).to_f32(), x);
+                        assert_eq!(w[at + ch], x.to_bits(), "texel {t} lobe {j}");
+                    }
+                }
+                let vectors = &q[m.cluster_of(t)];
+                let at = g.coeffs as usize + (k + 1) * t;
+                for (i, &c) in m.coefficients(t).iter().enumerate() {
+                    assert_eq!(f16::from_f32(c).to_f32(), c);
+                    assert_eq!(w[at + i], (c * vectors[i + 1].scale).to_bits());
+                }
+                assert_eq!(w[at + k], vectors[0].scale.to_bits());
+            }
+            // Basis byte 3 k + channel of pair p: the stored code.
+            let (pairs, per) = (12, basis_pair_words(k + 1, BasisFormat::Snorm8));
+            for (c, vectors) in q.iter().enumerate() {
+                for p in 0..pairs {
+                    for (j, v) in vectors.iter().enumerate() {
+                        for ch in 0..3 {
+                            let b = 3 * j + ch;
+                            let word = w[g.basis as usize + (c * pairs + p) * per + b / 4];
+                            assert_eq!((word >> (8 * (b % 4))) as u8 as i8, v.codes[3 * p + ch]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn f16_texel_data_packs_like_the_same_values_at_f32() {
+        for basis in [BasisPrecision::F16, BasisPrecision::F32] {
+            let m = model(4, basis, TexelPrecision::F16);
+            let mut parts = m.clone().into_parts();
+            parts.texel_precision = TexelPrecision::F32;
+            let same = Spmm::from_parts(parts).unwrap();
+            let (a, b) = (pack(m, GpuBasis::Stored), pack(same, GpuBasis::Stored));
+            assert_eq!(a.heap.words(), b.heap.words());
+            assert_eq!(a.materials[0].flags, b.materials[0].flags);
+        }
+    }
 }

@@ -17,7 +17,7 @@ use velvet_gpu::material::{MaterialData, ResolvedMaterial};
 use velvet_gpu::{ALL_COMPONENTS, ContextOptions, EvalQuery, GpuBasis, GpuEvaluator, GpuTracer};
 use velvet_scene::bvh::intersect_triangle;
 use velvet_scene::{BuiltinScene, Mesh, MeshData, Ray, RenderSettings, SceneGeometry};
-use velvet_spmm::model::{BasisPrecision, Spmm};
+use velvet_spmm::model::{BasisPrecision, Spmm, TexelPrecision};
 
 /// Relative error of `gpu` against `cpu`: the largest channel difference over the value's
 /// magnitude (its largest channel), with the floor `1e-3` on the magnitude (values are
@@ -65,11 +65,12 @@ fn queries(seed: u64, texels: u32, k: u32, n: usize) -> Vec<EvalQuery> {
 
 /// `k` components and up to `max_lobes` lobes per texel: the frame keeps up to 4 lobes and 8
 /// coefficients of a hit in registers and reads larger texels from the heap; both paths run.
-/// The GPU holds the basis as `basis` says; with the 8-bit basis the reference is the CPU
-/// evaluation of the dequantised model.
+/// The model stores its basis at `precision` and its lobe weights and coefficients at `texel`;
+/// the GPU holds the basis as `basis` says. With the 8-bit basis the reference is the CPU
+/// evaluation of the dequantised model (for a model stored as snorm8, the model itself).
 fn check_spmm(
     opts: &ContextOptions,
-    precision: BasisPrecision,
+    (precision, texel): (BasisPrecision, TexelPrecision),
     basis: GpuBasis,
     k: usize,
     max_lobes: usize,
@@ -77,7 +78,9 @@ fn check_spmm(
 ) {
     let Some(ctx) = context(opts) else { return };
     let s = Sampling::ubo2003();
-    let model = random_spmm(7, 8, s.clone(), s.clone(), k, max_lobes, precision);
+    let mut parts = random_spmm(7, 8, s.clone(), s.clone(), k, max_lobes, precision).into_parts();
+    parts.texel_precision = texel;
+    let model = Spmm::from_parts(parts).unwrap();
     let reference = match basis {
         GpuBasis::Stored => model.clone(),
         GpuBasis::Snorm8 => dequantised(&model).unwrap(),
@@ -103,22 +106,28 @@ fn check_spmm(
         }
         // The 8-bit basis is measurably not the stored one: the tolerance tells them apart
         // (with components; the random means alone are too small to show it).
-        if basis == GpuBasis::Snorm8 && residual && k > 0 {
+        if basis == GpuBasis::Snorm8 && precision != BasisPrecision::Snorm8 && residual && k > 0 {
             assert!(worst_stored > 1e-4, "8-bit basis within {worst_stored:e} of the stored one");
         }
         eprintln!(
-            "{precision:?} basis {} K {k} residual {residual}: worst relative error {worst:e}",
+            "{precision:?} basis ({texel:?} texel data) on the GPU as {} K {k} residual \
+             {residual}: worst relative error {worst:e}",
             basis.name()
         );
     }
 }
 
+const F16: (BasisPrecision, TexelPrecision) = (BasisPrecision::F16, TexelPrecision::F32);
+const F32: (BasisPrecision, TexelPrecision) = (BasisPrecision::F32, TexelPrecision::F32);
+
 #[test]
 fn spmm_eval_matches_the_cpu_specification() {
     let o = ContextOptions::default();
-    check_spmm(&o, BasisPrecision::F16, GpuBasis::Stored, 4, 4, false);
-    check_spmm(&o, BasisPrecision::F32, GpuBasis::Stored, 4, 4, false);
-    check_spmm(&o, BasisPrecision::F16, GpuBasis::Stored, 10, 7, false);
+    check_spmm(&o, F16, GpuBasis::Stored, 4, 4, false);
+    check_spmm(&o, F32, GpuBasis::Stored, 4, 4, false);
+    check_spmm(&o, F16, GpuBasis::Stored, 10, 7, false);
+    // f16 lobe weights and coefficients.
+    check_spmm(&o, (BasisPrecision::F16, TexelPrecision::F16), GpuBasis::Stored, 5, 4, false);
 }
 
 #[test]
@@ -126,19 +135,36 @@ fn spmm_eval_with_the_8bit_basis_matches_the_dequantised_model() {
     // The mean alone (K = 0), one 16-byte load per tap (K = 4), two (K = 5, 8), and the heap
     // path past 8 components; from an f16 and an f32 model.
     let o = ContextOptions::default();
-    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 0, 2, false);
-    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 4, 4, false);
-    check_spmm(&o, BasisPrecision::F32, GpuBasis::Snorm8, 5, 4, false);
-    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 8, 4, false);
-    check_spmm(&o, BasisPrecision::F16, GpuBasis::Snorm8, 10, 7, false);
+    check_spmm(&o, F16, GpuBasis::Snorm8, 0, 2, false);
+    check_spmm(&o, F16, GpuBasis::Snorm8, 4, 4, false);
+    check_spmm(&o, F32, GpuBasis::Snorm8, 5, 4, false);
+    check_spmm(&o, F16, GpuBasis::Snorm8, 8, 4, false);
+    check_spmm(&o, F16, GpuBasis::Snorm8, 10, 7, false);
+}
+
+#[test]
+fn spmm_eval_of_a_model_stored_with_an_8bit_basis_matches_the_model() {
+    // Stored as snorm8 (with f32 and f16 texel data), packed as it is: the GPU evaluation
+    // matches the CPU evaluation of the model itself, in registers (K <= 8) and from the heap.
+    let o = ContextOptions::default();
+    let (s32, s16) = (
+        (BasisPrecision::Snorm8, TexelPrecision::F32),
+        (BasisPrecision::Snorm8, TexelPrecision::F16),
+    );
+    check_spmm(&o, s32, GpuBasis::Stored, 4, 4, false);
+    check_spmm(&o, s16, GpuBasis::Stored, 0, 2, false);
+    check_spmm(&o, s16, GpuBasis::Stored, 8, 4, false);
+    check_spmm(&o, s16, GpuBasis::Stored, 12, 7, false);
+    check_spmm(&o, s16, GpuBasis::Snorm8, 8, 4, false);
 }
 
 #[test]
 fn spmm_eval_with_the_heap_split_across_bindings() {
     // The test model's heap is about 1 MB: 256 KiB bindings split it into several slices.
     let opts = ContextOptions { max_binding_bytes: Some(256 << 10), ..Default::default() };
-    check_spmm(&opts, BasisPrecision::F16, GpuBasis::Stored, 4, 4, true);
-    check_spmm(&opts, BasisPrecision::F16, GpuBasis::Snorm8, 4, 4, true);
+    check_spmm(&opts, F16, GpuBasis::Stored, 4, 4, true);
+    check_spmm(&opts, F16, GpuBasis::Snorm8, 4, 4, true);
+    check_spmm(&opts, (BasisPrecision::Snorm8, TexelPrecision::F16), GpuBasis::Stored, 8, 4, true);
 }
 
 #[test]

@@ -1,10 +1,14 @@
-//! The `.spmm` file format (version 1), byte-exact description in `docs/FORMATS.md`.
+//! The `.spmm` file format (version 2; version 1 files are read too), byte-exact description in
+//! `docs/FORMATS.md`.
 //!
-//! Little-endian. An 80-byte header (magic, version, flags, dimensions, counts, total length, a
-//! CRC-32 of the header), then sections each starting at a multiple of 8 bytes (zero padding):
-//! metadata JSON, view angles, light angles, dictionary sizes, dictionary lobes, residual bases
-//! (f16 or f32), cluster ids, lobe counts, lobe indices, lobe weights, residual coefficients;
-//! then a CRC-32 of every byte before it.
+//! Little-endian. An 80-byte header (magic, version, the precisions of the residual bases and
+//! of the per-texel data, dimensions, counts, total length, a CRC-32 of the header), then
+//! sections each starting at a multiple of 8 bytes (zero padding): metadata JSON, view angles,
+//! light angles, dictionary sizes, dictionary lobes, residual basis scales (snorm8 only),
+//! residual bases (f32, f16 or snorm8 codes), cluster ids, lobe counts, lobe indices, lobe
+//! weights and residual coefficients (f32 or f16); then a CRC-32 of every byte before it.
+//! Version 1 is version 2 restricted to f32 or f16 bases and f32 per-texel data, its flags word
+//! (bit 0: f16 bases) read as the two precision tags.
 //!
 //! Reading validates the header against the file length before allocating anything, then the
 //! checksum, then every value (indices in range, finite numbers, valid lobes), and reports the
@@ -22,13 +26,16 @@ use velvet_btf::sampling::MAX_DIRECTIONS;
 use crate::error::{Result, SpmmError};
 use crate::model::{
     BasisPrecision, MAX_CLUSTERS, MAX_COMPONENTS, MAX_DICTIONARY_LOBES, MAX_TEXEL_LOBES,
-    MAX_TEXELS, Spmm, SpmmCluster, SpmmMeta, SpmmParts,
+    MAX_TEXELS, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision,
 };
+use crate::snorm8;
 
 /// The first 8 bytes of every `.spmm` file.
 pub const MAGIC: &[u8; 8] = b"VSPMM\r\n\x1a";
-/// The format version this module writes and reads.
-pub const VERSION: u32 = 1;
+/// The format version this module writes (it reads [`OLDEST_VERSION`] to this one).
+pub const VERSION: u32 = 2;
+/// The oldest format version this module reads.
+pub const OLDEST_VERSION: u32 = 1;
 /// Bytes of the fixed header.
 pub const HEADER_BYTES: u64 = 80;
 /// Bytes of one dictionary lobe record: u8 model id, 3 zero bytes, 3 f32 parameters, the frame
@@ -36,8 +43,44 @@ pub const HEADER_BYTES: u64 = 80;
 pub const LOBE_RECORD_BYTES: u64 = 52;
 /// Largest metadata JSON accepted, bytes.
 pub const MAX_META_BYTES: u64 = 64 << 20;
-/// Header flag: residual bases are f16 (else f32).
+/// Version 1 header flag: residual bases are f16 (else f32).
 pub const FLAG_BASIS_F16: u32 = 1;
+
+/// The header tag (byte 12 from version 2) of a residual basis precision.
+pub fn basis_tag(p: BasisPrecision) -> u8 {
+    match p {
+        BasisPrecision::F32 => 0,
+        BasisPrecision::F16 => 1,
+        BasisPrecision::Snorm8 => 2,
+    }
+}
+
+/// The residual basis precision of a header tag, if known.
+pub fn basis_from_tag(tag: u8) -> Option<BasisPrecision> {
+    match tag {
+        0 => Some(BasisPrecision::F32),
+        1 => Some(BasisPrecision::F16),
+        2 => Some(BasisPrecision::Snorm8),
+        _ => None,
+    }
+}
+
+/// The header tag (byte 13 from version 2) of a per-texel precision.
+pub fn texel_tag(p: TexelPrecision) -> u8 {
+    match p {
+        TexelPrecision::F32 => 0,
+        TexelPrecision::F16 => 1,
+    }
+}
+
+/// The per-texel precision of a header tag, if known.
+pub fn texel_from_tag(tag: u8) -> Option<TexelPrecision> {
+    match tag {
+        0 => Some(TexelPrecision::F32),
+        1 => Some(TexelPrecision::F16),
+        _ => None,
+    }
+}
 
 /// What [`read_header`] tells without reading the whole file.
 #[derive(Clone, Debug, PartialEq)]
@@ -51,6 +94,8 @@ pub struct SpmmHeader {
     /// Residual components `K`.
     pub components: u32,
     pub basis_precision: BasisPrecision,
+    /// Storage of the lobe weights and residual coefficients.
+    pub texel_precision: TexelPrecision,
     /// Lobes used by all texels together.
     pub texel_lobes: u64,
     /// Lobes in all cluster dictionaries together.
@@ -65,6 +110,8 @@ pub struct SpmmHeader {
 /// The header's counts, and where each section lies.
 #[derive(Clone, Copy, Debug)]
 struct Layout {
+    /// The file's format version ([`VERSION`] for a file to write).
+    version: u32,
     width: u32,
     height: u32,
     n_views: u64,
@@ -72,6 +119,7 @@ struct Layout {
     n_clusters: u64,
     components: u64,
     precision: BasisPrecision,
+    texel_precision: TexelPrecision,
     texel_lobes: u64,
     dictionary_lobes: u64,
     meta_bytes: u64,
@@ -81,6 +129,7 @@ struct Layout {
     lights: u64,
     dict_sizes: u64,
     dict: u64,
+    scales: u64,
     basis: u64,
     cluster_ids: u64,
     lobe_counts: u64,
@@ -106,6 +155,7 @@ impl Layout {
         n_clusters: u64,
         components: u64,
         precision: BasisPrecision,
+        texel_precision: TexelPrecision,
         texel_lobes: u64,
         dictionary_lobes: u64,
         meta_bytes: u64,
@@ -123,20 +173,19 @@ impl Layout {
         let lights = section(n_lights.checked_mul(8))?;
         let dict_sizes = section(n_clusters.checked_mul(4))?;
         let dict = section(dictionary_lobes.checked_mul(LOBE_RECORD_BYTES))?;
-        let basis = section(
-            n_clusters
-                .checked_mul(components.checked_add(1)?)?
-                .checked_mul(vpt)?
-                .checked_mul(precision.bytes() as u64),
-        )?;
+        let vectors = n_clusters.checked_mul(components.checked_add(1)?)?;
+        let scales = section(vectors.checked_mul(precision.scale_bytes() as u64))?;
+        let basis = section(vectors.checked_mul(vpt)?.checked_mul(precision.bytes() as u64))?;
+        let tb = texel_precision.bytes() as u64;
         let cluster_ids = section(Some(texels))?;
         let lobe_counts = section(Some(texels))?;
         let lobe_indices = section(texel_lobes.checked_mul(2))?;
-        let lobe_weights = section(texel_lobes.checked_mul(12))?;
-        let coefficients = section(texels.checked_mul(components)?.checked_mul(4))?;
+        let lobe_weights = section(texel_lobes.checked_mul(3 * tb))?;
+        let coefficients = section(texels.checked_mul(components)?.checked_mul(tb))?;
         let crc = at;
         let file_bytes = crc.checked_add(4)?;
         Some(Layout {
+            version: VERSION,
             width,
             height,
             n_views,
@@ -144,6 +193,7 @@ impl Layout {
             n_clusters,
             components,
             precision,
+            texel_precision,
             texel_lobes,
             dictionary_lobes,
             meta_bytes,
@@ -152,6 +202,7 @@ impl Layout {
             lights,
             dict_sizes,
             dict,
+            scales,
             basis,
             cluster_ids,
             lobe_counts,
@@ -172,6 +223,7 @@ impl Layout {
             spmm.n_clusters() as u64,
             spmm.components() as u64,
             spmm.basis_precision(),
+            spmm.texel_precision(),
             spmm.lobe_indices().len() as u64,
             spmm.dictionary().len() as u64,
             meta_bytes,
@@ -183,6 +235,11 @@ impl Layout {
         self.width as u64 * self.height as u64
     }
 
+    /// Basis vectors: clusters x (K + 1).
+    fn vectors(&self) -> u64 {
+        self.n_clusters * (self.components + 1)
+    }
+
     /// Bytes of everything but the metadata section.
     fn payload_bytes(&self) -> u64 {
         self.file_bytes - (self.views - self.meta)
@@ -190,7 +247,7 @@ impl Layout {
 }
 
 /// Bytes `spmm` takes in a `.spmm` file, metadata excluded: header, samplings, dictionaries,
-/// residual bases, per-texel arrays, padding and checksum.
+/// residual bases (with their scales), per-texel arrays, padding and checksum.
 pub fn payload_bytes(spmm: &Spmm) -> u64 {
     Layout::of(spmm, 0).payload_bytes()
 }
@@ -209,6 +266,14 @@ fn put_u64(b: &mut Vec<u8>, x: u64) {
 
 fn put_f32(b: &mut Vec<u8>, x: f32) {
     b.extend_from_slice(&x.to_le_bytes());
+}
+
+/// `x` as stored at texel precision `p` (f32, or the f16 it holds exactly).
+fn put_texel(b: &mut Vec<u8>, p: TexelPrecision, x: f32) {
+    match p {
+        TexelPrecision::F32 => put_f32(b, x),
+        TexelPrecision::F16 => b.extend_from_slice(&f16::from_f32(x).to_le_bytes()),
+    }
 }
 
 /// Zero-pad `b` to `offset` (which must not be behind it).
@@ -232,7 +297,7 @@ pub fn to_bytes(spmm: &Spmm) -> Result<Vec<u8>> {
     let mut b = Vec::with_capacity(l.file_bytes as usize);
     b.extend_from_slice(MAGIC);
     put_u32(&mut b, VERSION);
-    put_u32(&mut b, if l.precision == BasisPrecision::F16 { FLAG_BASIS_F16 } else { 0 });
+    b.extend_from_slice(&[basis_tag(l.precision), texel_tag(l.texel_precision), 0, 0]);
     put_u32(&mut b, l.width);
     put_u32(&mut b, l.height);
     put_u32(&mut b, l.n_views as u32);
@@ -272,13 +337,29 @@ pub fn to_bytes(spmm: &Spmm) -> Result<Vec<u8>> {
             }
         }
     }
-    pad_to(&mut b, l.basis);
+    pad_to(&mut b, l.scales);
     match l.precision {
-        BasisPrecision::F32 => spmm.residual_basis().iter().for_each(|&x| put_f32(&mut b, x)),
-        BasisPrecision::F16 => spmm
-            .residual_basis()
-            .iter()
-            .for_each(|&x| b.extend_from_slice(&f16::from_f32(x).to_le_bytes())),
+        BasisPrecision::F32 => {
+            pad_to(&mut b, l.basis);
+            spmm.residual_basis().iter().for_each(|&x| put_f32(&mut b, x));
+        }
+        BasisPrecision::F16 => {
+            pad_to(&mut b, l.basis);
+            spmm.residual_basis()
+                .iter()
+                .for_each(|&x| b.extend_from_slice(&f16::from_f32(x).to_le_bytes()));
+        }
+        BasisPrecision::Snorm8 => {
+            // The model holds the decoded values: quantising them gives back the codes.
+            let q: Vec<snorm8::QuantisedVector> = spmm
+                .residual_basis()
+                .chunks_exact(spmm.values_per_texel())
+                .map(snorm8::quantise_vector)
+                .collect();
+            q.iter().for_each(|v| put_f32(&mut b, v.scale));
+            pad_to(&mut b, l.basis);
+            q.iter().for_each(|v| b.extend(v.codes.iter().map(|&c| c as u8)));
+        }
     }
     pad_to(&mut b, l.cluster_ids);
     b.extend_from_slice(spmm.cluster_ids());
@@ -287,11 +368,10 @@ pub fn to_bytes(spmm: &Spmm) -> Result<Vec<u8>> {
     pad_to(&mut b, l.lobe_indices);
     spmm.lobe_indices().iter().for_each(|&j| b.extend_from_slice(&j.to_le_bytes()));
     pad_to(&mut b, l.lobe_weights);
-    for w in spmm.lobe_weights() {
-        w.iter().for_each(|&x| put_f32(&mut b, x));
-    }
+    let tp = l.texel_precision;
+    spmm.lobe_weights().iter().flatten().for_each(|&x| put_texel(&mut b, tp, x));
     pad_to(&mut b, l.coefficients);
-    spmm.all_coefficients().iter().for_each(|&x| put_f32(&mut b, x));
+    spmm.all_coefficients().iter().for_each(|&x| put_texel(&mut b, tp, x));
     pad_to(&mut b, l.crc);
     let crc = crc32fast::hash(&b);
     put_u32(&mut b, crc);
@@ -361,6 +441,19 @@ impl Cursor<'_> {
         if x.is_finite() { Ok(x) } else { Err(self.err(at, format!("{} is {x}", what()))) }
     }
 
+    /// A finite value stored at texel precision `p` at `at` (4 or 2 bytes), as f32.
+    fn finite_texel(&self, at: u64, p: TexelPrecision, what: impl Fn() -> String) -> Result<f32> {
+        let x = match p {
+            TexelPrecision::F32 => self.f32(at),
+            TexelPrecision::F16 => f16::from_bits(self.u16(at)).to_f32(),
+        };
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(self.err(at, format!("{} is {x} ({})", what(), p.name())))
+        }
+    }
+
     /// Padding bytes from `from` to `to` must be zero.
     fn zeros(&self, from: u64, to: u64) -> Result<()> {
         match self.slice(from, (to - from) as usize).iter().position(|&x| x != 0) {
@@ -380,13 +473,43 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
         ));
     }
     let version = c.u32(8);
-    if version != VERSION {
-        return Err(c.err(8, format!("format version {version}, this program reads {VERSION}")));
+    if !(OLDEST_VERSION..=VERSION).contains(&version) {
+        return Err(c.err(
+            8,
+            format!("format version {version}, this program reads {OLDEST_VERSION} to {VERSION}"),
+        ));
     }
-    let flags = c.u32(12);
-    if flags & !FLAG_BASIS_F16 != 0 {
-        return Err(c.err(12, format!("unknown flags {flags:#x}")));
-    }
+    let (precision, texel_precision) = if version == 1 {
+        let flags = c.u32(12);
+        if flags & !FLAG_BASIS_F16 != 0 {
+            return Err(c.err(
+                12,
+                format!("unknown flags {flags:#x} (version 1 knows only bit 0, f16 bases)"),
+            ));
+        }
+        let p = if flags & FLAG_BASIS_F16 != 0 { BasisPrecision::F16 } else { BasisPrecision::F32 };
+        (p, TexelPrecision::F32)
+    } else {
+        let b = c.slice(12, 1)[0];
+        let p = basis_from_tag(b).ok_or_else(|| {
+            c.err(
+                12,
+                format!(
+                    "unknown residual basis precision tag {b} (expected 0 f32, 1 f16 or 2 snorm8)"
+                ),
+            )
+        })?;
+        let t = c.slice(13, 1)[0];
+        let tp = texel_from_tag(t).ok_or_else(|| {
+            c.err(13, format!("unknown per-texel precision tag {t} (expected 0 f32 or 1 f16)"))
+        })?;
+        if c.u16(14) != 0 {
+            return Err(
+                c.err(14, format!("reserved header bytes 14..16 are {:#06x}, not 0", c.u16(14)))
+            );
+        }
+        (p, tp)
+    };
     let crc = crc32fast::hash(c.slice(0, 72));
     if c.u32(72) != crc {
         return Err(c.err(72, format!("header checksum {:#010x}, computed {crc:#010x}", c.u32(72))));
@@ -427,8 +550,6 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
     if meta_bytes > MAX_META_BYTES {
         return Err(c.err(56, format!("{meta_bytes} bytes of metadata (at most {MAX_META_BYTES})")));
     }
-    let precision =
-        if flags & FLAG_BASIS_F16 != 0 { BasisPrecision::F16 } else { BasisPrecision::F32 };
     let l = Layout::new(
         width,
         height,
@@ -437,10 +558,12 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
         n_clusters,
         components,
         precision,
+        texel_precision,
         texel_lobes,
         dictionary_lobes,
         meta_bytes,
     )
+    .map(|l| Layout { version, ..l })
     .ok_or_else(|| c.err(16, "the header's counts overflow 64-bit sizes"))?;
     let stated = c.u64(64);
     if stated != l.file_bytes {
@@ -478,7 +601,7 @@ pub fn read_header(path: impl AsRef<Path>) -> Result<SpmmHeader> {
     let meta = serde_json::from_slice(&meta)
         .map_err(|e| SpmmError::format(path, l.meta, format!("metadata JSON: {e}")))?;
     Ok(SpmmHeader {
-        version: VERSION,
+        version: l.version,
         width: l.width,
         height: l.height,
         n_views: l.n_views as u32,
@@ -486,6 +609,7 @@ pub fn read_header(path: impl AsRef<Path>) -> Result<SpmmHeader> {
         n_clusters: l.n_clusters as u32,
         components: l.components as u32,
         basis_precision: l.precision,
+        texel_precision: l.texel_precision,
         texel_lobes: l.texel_lobes,
         dictionary_lobes: l.dictionary_lobes,
         file_bytes: l.file_bytes,
@@ -604,23 +728,68 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
         lobe.validate().map_err(|e| c.err(o, format!("dictionary lobe {i}: {e}")))?;
         lobes.push(lobe);
     }
-    c.zeros(l.dict + l.dictionary_lobes * LOBE_RECORD_BYTES, l.basis)?;
+    c.zeros(l.dict + l.dictionary_lobes * LOBE_RECORD_BYTES, l.scales)?;
 
     let vpt = (l.n_views * l.n_lights * 3) as usize;
     let k1 = l.components as usize + 1;
     let n_basis = l.n_clusters as usize * k1 * vpt;
     let sb = l.precision.bytes() as u64;
+    let scales_end = l.scales + l.vectors() * l.precision.scale_bytes() as u64;
+    c.zeros(scales_end, l.basis)?;
     let mut basis = Vec::with_capacity(n_basis);
-    for i in 0..n_basis as u64 {
-        let o = l.basis + i * sb;
-        let x = match l.precision {
-            BasisPrecision::F32 => c.f32(o),
-            BasisPrecision::F16 => f16::from_bits(c.u16(o)).to_f32(),
-        };
-        if !x.is_finite() {
-            return Err(c.err(o, format!("residual basis value {i} is {x}")));
+    if l.precision == BasisPrecision::Snorm8 {
+        for i in 0..l.vectors() {
+            let what =
+                || format!("cluster {} residual basis vector {}", i / k1 as u64, i % k1 as u64);
+            let o = l.scales + 4 * i;
+            let scale = c.f32(o);
+            if !scale.is_finite() || scale.is_sign_negative() {
+                return Err(
+                    c.err(o, format!("{}: scale {scale} (expected a finite number >= 0)", what()))
+                );
+            }
+            if scale != 0.0 && !(snorm8::MIN_SCALE..=snorm8::MAX_SCALE).contains(&scale) {
+                return Err(c.err(
+                    o,
+                    format!(
+                        "{}: scale {scale:e} (expected 0 or {:e} to {:e})",
+                        what(),
+                        snorm8::MIN_SCALE,
+                        snorm8::MAX_SCALE
+                    ),
+                ));
+            }
+            let at = l.basis + i * vpt as u64;
+            let codes: Vec<i8> = c.slice(at, vpt).iter().map(|&b| b as i8).collect();
+            if let Some(j) = codes.iter().position(|&x| x == i8::MIN) {
+                return Err(c.err(
+                    at + j as u64,
+                    format!("{}: value {j} has code -128 (expected -127 to 127)", what()),
+                ));
+            }
+            if !snorm8::is_canonical(scale, &codes) {
+                let largest = codes.iter().map(|x| x.unsigned_abs()).max().unwrap_or(0);
+                let expected = if scale == 0.0 {
+                    "a zero scale needs every code 0".to_string()
+                } else {
+                    format!("a scale needs its largest code magnitude to be 127, it is {largest}")
+                };
+                return Err(c.err(o, format!("{}: scale {scale:e} and codes: {expected}", what())));
+            }
+            basis.extend(codes.iter().map(|&x| snorm8::decode(x, scale)));
         }
-        basis.push(x);
+    } else {
+        for i in 0..n_basis as u64 {
+            let o = l.basis + i * sb;
+            let x = match l.precision {
+                BasisPrecision::F16 => f16::from_bits(c.u16(o)).to_f32(),
+                _ => c.f32(o),
+            };
+            if !x.is_finite() {
+                return Err(c.err(o, format!("residual basis value {i} is {x}")));
+            }
+            basis.push(x);
+        }
     }
     c.zeros(l.basis + n_basis as u64 * sb, l.cluster_ids)?;
 
@@ -643,6 +812,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
     }
     c.zeros(l.lobe_counts + texels as u64, l.lobe_indices)?;
 
+    let (tp, tb) = (l.texel_precision, l.texel_precision.bytes() as u64);
     let mut lobe_indices = Vec::with_capacity(l.texel_lobes as usize);
     let mut lobe_weights = Vec::with_capacity(l.texel_lobes as usize);
     let mut i = 0u64;
@@ -660,8 +830,8 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
             lobe_indices.push(j);
             let mut w = [0f32; 3];
             for (ch, x) in w.iter_mut().enumerate() {
-                let o = l.lobe_weights + 12 * i + 4 * ch as u64;
-                *x = c.finite(o, || format!("texel {t}: lobe weight"))?;
+                let o = l.lobe_weights + (3 * i + ch as u64) * tb;
+                *x = c.finite_texel(o, tp, || format!("texel {t}: lobe weight"))?;
                 if *x < 0.0 {
                     return Err(c.err(o, format!("texel {t}: negative lobe weight {x}")));
                 }
@@ -671,14 +841,14 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
         }
     }
     c.zeros(l.lobe_indices + 2 * l.texel_lobes, l.lobe_weights)?;
-    c.zeros(l.lobe_weights + 12 * l.texel_lobes, l.coefficients)?;
+    c.zeros(l.lobe_weights + 3 * tb * l.texel_lobes, l.coefficients)?;
     let n_coef = texels * l.components as usize;
     let mut coefficients = Vec::with_capacity(n_coef);
     for i in 0..n_coef as u64 {
-        let o = l.coefficients + 4 * i;
-        coefficients.push(c.finite(o, || format!("residual coefficient {i}"))?);
+        let o = l.coefficients + tb * i;
+        coefficients.push(c.finite_texel(o, tp, || format!("residual coefficient {i}"))?);
     }
-    c.zeros(l.coefficients + 4 * n_coef as u64, l.crc)?;
+    c.zeros(l.coefficients + tb * n_coef as u64, l.crc)?;
 
     let mut clusters = Vec::with_capacity(l.n_clusters as usize);
     let mut start = 0;
@@ -698,6 +868,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
         lights,
         components: l.components as usize,
         basis_precision: l.precision,
+        texel_precision: l.texel_precision,
         clusters,
         cluster_ids,
         lobe_counts,
@@ -717,6 +888,22 @@ mod tests {
     fn model(precision: BasisPrecision) -> Spmm {
         random_spmm(5, 5, 3, small_sampling(6, 0.2), small_sampling(5, 0.9), 3, 2, precision)
     }
+
+    /// [`model`] with its per-texel data at `texel`.
+    fn model_with(precision: BasisPrecision, texel: TexelPrecision) -> Spmm {
+        let mut p = model(precision).into_parts();
+        p.texel_precision = texel;
+        Spmm::from_parts(p).unwrap()
+    }
+
+    const ALL_PRECISIONS: [(BasisPrecision, TexelPrecision); 6] = [
+        (BasisPrecision::F16, TexelPrecision::F32),
+        (BasisPrecision::F32, TexelPrecision::F32),
+        (BasisPrecision::Snorm8, TexelPrecision::F32),
+        (BasisPrecision::F16, TexelPrecision::F16),
+        (BasisPrecision::F32, TexelPrecision::F16),
+        (BasisPrecision::Snorm8, TexelPrecision::F16),
+    ];
 
     /// Recompute the header and file checksums after a deliberate corruption.
     fn fix_crcs(b: &mut [u8]) {
@@ -742,8 +929,8 @@ mod tests {
     #[test]
     fn round_trip_is_bit_exact() {
         let dir = tempfile::tempdir().unwrap();
-        for precision in [BasisPrecision::F16, BasisPrecision::F32] {
-            let m = model(precision);
+        for (precision, texel) in ALL_PRECISIONS {
+            let m = model_with(precision, texel);
             let path = dir.path().join("m.spmm");
             write(&path, &m).unwrap();
             let back = read(&path).unwrap();
@@ -753,7 +940,9 @@ mod tests {
             assert_eq!(&bytes[..8], MAGIC);
             let h = read_header(&path).unwrap();
             assert_eq!((h.width, h.height, h.n_clusters, h.components), (5, 3, 3, 2));
-            assert_eq!(h.basis_precision, precision);
+            assert_eq!((h.basis_precision, h.texel_precision), (precision, texel));
+            assert_eq!(h.version, VERSION);
+            assert_eq!(&bytes[12..16], &[basis_tag(precision), texel_tag(texel), 0, 0]);
             assert_eq!(h.file_bytes, bytes.len() as u64);
             assert_eq!(h.payload_bytes, m.payload_bytes());
             assert_eq!(&h.meta, m.meta());
@@ -769,39 +958,110 @@ mod tests {
     }
 
     #[test]
-    fn bad_magic_version_and_flags() {
+    fn bad_magic_version_and_precision_tags() {
         let b = to_bytes(&model(BasisPrecision::F16)).unwrap();
         let mut x = b.clone();
         x[0] = b'X';
         let (off, msg) = format_error(from_bytes("x", &x));
         assert_eq!(off, 0);
         assert!(msg.contains("not an .spmm file"), "{msg}");
-        let mut x = b.clone();
-        x[8] = 2;
-        fix_crcs(&mut x);
-        assert_eq!(format_error(from_bytes("x", &x)).0, 8);
-        let mut x = b.clone();
-        x[13] = 1;
-        fix_crcs(&mut x);
-        assert_eq!(format_error(from_bytes("x", &x)).0, 12);
+        for version in [0u8, 3, 200] {
+            let mut x = b.clone();
+            x[8] = version;
+            fix_crcs(&mut x);
+            let (off, msg) = format_error(from_bytes("x", &x));
+            assert_eq!(off, 8, "{msg}");
+            assert!(msg.contains("reads 1 to 2"), "{msg}");
+        }
+        // Unknown basis and texel precision tags, non-zero reserved bytes.
+        for (at, value, expect, what) in [
+            (12, 3u8, 12, "basis precision tag 3"),
+            (12, 255, 12, "basis precision tag 255"),
+            (13, 2, 13, "per-texel precision tag 2"),
+            (14, 1, 14, "reserved"),
+            (15, 0x80, 14, "reserved"),
+        ] {
+            let mut x = b.clone();
+            x[at] = value;
+            fix_crcs(&mut x);
+            let (off, msg) = format_error(from_bytes("x", &x));
+            assert_eq!(off, expect, "byte {at} = {value}: {msg}");
+            assert!(msg.contains(what), "{msg}");
+        }
+        // A tag that changes the layout: the counts then need another length.
+        for (at, value) in [(12, 2u8), (12, 0), (13, 1)] {
+            let mut x = b.clone();
+            x[at] = value;
+            fix_crcs(&mut x);
+            let (off, msg) = format_error(from_bytes("x", &x));
+            assert_eq!(off, 64, "{msg}");
+            assert!(msg.contains("its counts need"), "{msg}");
+        }
         let mut x = b;
         x[30] ^= 1; // header checksum catches an unfixed header change
         assert_eq!(format_error(from_bytes("x", &x)).0, 72);
     }
 
+    fn fixture(name: &str) -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+    }
+
+    #[test]
+    fn version_1_files_still_load() {
+        // Written by the version 1 writer from `model(F16)` and `model(F32)`.
+        for (name, precision) in
+            [("v1-f16.spmm", BasisPrecision::F16), ("v1-f32.spmm", BasisPrecision::F32)]
+        {
+            let path = fixture(name);
+            let v1 = std::fs::read(&path).unwrap();
+            assert_eq!(u32::from_le_bytes(v1[8..12].try_into().unwrap()), 1);
+            let m = read(&path).unwrap();
+            assert_eq!(m, model(precision), "{name}");
+            assert_eq!(m.texel_precision(), TexelPrecision::F32);
+            let h = read_header(&path).unwrap();
+            assert_eq!((h.version, h.basis_precision), (1, precision));
+            assert_eq!(h.file_bytes, v1.len() as u64);
+            assert_eq!(h.payload_bytes, m.payload_bytes());
+            // Written again, only the version (and so the checksums) differ: the layouts agree.
+            let mut v2 = to_bytes(&m).unwrap();
+            assert_eq!(v2.len(), v1.len());
+            assert_eq!(v2[8], 2);
+            v2[8] = 1;
+            fix_crcs(&mut v2);
+            assert_eq!(v2, v1, "{name}");
+            // Version 1 knows neither snorm8 bases nor f16 texel data.
+            for (at, value) in [(12usize, 2u8), (13, 1), (12, 3)] {
+                let mut x = v1.clone();
+                x[at] = value;
+                fix_crcs(&mut x);
+                let (off, msg) = format_error(from_bytes(name, &x));
+                assert_eq!(off, 12, "{msg}");
+                assert!(msg.contains("unknown flags"), "{msg}");
+            }
+        }
+    }
+
     #[test]
     fn every_truncation_is_an_error() {
-        let b = to_bytes(&model(BasisPrecision::F16)).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.spmm");
-        for n in 0..b.len() {
-            let (off, msg) = format_error(from_bytes("x", &b[..n]));
-            assert!(msg.contains("truncated"), "{n}: {msg}");
-            assert_eq!(off, n as u64);
-            if n % 37 == 0 || n < 90 {
-                std::fs::write(&path, &b[..n]).unwrap();
-                assert!(matches!(read(&path), Err(SpmmError::Format { .. })), "{n}");
-                assert!(matches!(read_header(&path), Err(SpmmError::Format { .. })), "{n}");
+        for (precision, texel) in [
+            (BasisPrecision::F16, TexelPrecision::F32),
+            (BasisPrecision::Snorm8, TexelPrecision::F16),
+        ] {
+            let b = to_bytes(&model_with(precision, texel)).unwrap();
+            let l = layout_of(&b);
+            for n in 0..b.len() {
+                let (off, msg) = format_error(from_bytes("x", &b[..n]));
+                assert!(msg.contains("truncated"), "{n}: {msg}");
+                assert_eq!(off, n as u64);
+                let in_scales = (l.scales..l.basis).contains(&(n as u64));
+                if n % 37 == 0 || n < 90 || in_scales {
+                    std::fs::write(&path, &b[..n]).unwrap();
+                    let e = read(&path).unwrap_err().to_string();
+                    assert!(e.contains("t.spmm") && e.contains("truncated"), "{n}: {e}");
+                    assert!(matches!(read_header(&path), Err(SpmmError::Format { .. })), "{n}");
+                }
             }
         }
     }
@@ -832,6 +1092,7 @@ mod tests {
             3,
             3,
             BasisPrecision::F16,
+            TexelPrecision::F32,
             x[40] as u64,
             x[48] as u64,
             u64::from_le_bytes(x[56..64].try_into().unwrap()),
@@ -925,6 +1186,83 @@ mod tests {
         x[l.meta as usize] = b'#';
         fix_crcs(&mut x);
         assert_eq!(format_error(from_bytes("x", &x)).0, l.meta);
+    }
+
+    #[test]
+    fn bad_snorm8_scales_and_codes_are_reported_at_their_offset() {
+        let m = model_with(BasisPrecision::Snorm8, TexelPrecision::F16);
+        let b = to_bytes(&m).unwrap();
+        let l = layout_of(&b);
+        assert_eq!(
+            l.scales,
+            80 + pad8(l.meta_bytes).unwrap() + 8 * 11 + 16 + 52 * l.dictionary_lobes
+        );
+        let vpt = m.values_per_texel() as u64;
+        // Vector 4 (cluster 1, component 0): its scale and codes.
+        let (s4, c4) = (l.scales + 16, l.basis + 4 * vpt);
+        let scale4 = f32::from_le_bytes(b[s4 as usize..s4 as usize + 4].try_into().unwrap());
+        assert!(scale4 > 0.0);
+        let with = |at: u64, bytes: &[u8]| {
+            let mut x = b.clone();
+            x[at as usize..at as usize + bytes.len()].copy_from_slice(bytes);
+            fix_crcs(&mut x);
+            format_error(from_bytes("x", &x))
+        };
+        for (value, what) in [
+            (f32::NAN, "expected a finite number >= 0"),
+            (f32::INFINITY, "expected a finite number >= 0"),
+            (-scale4, "expected a finite number >= 0"),
+            (-0.0, "expected a finite number >= 0"),
+            (1e-35, "expected 0 or"),
+            (1e35, "expected 0 or"),
+            (0.0, "a zero scale needs every code 0"),
+            (scale4 * 1.5, ""), // any other scale is fine: the codes define the values
+        ] {
+            let mut x = b.clone();
+            x[s4 as usize..s4 as usize + 4].copy_from_slice(&value.to_le_bytes());
+            fix_crcs(&mut x);
+            let r = from_bytes("x", &x);
+            if what.is_empty() {
+                let back = r.unwrap();
+                assert_eq!(back.cluster_component(1, 0)[0], m.cluster_component(1, 0)[0] * 1.5);
+                assert_eq!(to_bytes(&back).unwrap(), x);
+                continue;
+            }
+            let (off, msg) = format_error(r);
+            assert_eq!(off, s4, "scale {value}: {msg}");
+            assert!(
+                msg.contains(what) && msg.contains("cluster 1 residual basis vector 1"),
+                "{msg}"
+            );
+        }
+        // A code of -128, and codes whose largest magnitude is not 127.
+        let (off, msg) = with(c4 + 5, &[0x80]);
+        assert_eq!(off, c4 + 5, "{msg}");
+        assert!(msg.contains("code -128"), "{msg}");
+        let codes: Vec<u8> =
+            b[c4 as usize..(c4 + vpt) as usize].iter().map(|&x| ((x as i8) / 2) as u8).collect();
+        let (off, msg) = with(c4, &codes);
+        assert_eq!(off, s4, "{msg}");
+        assert!(msg.contains("largest code magnitude to be 127, it is 63"), "{msg}");
+        let (off, msg) = with(c4, &vec![0u8; vpt as usize]);
+        assert_eq!(off, s4, "{msg}");
+        assert!(msg.contains("it is 0"), "{msg}");
+        // Padding after the scales (9 vectors: 36 bytes, then 4 of padding).
+        assert_eq!(l.basis - l.scales, 40);
+        let (off, msg) = with(l.scales + 37, &[1]);
+        assert_eq!(off, l.scales + 37);
+        assert!(msg.contains("padding"), "{msg}");
+        // f16 lobe weights and coefficients.
+        let tb = 2;
+        for (at, bytes) in [
+            (l.lobe_weights + tb, half::f16::NAN.to_le_bytes()),
+            (l.lobe_weights + 2 * tb, half::f16::from_f32(-0.5).to_le_bytes()),
+            (l.coefficients + 3 * tb, half::f16::INFINITY.to_le_bytes()),
+        ] {
+            let (off, msg) = with(at, &bytes);
+            assert_eq!(off, at, "{msg}");
+        }
+        assert_eq!(l.coefficients - l.lobe_weights, pad8(6 * l.texel_lobes).unwrap());
     }
 
     #[test]

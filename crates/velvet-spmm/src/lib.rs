@@ -7,5 +7,6 @@ pub mod fit;
 pub mod format;
 pub mod model;
 pub mod quality;
+pub mod snorm8;
 
 pub use error::{Result, SpmmError};

@@ -67,7 +67,7 @@ pub const MAX_COMPONENTS: usize = 1024;
 /// Most texels a model may have (2^28, a 16384 x 16384 tile).
 pub const MAX_TEXELS: u64 = 1 << 28;
 
-/// Scalar type the residual bases (means and components) are stored in.
+/// How the residual bases (means and components) are stored.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum BasisPrecision {
     /// IEEE binary32.
@@ -76,31 +76,128 @@ pub enum BasisPrecision {
     /// f16 (rounded to nearest even when the model is built), so a file round trip is exact.
     #[default]
     F16,
+    /// One signed byte per value and one f32 scale per basis vector ([`crate::snorm8`]): a
+    /// quarter of the f32 bytes. The values held in memory are the decoded ones
+    /// (`scale * (code / 127)`, rounded when the model is built), so a file round trip is
+    /// exact and the CPU evaluation is of what the file stores.
+    Snorm8,
 }
 
 impl BasisPrecision {
-    /// Bytes per stored scalar.
+    /// Bytes per stored value (snorm8 vectors also store a scale: [`BasisPrecision::scale_bytes`]).
     pub fn bytes(self) -> usize {
         match self {
             BasisPrecision::F32 => 4,
             BasisPrecision::F16 => 2,
+            BasisPrecision::Snorm8 => 1,
+        }
+    }
+
+    /// Bytes stored per basis vector besides its values: 4 for an snorm8 vector's f32 scale.
+    pub fn scale_bytes(self) -> usize {
+        match self {
+            BasisPrecision::Snorm8 => 4,
+            BasisPrecision::F32 | BasisPrecision::F16 => 0,
+        }
+    }
+
+    /// Lower-case name (`f32`, `f16`, `snorm8`).
+    pub fn name(self) -> &'static str {
+        match self {
+            BasisPrecision::F32 => "f32",
+            BasisPrecision::F16 => "f16",
+            BasisPrecision::Snorm8 => "snorm8",
+        }
+    }
+
+    /// Round one basis vector (all values finite) in place to what this precision stores:
+    /// identity for f32, each value to the nearest f16, or the vector's snorm8 quantisation
+    /// decoded ([`crate::snorm8::round_vector`]).
+    pub fn round_vector(self, v: &mut [f32]) {
+        match self {
+            BasisPrecision::F32 => {}
+            BasisPrecision::F16 => v.iter_mut().for_each(|x| *x = f16::from_f32(*x).to_f32()),
+            BasisPrecision::Snorm8 => crate::snorm8::round_vector(v),
+        }
+    }
+
+    /// Whether the basis vector `v` holds exactly what this precision stores (what
+    /// [`BasisPrecision::round_vector`] leaves unchanged).
+    pub fn represents(self, v: &[f32]) -> bool {
+        match self {
+            BasisPrecision::F32 => true,
+            BasisPrecision::F16 => v.iter().all(|&x| f16::from_f32(x).to_f32() == x),
+            BasisPrecision::Snorm8 => crate::snorm8::represents(v),
+        }
+    }
+}
+
+impl std::str::FromStr for BasisPrecision {
+    type Err = SpmmError;
+
+    /// `f32`, `f16`, or `u8` (also `snorm8`).
+    fn from_str(s: &str) -> Result<BasisPrecision> {
+        match s {
+            "f32" => Ok(BasisPrecision::F32),
+            "f16" => Ok(BasisPrecision::F16),
+            "u8" | "snorm8" => Ok(BasisPrecision::Snorm8),
+            other => Err(SpmmError::invalid(format!(
+                "basis precision `{other}`: expected f16, f32 or u8 (snorm8)"
+            ))),
+        }
+    }
+}
+
+/// How the per-texel lobe weights and residual coefficients are stored.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TexelPrecision {
+    /// IEEE binary32.
+    #[default]
+    F32,
+    /// IEEE binary16: half the bytes; the values held in memory are exactly representable in
+    /// f16 (rounded to nearest even when the model is built), so a file round trip is exact.
+    F16,
+}
+
+impl TexelPrecision {
+    /// Bytes per stored value.
+    pub fn bytes(self) -> usize {
+        match self {
+            TexelPrecision::F32 => 4,
+            TexelPrecision::F16 => 2,
         }
     }
 
     /// Lower-case name (`f32`, `f16`).
     pub fn name(self) -> &'static str {
         match self {
-            BasisPrecision::F32 => "f32",
-            BasisPrecision::F16 => "f16",
+            TexelPrecision::F32 => "f32",
+            TexelPrecision::F16 => "f16",
         }
     }
 
-    /// Round `x` to this precision (identity for f32).
+    /// Round `x` to this precision (identity for f32; values beyond the f16 range become
+    /// infinite, which validation rejects).
     #[inline]
     pub fn round(self, x: f32) -> f32 {
         match self {
-            BasisPrecision::F32 => x,
-            BasisPrecision::F16 => f16::from_f32(x).to_f32(),
+            TexelPrecision::F32 => x,
+            TexelPrecision::F16 => f16::from_f32(x).to_f32(),
+        }
+    }
+}
+
+impl std::str::FromStr for TexelPrecision {
+    type Err = SpmmError;
+
+    /// `f32` or `f16`.
+    fn from_str(s: &str) -> Result<TexelPrecision> {
+        match s {
+            "f32" => Ok(TexelPrecision::F32),
+            "f16" => Ok(TexelPrecision::F16),
+            other => {
+                Err(SpmmError::invalid(format!("texel precision `{other}`: expected f16 or f32")))
+            }
         }
     }
 }
@@ -178,6 +275,9 @@ pub struct SpmmParts {
     pub components: usize,
     /// How the residual bases are stored (values are rounded to it by `from_parts`).
     pub basis_precision: BasisPrecision,
+    /// How the lobe weights and residual coefficients are stored (values are rounded to it by
+    /// `from_parts`).
+    pub texel_precision: TexelPrecision,
     /// The clusters (1 to 256).
     pub clusters: Vec<SpmmCluster>,
     /// Per texel: its cluster.
@@ -204,6 +304,7 @@ pub struct Spmm {
     lights: Sampling,
     components: usize,
     basis_precision: BasisPrecision,
+    texel_precision: TexelPrecision,
     cluster_ids: Vec<u8>,
     /// texels + 1 prefix sums into `lobe_indices` / `lobe_weights`.
     lobe_offsets: Vec<u32>,
@@ -231,6 +332,7 @@ impl Clone for Spmm {
             lights: self.lights.clone(),
             components: self.components,
             basis_precision: self.basis_precision,
+            texel_precision: self.texel_precision,
             cluster_ids: self.cluster_ids.clone(),
             lobe_offsets: self.lobe_offsets.clone(),
             lobe_indices: self.lobe_indices.clone(),
@@ -254,6 +356,7 @@ impl PartialEq for Spmm {
             && self.lights == o.lights
             && self.components == o.components
             && self.basis_precision == o.basis_precision
+            && self.texel_precision == o.texel_precision
             && self.cluster_ids == o.cluster_ids
             && self.lobe_offsets == o.lobe_offsets
             && self.lobe_indices == o.lobe_indices
@@ -272,7 +375,8 @@ fn check(ok: bool, message: impl FnOnce() -> String) -> Result<()> {
 
 impl Spmm {
     /// Build a model from its parts, validating everything (see [`Spmm::validate`]). Residual
-    /// bases are rounded to `parts.basis_precision`.
+    /// bases are rounded to `parts.basis_precision` (per vector), lobe weights and residual
+    /// coefficients to `parts.texel_precision`.
     pub fn from_parts(parts: SpmmParts) -> Result<Spmm> {
         let SpmmParts {
             width,
@@ -281,12 +385,13 @@ impl Spmm {
             lights,
             components,
             basis_precision,
+            texel_precision,
             clusters,
             cluster_ids,
             lobe_counts,
             lobe_indices,
-            lobe_weights,
-            coefficients,
+            mut lobe_weights,
+            mut coefficients,
             meta,
         } = parts;
         let texels = width as u64 * height as u64;
@@ -345,10 +450,29 @@ impl Spmm {
                     cl.components.len()
                 )
             })?;
+            // Checked before rounding: a quantised vector would hide a NaN.
+            let mut values = cl.mean.iter().chain(&cl.components).enumerate();
+            if let Some((i, x)) = values.find(|(_, x)| !x.is_finite()) {
+                return Err(SpmmError::invalid(format!(
+                    "cluster {c} residual basis vector {} value {}: {x} is not finite",
+                    i / vpt.max(1),
+                    i % vpt.max(1),
+                )));
+            }
             dictionary.extend_from_slice(&cl.lobes);
             dictionary_offsets.push(dictionary.len() as u32);
-            basis.extend(cl.mean.iter().map(|&x| basis_precision.round(x)));
-            basis.extend(cl.components.iter().map(|&x| basis_precision.round(x)));
+            let start = basis.len();
+            basis.extend_from_slice(&cl.mean);
+            basis.extend_from_slice(&cl.components);
+            for v in basis[start..].chunks_exact_mut(vpt.max(1)) {
+                basis_precision.round_vector(v);
+            }
+        }
+        for w in lobe_weights.iter_mut().flatten() {
+            *w = texel_precision.round(*w);
+        }
+        for a in coefficients.iter_mut() {
+            *a = texel_precision.round(*a);
         }
         let n_clusters = dictionary_offsets.len() - 1;
         let spmm = Spmm {
@@ -358,6 +482,7 @@ impl Spmm {
             lights,
             components,
             basis_precision,
+            texel_precision,
             cluster_ids,
             lobe_offsets,
             lobe_indices,
@@ -395,6 +520,7 @@ impl Spmm {
             lights: self.lights,
             components: self.components,
             basis_precision: self.basis_precision,
+            texel_precision: self.texel_precision,
             clusters,
             cluster_ids: self.cluster_ids,
             lobe_counts,
@@ -407,8 +533,9 @@ impl Spmm {
 
     /// Check every invariant: array sizes agree, cluster ids and lobe indices are in range, at
     /// most [`MAX_TEXEL_LOBES`] lobes per texel, lobes valid ([`Lobe::validate`]), weights finite
-    /// and non-negative, coefficients and bases finite, bases representable in their precision,
-    /// metadata floats finite. Call it after editing through the `_mut` accessors.
+    /// and non-negative, coefficients and bases finite, bases representable in their precision
+    /// (per vector for snorm8), lobe weights and coefficients representable in the texel
+    /// precision, metadata floats finite. Call it after editing through the `_mut` accessors.
     pub fn validate(&self) -> Result<()> {
         let texels = self.texel_count();
         let n_clusters = self.n_clusters();
@@ -453,9 +580,32 @@ impl Spmm {
                     i % vpt
                 )
             })?;
-            check(self.basis_precision.round(x) == x, || {
-                format!("residual basis value {i} = {x} is not representable in f16")
+        }
+        for (i, v) in self.basis.chunks_exact(vpt.max(1)).enumerate() {
+            let k1 = self.components + 1;
+            check(self.basis_precision.represents(v), || {
+                format!(
+                    "cluster {} residual basis vector {}: values not representable in {}",
+                    i / k1,
+                    i % k1,
+                    self.basis_precision.name()
+                )
             })?;
+        }
+        let tp = self.texel_precision;
+        if let Some(i) = self.lobe_weights.iter().flatten().position(|&x| tp.round(x) != x) {
+            return Err(SpmmError::invalid(format!(
+                "lobe weight value {i} = {} is not representable in {}",
+                self.lobe_weights[i / 3][i % 3],
+                tp.name()
+            )));
+        }
+        if let Some(i) = self.coefficients.iter().position(|&x| tp.round(x) != x) {
+            return Err(SpmmError::invalid(format!(
+                "residual coefficient {i} = {} is not representable in {}",
+                self.coefficients[i],
+                tp.name()
+            )));
         }
         for t in 0..texels {
             let c = self.cluster_ids[t] as usize;
@@ -538,6 +688,11 @@ impl Spmm {
         self.basis_precision
     }
 
+    /// How the lobe weights and residual coefficients are stored.
+    pub fn texel_precision(&self) -> TexelPrecision {
+        self.texel_precision
+    }
+
     pub fn meta(&self) -> &SpmmMeta {
         &self.meta
     }
@@ -589,7 +744,8 @@ impl Spmm {
         &self.coefficients[texel * self.components..(texel + 1) * self.components]
     }
 
-    /// `texel`'s residual coefficients, mutably.
+    /// `texel`'s residual coefficients, mutably (keep them finite and representable in the texel
+    /// precision).
     pub fn coefficients_mut(&mut self, texel: usize) -> &mut [f32] {
         let k = self.components;
         &mut self.coefficients[texel * k..(texel + 1) * k]
@@ -656,12 +812,13 @@ impl Spmm {
         &self.lobe_weights
     }
 
-    /// All texels' lobe weights, mutably (for editing; keep them finite and non-negative).
+    /// All texels' lobe weights, mutably (for editing; keep them finite, non-negative and
+    /// representable in the texel precision).
     pub fn lobe_weights_mut(&mut self) -> &mut [[f32; 3]] {
         &mut self.lobe_weights
     }
 
-    /// `texel`'s lobe weights, mutably.
+    /// `texel`'s lobe weights, mutably (as [`Spmm::lobe_weights_mut`]).
     pub fn weights_mut(&mut self, texel: usize) -> &mut [[f32; 3]] {
         let r = self.lobe_range(texel);
         &mut self.lobe_weights[r]
@@ -696,7 +853,8 @@ impl Spmm {
     }
 
     /// Multiply every texel's lobe weight by `scale(lobe)` (per channel), e.g. to brighten all
-    /// Blinn-Phong lobes. Scales must be finite and non-negative.
+    /// Blinn-Phong lobes, rounding the products to the texel precision. Scales must be finite
+    /// and non-negative.
     ///
     /// # Panics
     /// If a scale is negative or not finite.
@@ -708,7 +866,8 @@ impl Spmm {
                 let s = scale(lobe);
                 assert!(s.iter().all(|x| x.is_finite() && *x >= 0.0), "bad weight scale {s:?}");
                 for ch in 0..3 {
-                    self.lobe_weights[i][ch] *= s[ch];
+                    let w = &mut self.lobe_weights[i][ch];
+                    *w = self.texel_precision.round(*w * s[ch]);
                 }
             }
         }
@@ -985,6 +1144,7 @@ pub(crate) mod test_models {
             lights,
             components: k,
             basis_precision: precision,
+            texel_precision: TexelPrecision::F32,
             clusters,
             cluster_ids,
             lobe_counts,
@@ -1114,6 +1274,7 @@ mod tests {
         for &x in m.residual_basis() {
             assert_eq!(half::f16::from_f32(x).to_f32(), x);
         }
+        assert_eq!(m.texel_precision(), TexelPrecision::F32);
         let mut p32 = parts;
         p32.basis_precision = BasisPrecision::F32;
         p32.clusters[0].mean[0] = 0.1234567;
@@ -1121,6 +1282,72 @@ mod tests {
         assert_eq!(m.components(), 3);
         assert_eq!(m.coefficients(5).len(), 3);
         assert_eq!(m.lobes_of(2).count(), m.lobe_count(2));
+    }
+
+    #[test]
+    fn snorm8_and_f16_texel_rounding() {
+        let m = model();
+        let mut parts = m.clone().into_parts();
+        parts.basis_precision = BasisPrecision::Snorm8;
+        parts.texel_precision = TexelPrecision::F16;
+        // A vector too small to quantise.
+        parts.clusters[1].components[..m.values_per_texel()].fill(1e-33);
+        let q = Spmm::from_parts(parts.clone()).unwrap();
+        assert_eq!(q.basis_precision(), BasisPrecision::Snorm8);
+        assert_eq!(q.texel_precision(), TexelPrecision::F16);
+        for c in 0..q.n_clusters() {
+            for k in 0..=q.components() {
+                let v = if k == 0 { q.cluster_mean(c) } else { q.cluster_component(c, k - 1) };
+                let src = if k == 0 {
+                    &parts.clusters[c].mean[..]
+                } else {
+                    let vpt = q.values_per_texel();
+                    &parts.clusters[c].components[(k - 1) * vpt..k * vpt]
+                };
+                let qv = crate::snorm8::quantise_vector(src);
+                assert_eq!(v, &qv.decoded()[..], "cluster {c} vector {k}");
+                assert_eq!(crate::snorm8::quantise_vector(v), qv);
+            }
+        }
+        assert!(q.cluster_component(1, 0).iter().all(|&x| x == 0.0));
+        for (&x, &y) in q.all_coefficients().iter().zip(&parts.coefficients) {
+            assert_eq!(x, half::f16::from_f32(y).to_f32());
+        }
+        for (x, y) in q.lobe_weights().iter().flatten().zip(parts.lobe_weights.iter().flatten()) {
+            assert_eq!(*x, half::f16::from_f32(*y).to_f32());
+        }
+        // Building again from the model's own parts changes nothing.
+        assert_eq!(Spmm::from_parts(q.clone().into_parts()).unwrap(), q);
+        // Weight edits stay in f16.
+        let mut e = q.clone();
+        e.scale_weights(|_| [1.1, 0.3, 1.0]);
+        e.validate().unwrap();
+        // Values that f16 cannot hold, and a non-finite value that quantisation would hide.
+        let mut big = q.clone().into_parts();
+        big.coefficients[0] = 1e6;
+        assert!(Spmm::from_parts(big).is_err());
+        let mut nan = q.clone().into_parts();
+        nan.clusters[0].components[3] = f32::NAN;
+        let e = Spmm::from_parts(nan).unwrap_err().to_string();
+        assert!(e.contains("not finite"), "{e}");
+        let mut huge = q.into_parts();
+        huge.clusters[0].mean[0] = 1e35;
+        assert!(Spmm::from_parts(huge).is_err());
+    }
+
+    #[test]
+    fn precisions_parse_from_their_names() {
+        for p in [BasisPrecision::F32, BasisPrecision::F16, BasisPrecision::Snorm8] {
+            assert_eq!(p.name().parse::<BasisPrecision>().unwrap(), p);
+        }
+        assert_eq!("u8".parse::<BasisPrecision>().unwrap(), BasisPrecision::Snorm8);
+        assert!("f8".parse::<BasisPrecision>().is_err());
+        for p in [TexelPrecision::F32, TexelPrecision::F16] {
+            assert_eq!(p.name().parse::<TexelPrecision>().unwrap(), p);
+        }
+        assert!("u8".parse::<TexelPrecision>().is_err());
+        assert_eq!((BasisPrecision::Snorm8.bytes(), BasisPrecision::Snorm8.scale_bytes()), (1, 4));
+        assert_eq!(BasisPrecision::F16.scale_bytes(), 0);
     }
 
     #[test]

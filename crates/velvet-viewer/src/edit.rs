@@ -196,7 +196,7 @@ pub(crate) mod tests {
     use rand_pcg::Pcg64Mcg;
     use velvet_brdf::Lobe;
     use velvet_btf::Sampling;
-    use velvet_spmm::model::{BasisPrecision, SpmmCluster, SpmmParts};
+    use velvet_spmm::model::{BasisPrecision, SpmmCluster, SpmmParts, TexelPrecision};
 
     /// A small model with every lobe family in each cluster, tilted lobes and a residual.
     pub(crate) fn test_spmm(seed: u64) -> Spmm {
@@ -251,6 +251,7 @@ pub(crate) mod tests {
             lights,
             components: k,
             basis_precision: BasisPrecision::F32,
+            texel_precision: TexelPrecision::F32,
             clusters,
             cluster_ids: (0..texels).map(|t| (t % 2) as u8).collect(),
             lobe_counts,

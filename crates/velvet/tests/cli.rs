@@ -128,6 +128,51 @@ fn fit_report_and_sample_an_spmm() {
 }
 
 #[test]
+fn fit_with_an_8bit_basis_and_f16_texel_data() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    ok(&["generate", "leather", "--size", "6", "--spp", "1", "-o", "l.vbtf"], d);
+    let fit = [
+        "fit",
+        "l.vbtf",
+        "--clusters",
+        "2",
+        "--components",
+        "3",
+        "--basis",
+        "u8",
+        "--texel-precision",
+        "f16",
+        "-o",
+        "a.spmm",
+    ];
+    ok(&fit, d);
+    let info = ok(&["info", "a.spmm"], d);
+    assert!(info.contains("3 components per cluster (snorm8 basis)"), "{info}");
+    assert!(info.contains("texel data: f16"), "{info}");
+    let j: serde_json::Value = serde_json::from_str(&ok(&["info", "--json", "a.spmm"], d)).unwrap();
+    assert_eq!((&j["basis"], &j["texel_precision"]), (&"snorm8".into(), &"f16".into()));
+    let params = &j["meta"]["fit_params"];
+    assert_eq!(
+        (&params["basis_precision"], &params["texel_precision"]),
+        (&"Snorm8".into(), &"F16".into())
+    );
+    // The stored settings fit the same file again; `snorm8` is the same as `u8`.
+    std::fs::write(d.join("s.json"), params.to_string()).unwrap();
+    ok(&["fit", "l.vbtf", "--settings", "s.json", "-o", "b.spmm"], d);
+    let mut again = fit;
+    (again[7], again[11]) = ("snorm8", "c.spmm");
+    ok(&again, d);
+    let a = std::fs::read(d.join("a.spmm")).unwrap();
+    assert_eq!(a, std::fs::read(d.join("b.spmm")).unwrap());
+    assert_eq!(a, std::fs::read(d.join("c.spmm")).unwrap());
+    let e = fails(&["fit", "l.vbtf", "--basis", "f8", "-o", "x.spmm"], d);
+    assert!(e.contains("--basis") && e.contains("expected f16, f32 or u8"), "{e}");
+    let e = fails(&["fit", "l.vbtf", "--texel-precision", "u8", "-o", "x.spmm"], d);
+    assert!(e.contains("--texel-precision") && e.contains("expected f16 or f32"), "{e}");
+}
+
+#[test]
 fn export_and_import_bonn_formats() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();

@@ -9,7 +9,7 @@ use rand_pcg::Pcg64Mcg;
 use velvet_brdf::{Lobe, LobeModel};
 use velvet_btf::Sampling;
 use velvet_gpu::{ContextOptions, GpuContext};
-use velvet_spmm::model::{BasisPrecision, Spmm, SpmmCluster, SpmmMeta, SpmmParts};
+use velvet_spmm::model::{BasisPrecision, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision};
 
 /// A GPU context, or `None` (with a message) when the machine has no adapter. Under `CI` a
 /// missing adapter fails the test instead.
@@ -87,6 +87,7 @@ pub fn random_spmm(
         lights,
         components: k,
         basis_precision: precision,
+        texel_precision: TexelPrecision::F32,
         clusters,
         cluster_ids,
         lobe_counts,

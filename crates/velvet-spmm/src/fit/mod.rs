@@ -33,7 +33,8 @@
 //!    while the error falls; RGB weights by NNLS.
 //! 6. **residual**: per cluster, eps = B - analytic over the captured grid; mean and
 //!    [`FitOptions::components`] principal components by subspace iteration ([`pca`]), rounded
-//!    to the basis precision.
+//!    to the basis precision (f16 per value; snorm8 per vector, one scale each). Every later
+//!    stage fits against the rounded basis.
 //! 7. **refinement** ([`FitOptions::rounds`]): every texel's lobes are selected again, this time
 //!    jointly with the residual basis (lobe weights and residual coefficients minimise the
 //!    error with all components together), in its own cluster and in the
@@ -49,7 +50,11 @@
 //!    [`FitOptions::sharp_max_lobes`] moved lobes proposed by the most texels join the
 //!    dictionary; texels whose proposal needs another keep their lobes. The changed clusters'
 //!    residual bases are recomputed.
-//! 9. **coefficients**: per texel by least squares against its cluster's rounded basis.
+//! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`]; then per texel
+//!    the residual coefficients by least squares against its cluster's rounded basis (a `K x K`
+//!    system of the rounded components' Gram matrix), so they absorb part of the basis'
+//!    rounding or quantisation error and of the weights' rounding, and are rounded in turn.
+//!    The fit statistics are those of the model as stored.
 
 pub mod blasso;
 pub mod candidates;
@@ -71,7 +76,7 @@ use velvet_btf::{Btf, BtfData};
 use crate::error::{Result, SpmmError};
 use crate::model::{
     BasisPrecision, FitStats, MAX_CLUSTERS, MAX_COMPONENTS, MAX_TEXEL_LOBES, Spmm, SpmmCluster,
-    SpmmMeta, SpmmParts,
+    SpmmMeta, SpmmParts, TexelPrecision,
 };
 use candidates::{Candidates, Grid};
 use refine::{RefineOptions, fit_representative};
@@ -102,8 +107,12 @@ pub struct FitOptions {
     /// clusters of an 81 x 81 direction BTF the file stays within 1:100 of the 8-bit table).
     pub components: usize,
     /// Storage of the residual bases. Default f16 (its rounding error, about 5e-4 relative,
-    /// is far below the fit error).
+    /// is far below the fit error); snorm8 halves the bytes again (one byte per value and an
+    /// f32 scale per vector, an error of up to 1/254 of the vector's largest value).
     pub basis_precision: BasisPrecision,
+    /// Storage of the per-texel lobe weights and residual coefficients. Default f32; f16
+    /// halves them (2^-11 relative rounding).
+    pub texel_precision: TexelPrecision,
     /// Seed of every random choice. Default 1.
     pub seed: u64,
     /// Dimensions of the clustering features. Default 24.
@@ -180,6 +189,7 @@ impl Default for FitOptions {
             representative_lobes: 6,
             components: 5,
             basis_precision: BasisPrecision::F16,
+            texel_precision: TexelPrecision::F32,
             seed: 1,
             feature_dims: 24,
             feature_pairs: 8192,
@@ -874,7 +884,12 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         members.retain(|m| !m.is_empty());
     }
 
-    // 9. Coefficients and errors of every texel against its cluster's basis.
+    // 9. Lobe weights at the texel precision; coefficients and errors of every texel against
+    // its cluster's (rounded) basis, the coefficients rounded too.
+    let tp = opts.texel_precision;
+    for w in texel_lobes.iter_mut().flatten() {
+        w.1 = w.1.map(|x| tp.round(x));
+    }
     progress.stage("coefficients", n_texels as u64);
     let results: Vec<(Vec<f32>, f64, f64, f32)> = (0..n_texels)
         .into_par_iter()
@@ -888,7 +903,8 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
                     *x = bv - av;
                 }
                 let ea = linalg::dot_f32(e, e);
-                let coef = bases[c].coefficients(e);
+                let coef: Vec<f32> =
+                    bases[c].coefficients(e).iter().map(|&x| tp.round(x)).collect();
                 let ef = bases[c].error(b, a, &coef, scratch);
                 let bmax = b.iter().fold(0f32, |a, &x| a.max(x));
                 progress.advance(1);
@@ -953,6 +969,7 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         lights: btf.lights().clone(),
         components: k,
         basis_precision: opts.basis_precision,
+        texel_precision: opts.texel_precision,
         clusters,
         cluster_ids,
         lobe_counts,
@@ -1242,6 +1259,66 @@ mod tests {
         lights.sort_unstable();
         lights.dedup();
         assert!(lights.len() >= 72, "{} distinct lights", lights.len());
+    }
+
+    #[test]
+    fn snorm8_bases_and_f16_texel_data_are_fitted_as_stored() {
+        let btf = known_lobe_btf(0.01);
+        let base =
+            FitOptions { clusters: 2, representatives: 1, components: 3, ..Default::default() };
+        let small = FitOptions {
+            basis_precision: BasisPrecision::Snorm8,
+            texel_precision: TexelPrecision::F16,
+            ..base.clone()
+        };
+        let (a, b) =
+            (fit(&btf, &base, &NoProgress).unwrap(), fit(&btf, &small, &NoProgress).unwrap());
+        assert_eq!(
+            (b.basis_precision(), b.texel_precision()),
+            (BasisPrecision::Snorm8, TexelPrecision::F16)
+        );
+        assert_eq!(b.meta().fit_params["texel_precision"], "F16");
+        assert_eq!(b.meta().fit_params["basis_precision"], "Snorm8");
+        // The statistics are those of the stored model.
+        let stats = b.meta().fit_stats.clone().unwrap();
+        let k = Some(small.components);
+        let (ra, rf) = (rmse(&b, &btf, None), rmse(&b, &btf, k));
+        assert!((ra - stats.rmse_analytic).abs() < 1e-6 && (rf - stats.rmse).abs() < 1e-6);
+        // Each texel's coefficients solve its least-squares problem against the stored
+        // (quantised) basis, up to their f16 rounding.
+        let vpt = btf.values_per_texel();
+        let (mut bv, mut av) = (vec![0f32; vpt], vec![0f32; vpt]);
+        for t in 0..b.texel_count() {
+            let c = b.cluster_of(t);
+            btf.texel_abrdf(t, &mut bv);
+            b.eval_texel_captured(t, None, &mut av);
+            let e: Vec<f64> = (0..vpt)
+                .map(|i| bv[i] as f64 - av[i] as f64 - b.cluster_mean(c)[i] as f64)
+                .collect();
+            let kk = b.components();
+            let mut g = vec![0f64; kk * kk];
+            let mut rhs = vec![0f64; kk];
+            for p in 0..kk {
+                let up = b.cluster_component(c, p);
+                rhs[p] = (0..vpt).map(|i| up[i] as f64 * e[i]).sum();
+                for q in 0..kk {
+                    let uq = b.cluster_component(c, q);
+                    g[p * kk + q] = (0..vpt).map(|i| up[i] as f64 * uq[i] as f64).sum();
+                }
+            }
+            assert!(linalg::cholesky_solve(&mut g, kk, &mut rhs));
+            for (q, (&x, &y)) in b.coefficients(t).iter().zip(&rhs).enumerate() {
+                assert!(
+                    (x as f64 - y).abs() <= 2e-3 * y.abs() + 1e-4,
+                    "texel {t} coefficient {q}: stored {x}, least squares {y}"
+                );
+            }
+        }
+        // A quarter of the basis bytes and half the texel bytes cost little.
+        let r16 = rmse(&a, &btf, k);
+        assert!(rf <= 1.1 * r16, "snorm8 + f16 RMSE {rf} against {r16}");
+        assert!(b.payload_bytes() < a.payload_bytes());
+        eprintln!("RMSE f16 basis {r16:e}, snorm8 basis + f16 texel data {rf:e}");
     }
 
     #[test]

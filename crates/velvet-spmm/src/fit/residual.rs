@@ -1,7 +1,11 @@
 //! The residual local PCA of one cluster (Mueller et al. 2003, "Compression and real-time
 //! rendering of measured BTFs using local PCA"): the mean and leading principal components of
-//! `eps = B - analytic` over the cluster's texels, rounded to the basis precision, and the
-//! least-squares coefficients of one texel against the rounded basis.
+//! `eps = B - analytic` over the cluster's texels, rounded to the basis precision (per value
+//! for f16, per vector for snorm8: [`crate::snorm8`]), and the least-squares coefficients of one
+//! texel against the rounded basis. Because every coefficient is solved against the basis as
+//! stored (its `K x K` normal equations use the Gram matrix of the rounded components), the
+//! coefficients absorb the part of the rounding error that lies in the span of the components,
+//! and a texel's error is never larger than with the coefficients of the unrounded basis.
 
 use rayon::prelude::*;
 use velvet_btf::Btf;
@@ -126,9 +130,13 @@ pub(crate) fn cluster_basis(
     };
     let p = pca::pca(members.len(), vpt, &rows, k, opts.oversample, opts.iters, opts.seed);
     let prec = opts.precision;
-    let mean: Vec<f32> = p.mean.iter().map(|&x| prec.round(x)).collect();
-    let mut comps: Vec<f32> = p.components.iter().map(|&x| prec.round(x)).collect();
+    let mut mean = p.mean;
+    prec.round_vector(&mut mean);
+    let mut comps = p.components;
     comps.resize(k * vpt, 0.0);
+    for v in comps.chunks_exact_mut(vpt) {
+        prec.round_vector(v);
+    }
     ResidualBasis::new(mean, comps, k)
 }
 
@@ -221,6 +229,90 @@ mod tests {
             &lobes,
             &ResidualOptions { precision: BasisPrecision::F16, ..opts },
         );
-        assert!(h.comps.iter().chain(&h.mean).all(|&x| BasisPrecision::F16.round(x) == x));
+        assert!(BasisPrecision::F16.represents(&h.mean));
+        assert!(BasisPrecision::F16.represents(&h.comps));
+    }
+
+    /// A cluster of texels whose residuals span more dimensions than the basis keeps, with its
+    /// table, lobes and members.
+    fn noisy_cluster() -> (Btf, DictTable, Vec<TexelLobes>, Vec<usize>) {
+        let (views, lights) = (small_sampling(9, 0.1), small_sampling(8, 0.5));
+        let grid = Grid::new(&views, &lights);
+        let lobe = Lobe::with_tilt(LobeModel::Lambertian, [0.0; 3], 0.1, 0.5);
+        let table = DictTable::new(&grid, vec![lobe]);
+        let mut btf =
+            Btf::zeros(8, 6, views.clone(), lights.clone(), Storage::F32, BtfMeta::default())
+                .unwrap();
+        let vpt = btf.values_per_texel();
+        let mut rng = Pcg64Mcg::seed_from_u64(21);
+        // A few strong shapes, one with a peak that sets its vector's snorm8 scale, and noise.
+        let mut shapes: Vec<Vec<f32>> =
+            (0..4).map(|_| (0..vpt).map(|_| rng.random_range(-0.05f32..0.05)).collect()).collect();
+        shapes[0][7] = 0.6;
+        let weights: Vec<[f32; 3]> = (0..48).map(|t| [0.2 + 0.005 * t as f32, 0.3, 0.1]).collect();
+        let noise: Vec<f32> = (0..48 * vpt).map(|_| rng.random_range(-0.004f32..0.004)).collect();
+        btf.par_fill_texels(|t, out| {
+            let mut a = vec![0f32; vpt];
+            table.analytic(&[(0, weights[t])], &mut a);
+            let s = [1.0, (t as f32 * 0.7).sin(), (t as f32 * 1.3).cos(), (t as f32 * 0.3).sin()];
+            for i in 0..vpt {
+                out[i] = a[i] + noise[t * vpt + i];
+                for (q, shape) in shapes.iter().enumerate() {
+                    out[i] += s[q] * shape[i];
+                }
+            }
+        });
+        let lobes: Vec<TexelLobes> = (0..48).map(|t| vec![(0, weights[t])]).collect();
+        (btf, table, lobes, (0..48).collect())
+    }
+
+    #[test]
+    fn coefficients_refitted_to_the_snorm8_basis_are_never_worse_than_the_old_ones() {
+        let (btf, table, lobes, members) = noisy_cluster();
+        let vpt = btf.values_per_texel();
+        for k in [1, 2, 3, 5] {
+            let opts = ResidualOptions {
+                components: k,
+                precision: BasisPrecision::F32,
+                oversample: 4,
+                iters: 4,
+                seed: 3,
+            };
+            let exact = cluster_basis(&btf, &table, &members, &lobes, &opts);
+            let q = cluster_basis(
+                &btf,
+                &table,
+                &members,
+                &lobes,
+                &ResidualOptions { precision: BasisPrecision::Snorm8, ..opts },
+            );
+            // The same principal components, quantised one vector at a time.
+            let mut mean = exact.mean.clone();
+            crate::snorm8::round_vector(&mut mean);
+            assert_eq!(q.mean, mean);
+            for (a, b) in q.comps.chunks_exact(vpt).zip(exact.comps.chunks_exact(vpt)) {
+                assert_eq!(a, &crate::snorm8::quantise_vector(b).decoded()[..]);
+                assert!(BasisPrecision::Snorm8.represents(a));
+            }
+            let (mut b, mut a, mut scratch) = (vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt]);
+            let (mut sum_old, mut sum_new) = (0.0, 0.0);
+            for &t in &members {
+                btf.texel_abrdf(t, &mut b);
+                table.analytic(&lobes[t], &mut a);
+                let e: Vec<f32> = b.iter().zip(&a).map(|(x, y)| x - y).collect();
+                let old = exact.coefficients(&mut e.clone());
+                let new = q.coefficients(&mut e.clone());
+                let err_old = q.error(&b, &a, &old, &mut scratch);
+                let err_new = q.error(&b, &a, &new, &mut scratch);
+                assert!(
+                    err_new <= err_old * (1.0 + 1e-5) + 1e-12,
+                    "K {k} texel {t}: refitted {err_new:e} > kept {err_old:e}"
+                );
+                sum_old += err_old;
+                sum_new += err_new;
+            }
+            assert!(sum_new < sum_old, "K {k}: refitting gains nothing ({sum_new} vs {sum_old})");
+            eprintln!("K {k}: squared error {sum_old:e} kept, {sum_new:e} refitted");
+        }
     }
 }

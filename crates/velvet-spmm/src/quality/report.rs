@@ -65,14 +65,15 @@ pub fn default_pairs(views: &Sampling, lights: &Sampling) -> Vec<(usize, usize)>
 }
 
 /// Bytes of the same `.spmm` file holding fewer residual components: with `k` components
-/// every cluster stores `K - k` fewer basis vectors and every texel `K - k` fewer f32
-/// coefficients; the analytic part alone also drops the means (section padding, at most 8
-/// bytes a section, is ignored).
+/// every cluster stores `K - k` fewer basis vectors (with their scales, for snorm8) and every
+/// texel `K - k` fewer coefficients; the analytic part alone also drops the means (section
+/// padding, at most 8 bytes a section, is ignored).
 pub fn spmm_bytes_at(spmm: &Spmm, file_bytes: u64, level: Level) -> u64 {
+    let bp = spmm.basis_precision();
     let vec_bytes = spmm.n_clusters() as u64
-        * spmm.values_per_texel() as u64
-        * spmm.basis_precision().bytes() as u64;
-    let per_component = vec_bytes + spmm.texel_count() as u64 * 4;
+        * (spmm.values_per_texel() as u64 * bp.bytes() as u64 + bp.scale_bytes() as u64);
+    let per_component =
+        vec_bytes + spmm.texel_count() as u64 * spmm.texel_precision().bytes() as u64;
     let k = spmm.components() as u64;
     match level {
         Some(j) => file_bytes.saturating_sub(k.saturating_sub(j as u64) * per_component),

@@ -3,9 +3,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow};
 use velvet_spmm::fit::{FitOptions, fit};
-use velvet_spmm::model::BasisPrecision;
 
 use crate::progress::Stages;
 
@@ -28,9 +27,13 @@ pub struct Args {
     /// Representative texels fully fitted per cluster.
     #[arg(long)]
     pub representatives: Option<usize>,
-    /// Storage of the residual bases: f16 or f32.
-    #[arg(long)]
+    /// Storage of the residual bases: f16, f32, or u8 (also `snorm8`: one signed byte per value
+    /// and an f32 scale per basis vector).
+    #[arg(long, value_name = "f16|f32|u8")]
     pub basis: Option<String>,
+    /// Storage of the per-texel lobe weights and residual coefficients: f32 or f16.
+    #[arg(long, value_name = "f16|f32")]
+    pub texel_precision: Option<String>,
     /// Narrowest lobe, as a fraction of the captured directions' spacing (default 0.5; 0: no
     /// bound). Lobes narrower than the sampling can pin down peak unseen between samples.
     #[arg(long, value_name = "FRACTION")]
@@ -74,11 +77,10 @@ pub fn options(a: &Args) -> Result<FitOptions> {
         o.min_lobe_width = v;
     }
     if let Some(b) = &a.basis {
-        o.basis_precision = match b.as_str() {
-            "f16" => BasisPrecision::F16,
-            "f32" => BasisPrecision::F32,
-            other => bail!("--basis `{other}`: expected f16 or f32"),
-        };
+        o.basis_precision = b.parse().map_err(|e| anyhow!("--basis: {e}"))?;
+    }
+    if let Some(t) = &a.texel_precision {
+        o.texel_precision = t.parse().map_err(|e| anyhow!("--texel-precision: {e}"))?;
     }
     o.validate()?;
     Ok(o)
@@ -103,12 +105,15 @@ pub fn run(a: Args) -> Result<()> {
     let raw8 =
         spmm.texel_count() as u64 * spmm.views().len() as u64 * spmm.lights().len() as u64 * 3;
     eprint!(
-        "{}: {} x {} texels, {} clusters, {} components, {:.2} MB (1:{:.0} against 8-bit)",
+        "{}: {} x {} texels, {} clusters, {} components ({} basis, {} texel data), {:.2} MB \
+         (1:{:.0} against 8-bit)",
         a.output.display(),
         spmm.width(),
         spmm.height(),
         spmm.n_clusters(),
         spmm.components(),
+        spmm.basis_precision().name(),
+        spmm.texel_precision().name(),
         bytes as f64 / 1e6,
         raw8 as f64 / bytes.max(1) as f64,
     );

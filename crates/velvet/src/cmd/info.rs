@@ -188,6 +188,7 @@ fn info_spmm(a: &ResolvedArgs) -> Result<()> {
             "dictionary_lobes": dict, "mean_lobes_per_texel": lobes as f64 / texels.max(1) as f64,
             "lobe_families": fam, "compression_vs_8bit": ratio,
             "basis": spmm.basis_precision().name(),
+            "texel_precision": spmm.texel_precision().name(),
             "meta": serde_json::to_value(spmm.meta())?,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
@@ -214,6 +215,10 @@ fn info_spmm(a: &ResolvedArgs) -> Result<()> {
         "residual:   {} components per cluster ({} basis)",
         spmm.components(),
         spmm.basis_precision().name()
+    );
+    println!(
+        "texel data: {} lobe weights and residual coefficients",
+        spmm.texel_precision().name()
     );
     println!("payload:    {}", fmt_bytes(spmm.payload_bytes()));
     println!("ratio:      1:{ratio:.0} against the 8-bit BTF ({})", fmt_bytes(raw8));
