@@ -176,6 +176,14 @@ impl TexelPrecision {
         }
     }
 
+    /// The largest finite value (`f32::MAX`, or 65504 for f16).
+    pub fn max(self) -> f32 {
+        match self {
+            TexelPrecision::F32 => f32::MAX,
+            TexelPrecision::F16 => f16::MAX.to_f32(),
+        }
+    }
+
     /// Round `x` to this precision (identity for f32; values beyond the f16 range become
     /// infinite, which validation rejects).
     #[inline]
@@ -468,6 +476,22 @@ impl Spmm {
                 basis_precision.round_vector(v);
             }
         }
+        let max = texel_precision.max();
+        if let Some(i) = lobe_weights.iter().flatten().position(|x| x.abs() > max) {
+            return Err(SpmmError::invalid(format!(
+                "lobe weight value {i} = {} is outside the {} range (at most {max})",
+                lobe_weights[i / 3][i % 3],
+                texel_precision.name()
+            )));
+        }
+        if let Some(i) = coefficients.iter().position(|x| x.abs() > max) {
+            return Err(SpmmError::invalid(format!(
+                "residual coefficient {i} = {} is outside the {} range (at most {max} in \
+                 magnitude)",
+                coefficients[i],
+                texel_precision.name()
+            )));
+        }
         for w in lobe_weights.iter_mut().flatten() {
             *w = texel_precision.round(*w);
         }
@@ -593,14 +617,16 @@ impl Spmm {
             })?;
         }
         let tp = self.texel_precision;
-        if let Some(i) = self.lobe_weights.iter().flatten().position(|&x| tp.round(x) != x) {
+        // Non-finite values are reported by the checks below.
+        let unrepresentable = |x: f32| x.is_finite() && tp.round(x) != x;
+        if let Some(i) = self.lobe_weights.iter().flatten().position(|&x| unrepresentable(x)) {
             return Err(SpmmError::invalid(format!(
                 "lobe weight value {i} = {} is not representable in {}",
                 self.lobe_weights[i / 3][i % 3],
                 tp.name()
             )));
         }
-        if let Some(i) = self.coefficients.iter().position(|&x| tp.round(x) != x) {
+        if let Some(i) = self.coefficients.iter().position(|&x| unrepresentable(x)) {
             return Err(SpmmError::invalid(format!(
                 "residual coefficient {i} = {} is not representable in {}",
                 self.coefficients[i],
@@ -853,8 +879,8 @@ impl Spmm {
     }
 
     /// Multiply every texel's lobe weight by `scale(lobe)` (per channel), e.g. to brighten all
-    /// Blinn-Phong lobes, rounding the products to the texel precision. Scales must be finite
-    /// and non-negative.
+    /// Blinn-Phong lobes, rounding the products to the texel precision (and clamping them to
+    /// its largest value, [`TexelPrecision::max`]). Scales must be finite and non-negative.
     ///
     /// # Panics
     /// If a scale is negative or not finite.
@@ -867,7 +893,7 @@ impl Spmm {
                 assert!(s.iter().all(|x| x.is_finite() && *x >= 0.0), "bad weight scale {s:?}");
                 for ch in 0..3 {
                     let w = &mut self.lobe_weights[i][ch];
-                    *w = self.texel_precision.round(*w * s[ch]);
+                    *w = self.texel_precision.round((*w * s[ch]).min(self.texel_precision.max()));
                 }
             }
         }
@@ -1324,8 +1350,16 @@ mod tests {
         e.validate().unwrap();
         // Values that f16 cannot hold, and a non-finite value that quantisation would hide.
         let mut big = q.clone().into_parts();
-        big.coefficients[0] = 1e6;
-        assert!(Spmm::from_parts(big).is_err());
+        big.coefficients[0] = -1e6;
+        let e = Spmm::from_parts(big).unwrap_err().to_string();
+        assert!(e.contains("outside the f16 range"), "{e}");
+        let mut big = q.clone().into_parts();
+        big.lobe_weights[0][1] = 70_000.0;
+        let e = Spmm::from_parts(big).unwrap_err().to_string();
+        assert!(e.contains("lobe weight value 1 = 70000 is outside the f16 range"), "{e}");
+        let mut e = q.clone();
+        e.scale_weights(|_| [1e9, 1.0, 1.0]);
+        e.validate().unwrap();
         let mut nan = q.clone().into_parts();
         nan.clusters[0].components[3] = f32::NAN;
         let e = Spmm::from_parts(nan).unwrap_err().to_string();

@@ -50,11 +50,12 @@
 //!    [`FitOptions::sharp_max_lobes`] moved lobes proposed by the most texels join the
 //!    dictionary; texels whose proposal needs another keep their lobes. The changed clusters'
 //!    residual bases are recomputed.
-//! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`]; then per texel
-//!    the residual coefficients by least squares against its cluster's rounded basis (a `K x K`
-//!    system of the rounded components' Gram matrix), so they absorb part of the basis'
-//!    rounding or quantisation error and of the weights' rounding, and are rounded in turn.
-//!    The fit statistics are those of the model as stored.
+//! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`] (and clamped to
+//!    its range: f16 holds at most 65504, and a lobe whose values are tiny can take a larger
+//!    weight); then per texel the residual coefficients by least squares against its cluster's
+//!    rounded basis (a `K x K` system of the rounded components' Gram matrix), so they absorb
+//!    part of the basis' rounding or quantisation error and of the weights' rounding, and are
+//!    rounded in turn. The fit statistics are those of the model as stored.
 
 pub mod blasso;
 pub mod candidates;
@@ -884,11 +885,13 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         members.retain(|m| !m.is_empty());
     }
 
-    // 9. Lobe weights at the texel precision; coefficients and errors of every texel against
-    // its cluster's (rounded) basis, the coefficients rounded too.
+    // 9. Lobe weights at the texel precision (clamped to its range: a lobe whose values over
+    // the grid are tiny can take a weight beyond f16's 65504); coefficients and errors of
+    // every texel against its cluster's (rounded) basis, the coefficients rounded too.
     let tp = opts.texel_precision;
+    let clamp = |x: f32| tp.round(x.clamp(-tp.max(), tp.max()));
     for w in texel_lobes.iter_mut().flatten() {
-        w.1 = w.1.map(|x| tp.round(x));
+        w.1 = w.1.map(clamp);
     }
     progress.stage("coefficients", n_texels as u64);
     let results: Vec<(Vec<f32>, f64, f64, f32)> = (0..n_texels)
@@ -903,8 +906,7 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
                     *x = bv - av;
                 }
                 let ea = linalg::dot_f32(e, e);
-                let coef: Vec<f32> =
-                    bases[c].coefficients(e).iter().map(|&x| tp.round(x)).collect();
+                let coef: Vec<f32> = bases[c].coefficients(e).iter().map(|&x| clamp(x)).collect();
                 let ef = bases[c].error(b, a, &coef, scratch);
                 let bmax = b.iter().fold(0f32, |a, &x| a.max(x));
                 progress.advance(1);
@@ -1319,6 +1321,38 @@ mod tests {
         assert!(rf <= 1.1 * r16, "snorm8 + f16 RMSE {rf} against {r16}");
         assert!(b.payload_bytes() < a.payload_bytes());
         eprintln!("RMSE f16 basis {r16:e}, snorm8 basis + f16 texel data {rf:e}");
+    }
+
+    #[test]
+    fn f16_texel_data_beyond_its_range_is_clamped() {
+        // A Lambertian texel 10^5 times too bright needs a weight beyond f16's 65504.
+        let (views, lights) = (small_sampling(9, 0.2), small_sampling(7, 0.7));
+        let mut btf =
+            Btf::zeros(2, 2, views.clone(), lights.clone(), Storage::F32, BtfMeta::default())
+                .unwrap();
+        let lobe = Lobe::with_tilt(LobeModel::Lambertian, [0.0; 3], 0.0, 0.0);
+        btf.par_fill_texels(|t, out| {
+            for (v, wo) in views.directions().iter().enumerate() {
+                for (l, wi) in lights.directions().iter().enumerate() {
+                    let i = (v * lights.len() + l) * 3;
+                    let x = (1.0 + t as f32) * 1e5 * lobe.eval(*wi, *wo);
+                    out[i..i + 3].copy_from_slice(&[x, 0.5 * x, 0.2 * x]);
+                }
+            }
+        });
+        let opts = FitOptions {
+            clusters: 1,
+            representatives: 1,
+            components: 2,
+            texel_precision: TexelPrecision::F16,
+            ..FitOptions::default()
+        };
+        let spmm = fit(&btf, &opts, &NoProgress).unwrap();
+        let max = half::f16::MAX.to_f32();
+        let w = spmm.lobe_weights().iter().flatten().fold(0f32, |m, &x| m.max(x));
+        assert_eq!(w, max, "the largest weight is clamped to f16's largest value");
+        assert!(spmm.all_coefficients().iter().all(|x| x.abs() <= max));
+        spmm.validate().unwrap();
     }
 
     #[test]

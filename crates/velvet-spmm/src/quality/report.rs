@@ -391,6 +391,7 @@ pub(crate) fn run(
             "clusters": spmm.n_clusters(),
             "components": kk,
             "basis_precision": spmm.basis_precision().name(),
+            "texel_precision": spmm.texel_precision().name(),
             "file_bytes": file_bytes,
             "payload_bytes": payload,
             "source": spmm.meta().source,
@@ -584,10 +585,12 @@ fn markdown(
     );
     let _ = writeln!(
         m,
-        "SPMM: {} clusters, {} residual components, residual bases in {}, file {} bytes.  ",
+        "SPMM: {} clusters, {} residual components, residual bases in {}, lobe weights and \
+         coefficients in {}, file {} bytes.  ",
         spmm.n_clusters(),
         spmm.components(),
         spmm.basis_precision().name(),
+        spmm.texel_precision().name(),
         s.compression.file_bytes
     );
     let _ = writeln!(
@@ -856,6 +859,27 @@ mod tests {
         assert_eq!(spmm_bytes_at(&spmm, 10_000, Some(1)), 10_000 - 3 * 120);
         assert_eq!(spmm_bytes_at(&spmm, 10_000, None), 10_000 - 4 * 120 - 72);
         assert_eq!(spmm_bytes_at(&spmm, 10, None), 0);
+        // snorm8 bases and f16 texel data: 2 x (18 + 4) + 12 x 2 = 68 bytes per component,
+        // and the same difference between the real files.
+        let mut parts = spmm.into_parts();
+        parts.basis_precision = BasisPrecision::Snorm8;
+        parts.texel_precision = crate::model::TexelPrecision::F16;
+        let small = Spmm::from_parts(parts.clone()).unwrap();
+        assert_eq!(spmm_bytes_at(&small, 10_000, Some(1)), 10_000 - 3 * 68);
+        assert_eq!(spmm_bytes_at(&small, 10_000, None), 10_000 - 4 * 68 - 44);
+        for k in [1, 3] {
+            let mut p = parts.clone();
+            p.components = k;
+            for c in &mut p.clusters {
+                c.components.truncate(k * 18);
+            }
+            p.coefficients = p.coefficients.chunks_exact(4).flat_map(|a| a[..k].to_vec()).collect();
+            let fewer = Spmm::from_parts(p).unwrap();
+            let (full, less) = (small.payload_bytes(), fewer.payload_bytes());
+            let estimate = spmm_bytes_at(&small, full, Some(k));
+            // Within the section padding (at most 7 bytes in each of 3 sections).
+            assert!(estimate.abs_diff(less) <= 21, "K {k}: {estimate} vs {less}");
+        }
     }
 
     #[test]
