@@ -96,7 +96,8 @@ pub const LUMINANCE: [f32; 3] = [0.2126, 0.7152, 0.0722];
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FitOptions {
-    /// Texel clusters (1 to 256; a cluster id is one byte). Default 32, as in the paper.
+    /// Texel clusters (1 to 256; a cluster id is one byte). Default 48 (the paper uses 32; the
+    /// 8-bit basis leaves room for more at the same bytes).
     pub clusters: usize,
     /// Representative texels fully fitted per cluster. Default 4.
     pub representatives: usize,
@@ -104,15 +105,17 @@ pub struct FitOptions {
     pub max_lobes: usize,
     /// Most lobes BLasso selects for one representative. Default 6.
     pub representative_lobes: usize,
-    /// Residual principal components kept per cluster. Default 5 (at 256 x 256 texels and 32
-    /// clusters of an 81 x 81 direction BTF the file stays within 1:100 of the 8-bit table).
+    /// Residual principal components kept per cluster. Default 8 (at 256 x 256 texels, 48
+    /// clusters, an 8-bit basis and f16 texel data, an 81 x 81 direction BTF's file stays
+    /// within 1:100 of the 8-bit table; the GPU keeps up to 8 in registers).
     pub components: usize,
-    /// Storage of the residual bases. Default f16 (its rounding error, about 5e-4 relative,
-    /// is far below the fit error); snorm8 halves the bytes again (one byte per value and an
-    /// f32 scale per vector, an error of up to 1/254 of the vector's largest value).
+    /// Storage of the residual bases. Default snorm8 (one byte per value and an f32 scale per
+    /// vector, an error of up to 1/254 of the vector's largest value, which the coefficients,
+    /// solved against the quantised basis, partly absorb); f16 (about 5e-4 relative) takes
+    /// twice the bytes, f32 four times.
     pub basis_precision: BasisPrecision,
-    /// Storage of the per-texel lobe weights and residual coefficients. Default f32; f16
-    /// halves them (2^-11 relative rounding).
+    /// Storage of the per-texel lobe weights and residual coefficients. Default f16 (2^-11
+    /// relative rounding, far below the fit error); f32 takes twice the bytes.
     pub texel_precision: TexelPrecision,
     /// Seed of every random choice. Default 1.
     pub seed: u64,
@@ -184,13 +187,13 @@ pub struct FitOptions {
 impl Default for FitOptions {
     fn default() -> Self {
         FitOptions {
-            clusters: 32,
+            clusters: 48,
             representatives: 4,
             max_lobes: 4,
             representative_lobes: 6,
-            components: 5,
-            basis_precision: BasisPrecision::F16,
-            texel_precision: TexelPrecision::F32,
+            components: 8,
+            basis_precision: BasisPrecision::Snorm8,
+            texel_precision: TexelPrecision::F16,
             seed: 1,
             feature_dims: 24,
             feature_pairs: 8192,
@@ -1202,6 +1205,7 @@ mod tests {
             representatives: 1,
             components: 16,
             basis_precision: BasisPrecision::F32,
+            texel_precision: TexelPrecision::F32,
             ..FitOptions::default()
         };
         let spmm = fit(&btf, &opts, &NoProgress).unwrap();
@@ -1266,8 +1270,14 @@ mod tests {
     #[test]
     fn snorm8_bases_and_f16_texel_data_are_fitted_as_stored() {
         let btf = known_lobe_btf(0.01);
-        let base =
-            FitOptions { clusters: 2, representatives: 1, components: 3, ..Default::default() };
+        let base = FitOptions {
+            clusters: 2,
+            representatives: 1,
+            components: 3,
+            basis_precision: BasisPrecision::F16,
+            texel_precision: TexelPrecision::F32,
+            ..Default::default()
+        };
         let small = FitOptions {
             basis_precision: BasisPrecision::Snorm8,
             texel_precision: TexelPrecision::F16,
