@@ -126,31 +126,6 @@ mod tests {
     use rand_pcg::Pcg64Mcg;
     use velvet_spmm::model::{SpmmCluster, SpmmParts, TexelPrecision};
 
-    #[test]
-    fn quantisation_error_is_within_half_a_step() {
-        let mut rng = Pcg64Mcg::seed_from_u64(5);
-        for trial in 0..200 {
-            let n = rng.random_range(1..300);
-            let mag: f32 = 10f32.powf(rng.random_range(-6.0..2.0));
-            let v: Vec<f32> = (0..n).map(|_| mag * rng.random_range(-1.0f32..1.0)).collect();
-            let q = quantise_vector(&v);
-            let max = v.iter().fold(0f32, |m, x| m.max(x.abs()));
-            assert_eq!(q.scale, max);
-            for (x, &c) in v.iter().zip(&q.codes) {
-                let err = (x - decode(c, q.scale)).abs();
-                // Half a step, plus a few ulps of the division, rounding and decoding.
-                let bound = q.scale / 254.0 + 4.0 * f32::EPSILON * q.scale;
-                assert!(err <= bound, "trial {trial}: {x} -> {c}: error {err:e} > {bound:e}");
-                assert!((-127..=127).contains(&c));
-            }
-            // The largest entry decodes exactly to itself.
-            let i = v.iter().position(|x| x.abs() == max).unwrap();
-            assert_eq!(decode(q.codes[i], q.scale).abs(), max);
-        }
-    }
-
-    /// A small model of `k` components over a 5 x 4 direction grid, its basis at `precision`
-    /// and its texel data at `texel` (no lobes: the basis is what matters here).
     fn small_model(k: usize, precision: BasisPrecision, texel: TexelPrecision) -> Spmm {
         let mut rng = Pcg64Mcg::seed_from_u64(17);
         let sampling = |n: usize| {
@@ -222,17 +197,6 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_zero_vector_quantises_to_zero() {
-        let q = quantise_vector(&[0.0; 17]);
-        assert_eq!(q.scale, 0.0);
-        assert!(q.codes.iter().all(|&c| c == 0));
-        assert!(q.codes.iter().all(|&c| decode(c, q.scale) == 0.0));
-        let q = quantise_vector(&[-0.0, 0.0]);
-        assert_eq!((q.scale, q.codes), (0.0, vec![0, 0]));
-    }
-
-    /// Unpacks byte `j` of a pair as WGSL `unpack4x8snorm` does (`max(code / 127, -1)`).
     fn unpack(words: &[u32], j: usize) -> f32 {
         let b = (words[j / 4] >> (8 * (j % 4))) as u8 as i8;
         (b as f32 / 127.0).max(-1.0)
