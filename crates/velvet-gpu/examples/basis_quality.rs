@@ -9,7 +9,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use glam::Vec3;
-use velvet_gpu::basis::{GpuBasis, dequantised, quantise_basis};
+use velvet_gpu::basis::{Curve, GpuBasis, dequantised, quantise_basis};
 use velvet_gpu::layout::basis_pair_words;
 use velvet_gpu::material::{MaterialData, ResolvedMaterial, pack_materials};
 use velvet_gpu::micro::{SpmmEvalCost, SpmmStats};
@@ -44,10 +44,10 @@ fn main() -> Result<(), Error> {
     }
     let mut all = Vec::new();
     println!(
-        "| material | K | clusters | PSNR analytic | PSNR f16 basis | PSNR u8 basis | \
-         weighted PSNR f16 / u8 | largest basis error / scale |"
+        "| material | K | clusters | PSNR analytic | PSNR stored basis | PSNR u8 basis | \
+         PSNR u8sq basis | weighted PSNR stored / u8 / u8sq | largest u8 basis error / scale |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for pair in args.chunks(2) {
         let (btf_path, spmm_path) = (Path::new(&pair[0]), Path::new(&pair[1]));
         let name = spmm_path.file_stem().and_then(|s| s.to_str()).unwrap_or("spmm").to_string();
@@ -55,14 +55,16 @@ fn main() -> Result<(), Error> {
             velvet_btf::vbtf::read(btf_path).map_err(|e| format!("{}: {e}", btf_path.display()))?;
         let model = velvet_spmm::format::read(spmm_path)
             .map_err(|e| format!("{}: {e}", spmm_path.display()))?;
-        let deq = dequantised(&model)?;
+        let deq = dequantised(&model, Curve::Linear)?;
+        let deq_sq = dequantised(&model, Curve::Square)?;
         let texels: Vec<usize> = (0..model.texel_count()).collect();
         let stored = captured_errors(&btf, &model, &texels, true, &NoProgress)?;
         let u8e = captured_errors(&btf, &deq, &texels, true, &NoProgress)?;
+        let sqe = captured_errors(&btf, &deq_sq, &texels, true, &NoProgress)?;
         let full = |e: &velvet_spmm::quality::CapturedErrors| e.levels.last().cloned().unwrap();
-        let (fs, fu) = (full(&stored), full(&u8e));
+        let (fs, fu, fq) = (full(&stored), full(&u8e), full(&sqe));
         // Largest |B - deq(B)| over the vector's scale, over every vector (bound: 1/254).
-        let q = quantise_basis(&model);
+        let q = quantise_basis(&model, Curve::Linear);
         let mut worst = 0f64;
         for (c, vectors) in q.iter().enumerate() {
             for (k, v) in vectors.iter().enumerate() {
@@ -76,14 +78,16 @@ fn main() -> Result<(), Error> {
             }
         }
         println!(
-            "| {name} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} / {:.2} | 1/{:.1} |",
+            "| {name} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} / {:.2} / {:.2} | 1/{:.1} |",
             model.components(),
             model.n_clusters(),
             stored.levels[0].psnr_db,
             fs.psnr_db,
             fu.psnr_db,
+            fq.psnr_db,
             fs.weighted_psnr_db.unwrap_or(f64::NAN),
             fu.weighted_psnr_db.unwrap_or(f64::NAN),
+            fq.weighted_psnr_db.unwrap_or(f64::NAN),
             1.0 / worst
         );
         all.push((name, Arc::new(model)));
@@ -97,7 +101,7 @@ fn main() -> Result<(), Error> {
     println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     for (name, model) in &all {
         let one = [resolved(name, model.clone())];
-        for basis in [GpuBasis::Stored, GpuBasis::Snorm8] {
+        for basis in [GpuBasis::Stored, GpuBasis::Snorm8, GpuBasis::Snorm8Sq] {
             let format = basis.format(model.basis_precision());
             let pair = basis_pair_words(model.components() + 1, format) * 4;
             let pairs = model.views().len() * model.lights().len();

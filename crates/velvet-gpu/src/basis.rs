@@ -10,7 +10,7 @@
 use std::str::FromStr;
 
 use velvet_spmm::model::{BasisPrecision, Spmm};
-pub use velvet_spmm::snorm8::{QuantisedVector, decode, quantise_vector};
+pub use velvet_spmm::snorm8::{Curve, QuantisedVector, quantise_vector};
 
 use crate::error::{GpuError, Result};
 use crate::layout::BasisFormat;
@@ -21,16 +21,20 @@ pub enum GpuBasis {
     /// The model's own precision (f16, f32 or snorm8, as stored in the `.spmm` file).
     #[default]
     Stored,
-    /// snorm8 with one scale per cluster and vector ([`BasisFormat::Snorm8`]).
+    /// snorm8 with one scale per cluster and vector on the linear curve
+    /// ([`BasisFormat::Snorm8`]).
     Snorm8,
+    /// The same on the square curve ([`BasisFormat::Snorm8Sq`]).
+    Snorm8Sq,
 }
 
 impl GpuBasis {
-    /// The command-line name: `stored` or `u8`.
+    /// The command-line name: `stored`, `u8` or `u8sq`.
     pub fn name(self) -> &'static str {
         match self {
             GpuBasis::Stored => "stored",
             GpuBasis::Snorm8 => "u8",
+            GpuBasis::Snorm8Sq => "u8sq",
         }
     }
 
@@ -38,9 +42,11 @@ impl GpuBasis {
     pub fn format(self, precision: BasisPrecision) -> BasisFormat {
         match (self, precision) {
             (GpuBasis::Snorm8, _) => BasisFormat::Snorm8,
+            (GpuBasis::Snorm8Sq, _) => BasisFormat::Snorm8Sq,
             (GpuBasis::Stored, BasisPrecision::F16) => BasisFormat::F16,
             (GpuBasis::Stored, BasisPrecision::F32) => BasisFormat::F32,
             (GpuBasis::Stored, BasisPrecision::Snorm8) => BasisFormat::Snorm8,
+            (GpuBasis::Stored, BasisPrecision::Snorm8Sq) => BasisFormat::Snorm8Sq,
         }
     }
 }
@@ -48,14 +54,15 @@ impl GpuBasis {
 impl FromStr for GpuBasis {
     type Err = GpuError;
 
-    /// `stored`, or `u8` (also `snorm8`).
+    /// `stored`, `u8` (also `snorm8`) or `u8sq` (also `snorm8sq`).
     fn from_str(s: &str) -> Result<GpuBasis> {
         match s {
             "stored" => Ok(GpuBasis::Stored),
             "u8" | "snorm8" => Ok(GpuBasis::Snorm8),
-            other => {
-                Err(GpuError::Invalid(format!("GPU basis `{other}`: expected `stored` or `u8`")))
-            }
+            "u8sq" | "snorm8sq" => Ok(GpuBasis::Snorm8Sq),
+            other => Err(GpuError::Invalid(format!(
+                "GPU basis `{other}`: expected `stored`, `u8` or `u8sq`"
+            ))),
         }
     }
 }
@@ -81,38 +88,37 @@ pub fn pack_snorm8_pair(k1: usize, code: impl Fn(usize, usize) -> i8, out: &mut 
     }
 }
 
-/// Per cluster, the quantised K + 1 vectors of `model`'s basis (mean first).
-pub fn quantise_basis(model: &Spmm) -> Vec<Vec<QuantisedVector>> {
+/// Per cluster, the K + 1 vectors of `model`'s basis (mean first) quantised on `curve`.
+pub fn quantise_basis(model: &Spmm, curve: Curve) -> Vec<Vec<QuantisedVector>> {
     (0..model.n_clusters())
         .map(|c| {
             (0..=model.components())
                 .map(|k| {
-                    quantise_vector(if k == 0 {
+                    let v = if k == 0 {
                         model.cluster_mean(c)
                     } else {
                         model.cluster_component(c, k - 1)
-                    })
+                    };
+                    quantise_vector(v, curve)
                 })
                 .collect()
         })
         .collect()
 }
 
-/// `model` with its residual basis replaced by what the GPU decodes from the 8-bit basis, as
-/// f32 (every other part unchanged): `velvet_spmm`'s CPU evaluation of it is what the GPU
-/// computes with [`GpuBasis::Snorm8`], up to float rounding. For a model stored as snorm8 the
-/// values are its own.
+/// `model` with its residual basis replaced by what the GPU decodes from the 8-bit basis on
+/// `curve`, as f32 (every other part unchanged): `velvet_spmm`'s CPU evaluation of it is what
+/// the GPU computes with [`GpuBasis::Snorm8`] (linear) or [`GpuBasis::Snorm8Sq`] (square), up
+/// to float rounding. For a model stored as snorm8 on the same curve the values are its own.
 ///
 /// # Errors
 /// When the rebuilt model does not validate (it always should).
-pub fn dequantised(model: &Spmm) -> Result<Spmm> {
-    let q = quantise_basis(model);
+pub fn dequantised(model: &Spmm, curve: Curve) -> Result<Spmm> {
+    let q = quantise_basis(model, curve);
     let mut parts = model.clone().into_parts();
-    let dec =
-        |v: &QuantisedVector| -> Vec<f32> { v.codes.iter().map(|&c| decode(c, v.scale)).collect() };
     for (cluster, vectors) in parts.clusters.iter_mut().zip(&q) {
-        cluster.mean = dec(&vectors[0]);
-        cluster.components = vectors[1..].iter().flat_map(dec).collect();
+        cluster.mean = vectors[0].decoded();
+        cluster.components = vectors[1..].iter().flat_map(|v| v.decoded()).collect();
     }
     parts.basis_precision = BasisPrecision::F32;
     Spmm::from_parts(parts).map_err(|e| GpuError::Invalid(format!("dequantised 8-bit basis: {e}")))
@@ -166,16 +172,24 @@ mod tests {
 
     #[test]
     fn a_stored_snorm8_basis_quantises_back_to_its_own_codes_and_scales() {
-        for k in [0, 1, 4, 9] {
+        let precisions = [
+            (BasisPrecision::Snorm8, BasisFormat::Snorm8),
+            (BasisPrecision::Snorm8Sq, BasisFormat::Snorm8Sq),
+        ];
+        for ((precision, format), k) in
+            precisions.into_iter().flat_map(|p| [0, 1, 4, 9].map(|k| (p, k)))
+        {
+            let curve = precision.curve().unwrap();
+            assert_eq!(format.curve(), Some(curve));
             let exact = small_model(k, BasisPrecision::F32, TexelPrecision::F32);
-            let stored = small_model(k, BasisPrecision::Snorm8, TexelPrecision::F16);
-            assert_eq!(GpuBasis::Stored.format(stored.basis_precision()), BasisFormat::Snorm8);
+            let stored = small_model(k, precision, TexelPrecision::F16);
+            assert_eq!(GpuBasis::Stored.format(stored.basis_precision()), format);
             // The codes and scales the file stores are those of the original values; the
             // packer quantises the decoded values the model holds and gets them back, bit for
             // bit.
-            let from_values = quantise_basis(&exact);
-            let again = quantise_basis(&stored);
-            assert_eq!(again, from_values, "K {k}");
+            let from_values = quantise_basis(&exact, curve);
+            let again = quantise_basis(&stored, curve);
+            assert_eq!(again, from_values, "{precision:?} K {k}");
             for (c, vectors) in again.iter().enumerate() {
                 for (j, v) in vectors.iter().enumerate() {
                     let held = if j == 0 {
@@ -191,7 +205,7 @@ mod tests {
                 assert_eq!(again[2][1].scale, 0.0);
             }
             // Its dequantised model is the model itself (at f32).
-            let d = dequantised(&stored).unwrap();
+            let d = dequantised(&stored, curve).unwrap();
             assert_eq!(d.residual_basis(), stored.residual_basis());
             assert_eq!(d.all_coefficients(), stored.all_coefficients());
         }
@@ -237,9 +251,12 @@ mod tests {
 
     #[test]
     fn names_parse_back() {
-        for b in [GpuBasis::Stored, GpuBasis::Snorm8] {
+        for b in [GpuBasis::Stored, GpuBasis::Snorm8, GpuBasis::Snorm8Sq] {
             assert_eq!(b.name().parse::<GpuBasis>().unwrap(), b);
         }
+        assert_eq!(GpuBasis::Snorm8Sq.format(BasisPrecision::F16), BasisFormat::Snorm8Sq);
+        assert_eq!(GpuBasis::Stored.format(BasisPrecision::Snorm8Sq), BasisFormat::Snorm8Sq);
+        assert_eq!(GpuBasis::Snorm8.format(BasisPrecision::Snorm8Sq), BasisFormat::Snorm8);
         assert!("f8".parse::<GpuBasis>().is_err());
         assert_eq!(GpuBasis::Stored.format(BasisPrecision::F16), BasisFormat::F16);
         assert_eq!(GpuBasis::Stored.format(BasisPrecision::F32), BasisFormat::F32);

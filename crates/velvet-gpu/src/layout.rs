@@ -37,7 +37,10 @@
 //! `unpack4x8snorm`, byte
 //! `3 k + channel` of its pair (4 per word, low byte first). Vector k of cluster c has one scale
 //! `s_k = max |B_k|` over all its pairs and channels, and code `round(127 B / s_k)`, so the GPU
-//! decodes `s_k * code / 127` ([`crate::basis::quantise_vector`]). The scales never reach the
+//! decodes `s_k * code / 127` ([`crate::basis::quantise_vector`]); on the square curve
+//! ([`BasisFormat::Snorm8Sq`], flag [`MAT_BASIS_SQUARE`]) the code is the nearest of the
+//! values `s_k u |u|`, `u = code / 127`, and the taps square `unpack4x8snorm`'s `u` with its
+//! sign before weighting it. The scales never reach the
 //! taps: the packer stores each texel's coefficients as `c_k s_k` of its cluster, and the mean's
 //! scale `s_0` (the mean's coefficient is 1) as one more coefficient word after them, read once
 //! per hit. A pair of K + 1 vectors takes 3 (K + 1) bytes, padded to a multiple of 4 words like
@@ -47,6 +50,7 @@
 //! basis holds the decoded values.
 
 use bytemuck::{Pod, Zeroable};
+use velvet_spmm::snorm8::Curve;
 
 /// Heap words per dictionary lobe (`lobes.wgsl`).
 pub const LOBE_WORDS: usize = 16;
@@ -61,26 +65,32 @@ pub enum BasisFormat {
     F32,
     /// f16, 3 halves per vector.
     F16,
-    /// snorm8 with one scale per cluster and vector, 3 bytes per vector (the module docs).
+    /// snorm8 with one scale per cluster and vector, 3 bytes per vector (the module docs), on
+    /// the linear curve.
     Snorm8,
+    /// As [`BasisFormat::Snorm8`] on the square curve (`velvet_spmm::snorm8::Curve::Square`).
+    Snorm8Sq,
 }
 
 impl BasisFormat {
-    /// `f32`, `f16` or `snorm8`.
+    /// `f32`, `f16`, `snorm8` or `snorm8sq`.
     pub fn name(self) -> &'static str {
         match self {
             BasisFormat::F32 => "f32",
             BasisFormat::F16 => "f16",
             BasisFormat::Snorm8 => "snorm8",
+            BasisFormat::Snorm8Sq => "snorm8sq",
         }
     }
 
-    /// Its [`GpuMaterial::flags`] bit ([`MAT_BASIS_F16`], [`MAT_BASIS_SNORM8`]; none for f32).
+    /// Its [`GpuMaterial::flags`] bits ([`MAT_BASIS_F16`], [`MAT_BASIS_SNORM8`], with
+    /// [`MAT_BASIS_SQUARE`] for the square curve; none for f32).
     pub const fn flag(self) -> u32 {
         match self {
             BasisFormat::F32 => 0,
             BasisFormat::F16 => MAT_BASIS_F16,
             BasisFormat::Snorm8 => MAT_BASIS_SNORM8,
+            BasisFormat::Snorm8Sq => MAT_BASIS_SNORM8 | MAT_BASIS_SQUARE,
         }
     }
 
@@ -89,27 +99,37 @@ impl BasisFormat {
         if flags & MAT_BASIS_F16 != 0 {
             BasisFormat::F16
         } else if flags & MAT_BASIS_SNORM8 != 0 {
-            BasisFormat::Snorm8
+            if flags & MAT_BASIS_SQUARE != 0 { BasisFormat::Snorm8Sq } else { BasisFormat::Snorm8 }
         } else {
             BasisFormat::F32
         }
     }
 
-    /// Its bit of the `BASIS_FORMATS` pipeline constant (`heap.wgsl`): 1 f16, 2 f32, 4 snorm8.
+    /// The 8-bit curve of an snorm8 format (`None` for f32 and f16).
+    pub const fn curve(self) -> Option<Curve> {
+        match self {
+            BasisFormat::Snorm8 => Some(Curve::Linear),
+            BasisFormat::Snorm8Sq => Some(Curve::Square),
+            BasisFormat::F32 | BasisFormat::F16 => None,
+        }
+    }
+
+    /// Its bit of the `BASIS_FORMATS` pipeline constant (`heap.wgsl`): 1 f16, 2 f32, 4 snorm8
+    /// (both curves: one code path, the curve chosen per material).
     pub const fn specialization_bit(self) -> u32 {
         match self {
             BasisFormat::F16 => 1,
             BasisFormat::F32 => 2,
-            BasisFormat::Snorm8 => 4,
+            BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => 4,
         }
     }
 
     /// Coefficient words per texel of a model with `k` components: K, or K + 1 with the mean's
-    /// scale for [`BasisFormat::Snorm8`] (`spmm.wgsl` computes the same).
+    /// scale for the snorm8 formats (`spmm.wgsl` computes the same).
     pub const fn coeff_stride(self, k: usize) -> usize {
         match self {
-            BasisFormat::Snorm8 => k + 1,
-            _ => k,
+            BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => k + 1,
+            BasisFormat::F32 | BasisFormat::F16 => k,
         }
     }
 }
@@ -121,7 +141,7 @@ pub const fn basis_pair_words(k1: usize, format: BasisFormat) -> usize {
     let words = match format {
         BasisFormat::F32 => 4 * k1,
         BasisFormat::F16 => (3 * k1).div_ceil(2),
-        BasisFormat::Snorm8 => (3 * k1).div_ceil(4),
+        BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => (3 * k1).div_ceil(4),
     };
     words.next_multiple_of(4)
 }
@@ -153,6 +173,9 @@ pub const MAT_BASIS_F16: u32 = 1;
 pub const MAT_RESIDUAL_OFF: u32 = 2;
 /// [`GpuMaterial::flags`]: the residual basis is snorm8 ([`BasisFormat::Snorm8`]).
 pub const MAT_BASIS_SNORM8: u32 = 4;
+/// [`GpuMaterial::flags`], with [`MAT_BASIS_SNORM8`]: its codes are on the square curve
+/// ([`BasisFormat::Snorm8Sq`]).
+pub const MAT_BASIS_SQUARE: u32 = 8;
 
 /// One material (128 bytes; WGSL `Material` in `heap.wgsl`).
 #[repr(C)]
@@ -316,12 +339,13 @@ mod tests {
 
     #[test]
     fn basis_formats_round_trip_through_the_material_flags() {
-        let all = [BasisFormat::F32, BasisFormat::F16, BasisFormat::Snorm8];
+        let all = [BasisFormat::F32, BasisFormat::F16, BasisFormat::Snorm8, BasisFormat::Snorm8Sq];
         for f in all {
             assert_eq!(BasisFormat::of_flags(f.flag()), f);
             assert_eq!(BasisFormat::of_flags(f.flag() | MAT_RESIDUAL_OFF), f);
         }
-        let bits: Vec<u32> = all.iter().map(|f| f.specialization_bit()).collect();
-        assert_eq!(bits.iter().fold(0, |a, b| a | b), 7, "{bits:?}: one bit each");
+        let bits: Vec<u32> = all[..3].iter().map(|f| f.specialization_bit()).collect();
+        assert_eq!(bits.iter().fold(0, |a, b| a | b), 7, "{bits:?}: one bit per code path");
+        assert_eq!(BasisFormat::Snorm8Sq.specialization_bit(), 4, "the snorm8 path");
     }
 }

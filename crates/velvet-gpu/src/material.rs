@@ -271,8 +271,9 @@ fn pack_spmm(
     // the component scales, and the mean's scale follows them (see `layout`). A model stored
     // as snorm8 holds the decoded values, which quantise back to its stored codes and scales.
     // Lobe weights and coefficients stored as f16 are held as the f32 values they are.
-    let snorm8 = format == BasisFormat::Snorm8;
-    let quantised = if snorm8 { quantise_basis(m) } else { Vec::new() };
+    let curve = format.curve();
+    let snorm8 = curve.is_some();
+    let quantised = curve.map(|c| quantise_basis(m, c)).unwrap_or_default();
     g.coeffs = if snorm8 {
         let mut coeffs = Vec::with_capacity(n * (k + 1));
         for t in 0..n {
@@ -308,7 +309,7 @@ fn pack_spmm(
                 let at = (c * pairs + p) * per;
                 let pair = &mut words[at..at + per];
                 match format {
-                    BasisFormat::Snorm8 => {
+                    BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => {
                         let q = &quantised[c];
                         pack_snorm8_pair(k1, |k, ch| q[k].codes[p * 3 + ch], pair);
                     }
@@ -469,7 +470,8 @@ pub fn pack_materials(materials: &[ResolvedMaterial], basis: GpuBasis) -> Result
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layout::MAT_BASIS_SNORM8;
+    use crate::basis::Curve;
+    use crate::layout::{MAT_BASIS_SNORM8, MAT_BASIS_SQUARE};
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
     use velvet_brdf::{Lobe, LobeModel};
@@ -532,23 +534,31 @@ mod tests {
 
     #[test]
     fn a_stored_snorm8_model_with_f16_texel_data_packs_as_snorm8() {
-        for k in [0, 3, 8] {
-            let m = model(k, BasisPrecision::Snorm8, TexelPrecision::F16);
+        let cases = [
+            (BasisPrecision::Snorm8, BasisFormat::Snorm8, GpuBasis::Snorm8),
+            (BasisPrecision::Snorm8Sq, BasisFormat::Snorm8Sq, GpuBasis::Snorm8Sq),
+        ];
+        for ((precision, format, upload), k) in
+            cases.into_iter().flat_map(|c| [0, 3, 8].map(|k| (c, k)))
+        {
+            let curve = precision.curve().unwrap();
+            let m = model(k, precision, TexelPrecision::F16);
             let stored = pack(m.clone(), GpuBasis::Stored);
             let g = stored.materials[0];
-            assert_eq!(BasisFormat::of_flags(g.flags), BasisFormat::Snorm8);
+            assert_eq!(BasisFormat::of_flags(g.flags), format);
             assert_ne!(g.flags & MAT_BASIS_SNORM8, 0);
+            assert_eq!(g.flags & MAT_BASIS_SQUARE != 0, curve == Curve::Square);
             // The same heap as quantising at upload, and as the same values held at f32.
-            assert_eq!(stored.heap.words(), pack(m.clone(), GpuBasis::Snorm8).heap.words());
+            assert_eq!(stored.heap.words(), pack(m.clone(), upload).heap.words());
             let mut parts = m.clone().into_parts();
             parts.basis_precision = BasisPrecision::F32;
             parts.texel_precision = TexelPrecision::F32;
             let f32_model = Spmm::from_parts(parts).unwrap();
-            assert_eq!(stored.heap.words(), pack(f32_model, GpuBasis::Snorm8).heap.words());
+            assert_eq!(stored.heap.words(), pack(f32_model, upload).heap.words());
             // Weights and coefficients (times the component scales; the mean's scale last)
             // are the f16 values as f32.
             let w = stored.heap.words();
-            let q = quantise_basis(&m);
+            let q = quantise_basis(&m, curve);
             let max_lobes = g.max_lobes as usize;
             for t in 0..m.texel_count() {
                 for (j, i) in m.lobe_range(t).enumerate() {
@@ -568,7 +578,7 @@ mod tests {
                 assert_eq!(w[at + k], vectors[0].scale.to_bits());
             }
             // Basis byte 3 k + channel of pair p: the stored code.
-            let (pairs, per) = (12, basis_pair_words(k + 1, BasisFormat::Snorm8));
+            let (pairs, per) = (12, basis_pair_words(k + 1, format));
             for (c, vectors) in q.iter().enumerate() {
                 for p in 0..pairs {
                     for (j, v) in vectors.iter().enumerate() {

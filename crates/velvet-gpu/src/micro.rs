@@ -570,8 +570,9 @@ pub mod costs {
     pub const BASIS_F16: OpCount = OpCount::new(0, 3);
     /// `basis_rgb` of an f32 basis (three words).
     pub const BASIS_F32: OpCount = OpCount::new(0, 3);
-    /// `basis_rgb` of an snorm8 basis (three bytes, one word each).
-    pub const BASIS_SNORM8: OpCount = OpCount::new(0, 3);
+    /// `basis_rgb` of an snorm8 basis (three bytes, one word each, each times 1 or its
+    /// magnitude for the curve).
+    pub const BASIS_SNORM8: OpCount = OpCount::new(3, 3);
     /// `tap_f16` per 16-byte load of the pair (four words).
     pub const TAP_F16_PER_LOAD: OpCount = OpCount::new(0, 4);
     /// `tap_f16` per half it combines (`s.c += a * h`; the halves of a load past vector
@@ -590,6 +591,11 @@ pub mod costs {
     pub const TAP_SNORM8_BYTES: u32 = 27;
     /// Loads `tap_snorm8` can make.
     pub const TAP_SNORM8_LOADS: u32 = 2;
+    /// `tap_snorm8` per word it unpacks (`snorm8x4`: the four values times 1, or their
+    /// magnitudes on the square curve; computed on both curves).
+    pub const TAP_SNORM8_PER_WORD: OpCount = OpCount::new(4, 0);
+    /// Words `tap_snorm8` can unpack: ceil([`TAP_SNORM8_BYTES`] / 4).
+    pub const TAP_SNORM8_WORDS: u32 = 7;
     /// `tap_f32` per vector: one 16-byte load, `s += a * v`.
     pub const TAP_F32_PER_VECTOR: OpCount = OpCount::new(6, 4);
     /// `spmm_eval_hit` itself: analytic + residual.
@@ -791,11 +797,15 @@ impl SpmmEvalCost {
                     let halves = (8.0 * loads).min(TAP_F16_HALVES as f64);
                     (halves * f(TAP_F16_PER_HALF), loads * w(TAP_F16_PER_LOAD))
                 }
-                BasisFormat::Snorm8 => {
+                BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => {
                     // Whole loads as for f16, 16 bytes each.
                     let loads = ((3.0 * (k + 1.0) / 4.0).ceil() / 4.0).ceil();
                     let bytes = (16.0 * loads).min(TAP_SNORM8_BYTES as f64);
-                    (bytes * f(TAP_SNORM8_PER_BYTE), loads * w(TAP_SNORM8_PER_LOAD))
+                    let unpacked = (4.0 * loads).min(TAP_SNORM8_WORDS as f64);
+                    (
+                        bytes * f(TAP_SNORM8_PER_BYTE) + unpacked * f(TAP_SNORM8_PER_WORD),
+                        loads * w(TAP_SNORM8_PER_LOAD),
+                    )
                 }
                 BasisFormat::F32 => {
                     ((k + 1.0) * f(TAP_F32_PER_VECTOR), (k + 1.0) * w(TAP_F32_PER_VECTOR))
@@ -804,7 +814,7 @@ impl SpmmEvalCost {
         } else {
             let basis = match stats.basis {
                 BasisFormat::F16 => BASIS_F16,
-                BasisFormat::Snorm8 => BASIS_SNORM8,
+                BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => BASIS_SNORM8,
                 BasisFormat::F32 => BASIS_F32,
             };
             let (comp, mean) = (RESIDUAL_PER_COMPONENT_HEAP, RESIDUAL_MEAN_HEAP);
@@ -818,7 +828,7 @@ impl SpmmEvalCost {
         let residual_words = w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + tap_words);
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs = stats.components.min(SHARED_COEFFS) as f64;
-        let mean_scale = if stats.basis == BasisFormat::Snorm8 { w(HIT_MEAN_SCALE) } else { 0.0 };
+        let mean_scale = if stats.basis.curve().is_some() { w(HIT_MEAN_SCALE) } else { 0.0 };
         let hit_words = w(HIT_SETUP)
             + mean_scale
             + stats.hit_lobes * w(HIT_PER_LOBE)
@@ -1168,10 +1178,13 @@ mod tests {
             (SHARED_COEFFS + 1) * TAP_F32_PER_VECTOR.words,
         );
         assert_eq!(c.total("tap_f32"), all_f32, "tap_f32");
+        assert_eq!(TAP_SNORM8_WORDS, TAP_SNORM8_BYTES.div_ceil(4));
         let all_snorm8 = OpCount::new(
-            TAP_SNORM8_BYTES * TAP_SNORM8_PER_BYTE.flops,
+            TAP_SNORM8_BYTES * TAP_SNORM8_PER_BYTE.flops
+                + TAP_SNORM8_WORDS * TAP_SNORM8_PER_WORD.flops,
             TAP_SNORM8_LOADS * TAP_SNORM8_PER_LOAD.words,
         );
+        assert_eq!(c.total("snorm8x4"), TAP_SNORM8_PER_WORD, "snorm8x4");
         assert_eq!(c.total("tap_snorm8"), all_snorm8, "tap_snorm8");
 
         let res = c.loops("spmm_residual");
@@ -1252,27 +1265,31 @@ mod tests {
         let c10 = SpmmEvalCost::of(&s10, None);
         assert_eq!(c10.bytes - c.bytes, 4.0 * 9.0 * (43.0 - 4.0));
         assert_eq!(c10.hit_bytes - c.hit_bytes, 4.0 * 8.0);
-        // An snorm8 basis: K = 4 fits one 16-byte load per tap (16 bytes combined, 32 flops;
-        // f16 needs two), and the hit reads the mean's scale after the coefficients.
-        let u4 = SpmmStats { basis: BasisFormat::Snorm8, ..s4.clone() };
-        let cu4 = SpmmEvalCost::of(&u4, None);
-        assert_eq!(cu4.bytes, c.bytes);
-        assert_eq!((c4.tap_bytes, cu4.tap_bytes), (32.0, 16.0));
-        assert_eq!(cu4.flops - c.flops, 9.0 * 16.0);
-        assert_eq!(cu4.hit_bytes - c4.hit_bytes, 4.0);
-        // K = 8: 27 bytes in two loads (f16: 27 halves in four).
-        let (f8, u8) = (stats(mix, 8), SpmmStats { basis: BasisFormat::Snorm8, ..stats(mix, 8) });
-        let (cf8, cu8) = (SpmmEvalCost::of(&f8, None), SpmmEvalCost::of(&u8, None));
-        assert_eq!(cf8.bytes - c.bytes, 4.0 * 9.0 * 12.0);
-        assert_eq!(cu8.bytes - c.bytes, 4.0 * 9.0 * 4.0);
-        assert_eq!(cu8.flops - c.flops, 9.0 * (54.0 - 16.0));
-        assert_eq!(cf8.flops, cu8.flops);
-        // Past SHARED_COEFFS, byte by byte: the same words as f16, the mean scaled per tap.
-        let u10 = SpmmStats { basis: BasisFormat::Snorm8, ..s10.clone() };
-        let cu10 = SpmmEvalCost::of(&u10, None);
-        assert_eq!(cu10.bytes, c10.bytes);
-        assert_eq!(cu10.flops, c10.flops);
-        assert_eq!(cu10.hit_bytes - c10.hit_bytes, 4.0);
+        // An snorm8 basis: K = 4 fits one 16-byte load per tap (16 bytes combined, 32 flops,
+        // and 16 for the curve on the 4 words; f16 needs two loads), and the hit reads the
+        // mean's scale after the coefficients. Both curves cost the same.
+        for basis in [BasisFormat::Snorm8, BasisFormat::Snorm8Sq] {
+            let u4 = SpmmStats { basis, ..s4.clone() };
+            let cu4 = SpmmEvalCost::of(&u4, None);
+            assert_eq!(cu4.bytes, c.bytes);
+            assert_eq!((c4.tap_bytes, cu4.tap_bytes), (32.0, 16.0));
+            assert_eq!(cu4.flops - c.flops, 9.0 * (16.0 + 16.0));
+            assert_eq!(cu4.hit_bytes - c4.hit_bytes, 4.0);
+            // K = 8: 27 bytes in two loads, 7 words unpacked (f16: 27 halves in four loads).
+            let (f8, u8) = (stats(mix, 8), SpmmStats { basis, ..stats(mix, 8) });
+            let (cf8, cu8) = (SpmmEvalCost::of(&f8, None), SpmmEvalCost::of(&u8, None));
+            assert_eq!(cf8.bytes - c.bytes, 4.0 * 9.0 * 12.0);
+            assert_eq!(cu8.bytes - c.bytes, 4.0 * 9.0 * 4.0);
+            assert_eq!(cu8.flops - c.flops, 9.0 * (54.0 + 28.0 - 16.0));
+            assert_eq!(cu8.flops - cf8.flops, 9.0 * 28.0);
+            // Past SHARED_COEFFS, byte by byte: the same words as f16, the mean scaled per tap,
+            // one flop per value for the curve.
+            let u10 = SpmmStats { basis, ..s10.clone() };
+            let cu10 = SpmmEvalCost::of(&u10, None);
+            assert_eq!(cu10.bytes, c10.bytes);
+            assert_eq!(cu10.flops - c10.flops, 9.0 * 11.0 * 3.0);
+            assert_eq!(cu10.hit_bytes - c10.hit_bytes, 4.0);
+        }
         // A texel with more lobes than the hit keeps reads them per light.
         let mut six = stats([6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0);
         six.heap_lobe_mix = six.lobe_mix;

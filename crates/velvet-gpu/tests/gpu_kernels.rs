@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use velvet_btf::interp::{BtfInterpolator, Outside, Projection};
 use velvet_btf::{Btf, BtfMeta, Sampling, Storage};
-use velvet_gpu::basis::dequantised;
+use velvet_gpu::basis::{Curve, dequantised};
 use velvet_gpu::material::{MaterialData, ResolvedMaterial};
 use velvet_gpu::{ALL_COMPONENTS, ContextOptions, EvalQuery, GpuBasis, GpuEvaluator, GpuTracer};
 use velvet_scene::bvh::intersect_triangle;
@@ -83,7 +83,8 @@ fn check_spmm(
     let model = Spmm::from_parts(parts).unwrap();
     let reference = match basis {
         GpuBasis::Stored => model.clone(),
-        GpuBasis::Snorm8 => dequantised(&model).unwrap(),
+        GpuBasis::Snorm8 => dequantised(&model, Curve::Linear).unwrap(),
+        GpuBasis::Snorm8Sq => dequantised(&model, Curve::Square).unwrap(),
     };
     let interp = BtfInterpolator::new(&s, &s, Projection::default(), Outside::default()).unwrap();
     for residual in [true, false] {
@@ -106,7 +107,8 @@ fn check_spmm(
         }
         // The 8-bit basis is measurably not the stored one: the tolerance tells them apart
         // (with components; the random means alone are too small to show it).
-        if basis == GpuBasis::Snorm8 && precision != BasisPrecision::Snorm8 && residual && k > 0 {
+        let requantised = basis.format(precision) != GpuBasis::Stored.format(precision);
+        if requantised && residual && k > 0 {
             assert!(worst_stored > 1e-4, "8-bit basis within {worst_stored:e} of the stored one");
         }
         eprintln!(
@@ -140,6 +142,11 @@ fn spmm_eval_with_the_8bit_basis_matches_the_dequantised_model() {
     check_spmm(&o, F32, GpuBasis::Snorm8, 5, 4, false);
     check_spmm(&o, F16, GpuBasis::Snorm8, 8, 4, false);
     check_spmm(&o, F16, GpuBasis::Snorm8, 10, 7, false);
+    // The square curve, on both paths.
+    check_spmm(&o, F16, GpuBasis::Snorm8Sq, 0, 2, false);
+    check_spmm(&o, F32, GpuBasis::Snorm8Sq, 5, 4, false);
+    check_spmm(&o, F16, GpuBasis::Snorm8Sq, 8, 4, false);
+    check_spmm(&o, F16, GpuBasis::Snorm8Sq, 10, 7, false);
 }
 
 #[test]
@@ -156,6 +163,12 @@ fn spmm_eval_of_a_model_stored_with_an_8bit_basis_matches_the_model() {
     check_spmm(&o, s16, GpuBasis::Stored, 8, 4, false);
     check_spmm(&o, s16, GpuBasis::Stored, 12, 7, false);
     check_spmm(&o, s16, GpuBasis::Snorm8, 8, 4, false);
+    // On the square curve; re-quantised to the linear one at upload.
+    let q16 = (BasisPrecision::Snorm8Sq, TexelPrecision::F16);
+    check_spmm(&o, (BasisPrecision::Snorm8Sq, TexelPrecision::F32), GpuBasis::Stored, 4, 4, false);
+    check_spmm(&o, q16, GpuBasis::Stored, 8, 4, false);
+    check_spmm(&o, q16, GpuBasis::Stored, 12, 7, false);
+    check_spmm(&o, q16, GpuBasis::Snorm8, 8, 4, false);
 }
 
 #[test]
@@ -165,6 +178,14 @@ fn spmm_eval_with_the_heap_split_across_bindings() {
     check_spmm(&opts, F16, GpuBasis::Stored, 4, 4, true);
     check_spmm(&opts, F16, GpuBasis::Snorm8, 4, 4, true);
     check_spmm(&opts, (BasisPrecision::Snorm8, TexelPrecision::F16), GpuBasis::Stored, 8, 4, true);
+    check_spmm(
+        &opts,
+        (BasisPrecision::Snorm8Sq, TexelPrecision::F16),
+        GpuBasis::Stored,
+        8,
+        4,
+        true,
+    );
 }
 
 #[test]

@@ -279,12 +279,11 @@ fn spmm_renders_close_to_its_raw_btf() {
 #[test]
 fn the_8bit_basis_renders_as_its_dequantised_model() {
     use velvet_gpu::GpuBasis;
-    use velvet_gpu::basis::dequantised;
+    use velvet_gpu::basis::{Curve, dequantised};
     use velvet_spmm::model::BasisPrecision;
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = velvet_btf::Sampling::ubo2003();
     let model = common::random_spmm(9, 8, s.clone(), s, 5, 3, BasisPrecision::F16);
-    let deq = dequantised(&model).unwrap();
     let mut scene = BuiltinScene::Plane { tilt_deg: 30.0 }.scene(settings(32, 1)).unwrap();
     scene.ambient = AmbientLight { color: Vec3::splat(0.05), ao_distance: 0.05 };
     let g = SceneGeometry::build(&scene).unwrap();
@@ -305,15 +304,20 @@ fn the_8bit_basis_renders_as_its_dequantised_model() {
         r.render(1, false).unwrap();
         r.read_linear().unwrap()
     };
-    let u8_image = render(&model, GpuBasis::Snorm8);
-    let reference = render(&deq, GpuBasis::Stored);
     let stored = render(&model, GpuBasis::Stored);
-    let peak = reference.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
-    assert!(peak > 0.01, "the plane is lit (peak {peak})");
-    let (d_ref, d_stored) = (max_diff(&u8_image, &reference), max_diff(&u8_image, &stored));
-    eprintln!("8-bit basis render: {d_ref:e} from the dequantised model, {d_stored:e} from f16");
-    assert!(d_ref <= 1e-4 * peak, "{d_ref:e} from the dequantised model's render (peak {peak})");
-    assert!(d_stored > d_ref, "the 8-bit render is no closer to its reference than to f16");
+    for (basis, curve) in [(GpuBasis::Snorm8, Curve::Linear), (GpuBasis::Snorm8Sq, Curve::Square)] {
+        let u8_image = render(&model, basis);
+        let reference = render(&dequantised(&model, curve).unwrap(), GpuBasis::Stored);
+        let peak = reference.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+        assert!(peak > 0.01, "the plane is lit (peak {peak})");
+        let (d_ref, d_stored) = (max_diff(&u8_image, &reference), max_diff(&u8_image, &stored));
+        eprintln!(
+            "8-bit basis ({curve:?}) render: {d_ref:e} from the dequantised model, {d_stored:e} \
+             from f16"
+        );
+        assert!(d_ref <= 1e-4 * peak, "{curve:?}: {d_ref:e} from its reference (peak {peak})");
+        assert!(d_stored > d_ref, "{curve:?}: no closer to its reference than to f16");
+    }
 }
 
 #[test]

@@ -52,6 +52,7 @@ pub fn basis_tag(p: BasisPrecision) -> u8 {
         BasisPrecision::F32 => 0,
         BasisPrecision::F16 => 1,
         BasisPrecision::Snorm8 => 2,
+        BasisPrecision::Snorm8Sq => 3,
     }
 }
 
@@ -61,6 +62,7 @@ pub fn basis_from_tag(tag: u8) -> Option<BasisPrecision> {
         0 => Some(BasisPrecision::F32),
         1 => Some(BasisPrecision::F16),
         2 => Some(BasisPrecision::Snorm8),
+        3 => Some(BasisPrecision::Snorm8Sq),
         _ => None,
     }
 }
@@ -349,12 +351,13 @@ pub fn to_bytes(spmm: &Spmm) -> Result<Vec<u8>> {
                 .iter()
                 .for_each(|&x| b.extend_from_slice(&f16::from_f32(x).to_le_bytes()));
         }
-        BasisPrecision::Snorm8 => {
+        BasisPrecision::Snorm8 | BasisPrecision::Snorm8Sq => {
             // The model holds the decoded values: quantising them gives back the codes.
+            let curve = l.precision.curve().expect("an 8-bit precision has a curve");
             let q: Vec<snorm8::QuantisedVector> = spmm
                 .residual_basis()
                 .chunks_exact(spmm.values_per_texel())
-                .map(snorm8::quantise_vector)
+                .map(|v| snorm8::quantise_vector(v, curve))
                 .collect();
             q.iter().for_each(|v| put_f32(&mut b, v.scale));
             pad_to(&mut b, l.basis);
@@ -495,7 +498,7 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
             c.err(
                 12,
                 format!(
-                    "unknown residual basis precision tag {b} (expected 0 f32, 1 f16 or 2 snorm8)"
+                    "unknown residual basis precision tag {b} (expected 0 f32, 1 f16, 2 snorm8 or 3 snorm8sq)"
                 ),
             )
         })?;
@@ -737,7 +740,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
     let scales_end = l.scales + l.vectors() * l.precision.scale_bytes() as u64;
     c.zeros(scales_end, l.basis)?;
     let mut basis = Vec::with_capacity(n_basis);
-    if l.precision == BasisPrecision::Snorm8 {
+    if let Some(curve) = l.precision.curve() {
         for i in 0..l.vectors() {
             let what =
                 || format!("cluster {} residual basis vector {}", i / k1 as u64, i % k1 as u64);
@@ -767,7 +770,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
                     format!("{}: value {j} has code -128 (expected -127 to 127)", what()),
                 ));
             }
-            if !snorm8::is_canonical(scale, &codes) {
+            if !snorm8::is_canonical(scale, &codes, curve) {
                 let largest = codes.iter().map(|x| x.unsigned_abs()).max().unwrap_or(0);
                 let expected = if scale == 0.0 {
                     "a zero scale needs every code 0".to_string()
@@ -776,7 +779,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
                 };
                 return Err(c.err(o, format!("{}: scale {scale:e} and codes: {expected}", what())));
             }
-            basis.extend(codes.iter().map(|&x| snorm8::decode(x, scale)));
+            basis.extend(codes.iter().map(|&x| curve.decode(x, scale)));
         }
     } else {
         for i in 0..n_basis as u64 {
@@ -896,13 +899,15 @@ mod tests {
         Spmm::from_parts(p).unwrap()
     }
 
-    const ALL_PRECISIONS: [(BasisPrecision, TexelPrecision); 6] = [
+    const ALL_PRECISIONS: [(BasisPrecision, TexelPrecision); 8] = [
         (BasisPrecision::F16, TexelPrecision::F32),
         (BasisPrecision::F32, TexelPrecision::F32),
         (BasisPrecision::Snorm8, TexelPrecision::F32),
+        (BasisPrecision::Snorm8Sq, TexelPrecision::F32),
         (BasisPrecision::F16, TexelPrecision::F16),
         (BasisPrecision::F32, TexelPrecision::F16),
         (BasisPrecision::Snorm8, TexelPrecision::F16),
+        (BasisPrecision::Snorm8Sq, TexelPrecision::F16),
     ];
 
     /// Recompute the header and file checksums after a deliberate corruption.
@@ -975,7 +980,7 @@ mod tests {
         }
         // Unknown basis and texel precision tags, non-zero reserved bytes.
         for (at, value, expect, what) in [
-            (12, 3u8, 12, "basis precision tag 3"),
+            (12, 4u8, 12, "basis precision tag 4"),
             (12, 255, 12, "basis precision tag 255"),
             (13, 2, 13, "per-texel precision tag 2"),
             (14, 1, 14, "reserved"),
@@ -1048,6 +1053,7 @@ mod tests {
         for (precision, texel) in [
             (BasisPrecision::F16, TexelPrecision::F32),
             (BasisPrecision::Snorm8, TexelPrecision::F16),
+            (BasisPrecision::Snorm8Sq, TexelPrecision::F16),
         ] {
             let b = to_bytes(&model_with(precision, texel)).unwrap();
             let l = layout_of(&b);
@@ -1190,7 +1196,13 @@ mod tests {
 
     #[test]
     fn bad_snorm8_scales_and_codes_are_reported_at_their_offset() {
-        let m = model_with(BasisPrecision::Snorm8, TexelPrecision::F16);
+        for precision in [BasisPrecision::Snorm8, BasisPrecision::Snorm8Sq] {
+            bad_snorm8_scales_and_codes_at(precision);
+        }
+    }
+
+    fn bad_snorm8_scales_and_codes_at(precision: BasisPrecision) {
+        let m = model_with(precision, TexelPrecision::F16);
         let b = to_bytes(&m).unwrap();
         let l = layout_of(&b);
         assert_eq!(
@@ -1224,7 +1236,10 @@ mod tests {
             let r = from_bytes("x", &x);
             if what.is_empty() {
                 let back = r.unwrap();
-                assert_eq!(back.cluster_component(1, 0)[0], m.cluster_component(1, 0)[0] * 1.5);
+                let curve = precision.curve().unwrap();
+                let code = b[c4 as usize] as i8;
+                assert_eq!(back.cluster_component(1, 0)[0], curve.decode(code, scale4 * 1.5));
+                assert_eq!(m.cluster_component(1, 0)[0], curve.decode(code, scale4));
                 assert_eq!(to_bytes(&back).unwrap(), x);
                 continue;
             }

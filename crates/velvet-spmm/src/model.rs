@@ -55,6 +55,7 @@ use velvet_btf::Sampling;
 use velvet_btf::interp::BtfInterpolator;
 
 use crate::error::{Result, SpmmError};
+use crate::snorm8::Curve;
 
 /// Most clusters a model may have (cluster ids are one byte).
 pub const MAX_CLUSTERS: usize = 256;
@@ -79,8 +80,13 @@ pub enum BasisPrecision {
     /// One signed byte per value and one f32 scale per basis vector ([`crate::snorm8`]): a
     /// quarter of the f32 bytes. The values held in memory are the decoded ones
     /// (`scale * (code / 127)`, rounded when the model is built), so a file round trip is
-    /// exact and the CPU evaluation is of what the file stores.
+    /// exact and the CPU evaluation is of what the file stores. The linear curve
+    /// ([`crate::snorm8::Curve::Linear`]).
     Snorm8,
+    /// As [`BasisPrecision::Snorm8`] on the square curve ([`crate::snorm8::Curve::Square`]:
+    /// `scale * u |u|`, `u = code / 127`), finer near zero, where most of a residual vector's
+    /// values lie.
+    Snorm8Sq,
 }
 
 impl BasisPrecision {
@@ -89,35 +95,46 @@ impl BasisPrecision {
         match self {
             BasisPrecision::F32 => 4,
             BasisPrecision::F16 => 2,
-            BasisPrecision::Snorm8 => 1,
+            BasisPrecision::Snorm8 | BasisPrecision::Snorm8Sq => 1,
         }
     }
 
-    /// Bytes stored per basis vector besides its values: 4 for an snorm8 vector's f32 scale.
+    /// Bytes stored per basis vector besides its values: 4 for an 8-bit vector's f32 scale.
     pub fn scale_bytes(self) -> usize {
         match self {
-            BasisPrecision::Snorm8 => 4,
+            BasisPrecision::Snorm8 | BasisPrecision::Snorm8Sq => 4,
             BasisPrecision::F32 | BasisPrecision::F16 => 0,
         }
     }
 
-    /// Lower-case name (`f32`, `f16`, `snorm8`).
+    /// Lower-case name (`f32`, `f16`, `snorm8`, `snorm8sq`).
     pub fn name(self) -> &'static str {
         match self {
             BasisPrecision::F32 => "f32",
             BasisPrecision::F16 => "f16",
             BasisPrecision::Snorm8 => "snorm8",
+            BasisPrecision::Snorm8Sq => "snorm8sq",
+        }
+    }
+
+    /// The 8-bit curve of an snorm8 precision (`None` for f32 and f16).
+    pub fn curve(self) -> Option<Curve> {
+        match self {
+            BasisPrecision::Snorm8 => Some(Curve::Linear),
+            BasisPrecision::Snorm8Sq => Some(Curve::Square),
+            BasisPrecision::F32 | BasisPrecision::F16 => None,
         }
     }
 
     /// Round one basis vector (all values finite) in place to what this precision stores:
-    /// identity for f32, each value to the nearest f16, or the vector's snorm8 quantisation
+    /// identity for f32, each value to the nearest f16, or the vector's 8-bit quantisation
     /// decoded ([`crate::snorm8::round_vector`]).
     pub fn round_vector(self, v: &mut [f32]) {
         match self {
             BasisPrecision::F32 => {}
             BasisPrecision::F16 => v.iter_mut().for_each(|x| *x = f16::from_f32(*x).to_f32()),
-            BasisPrecision::Snorm8 => crate::snorm8::round_vector(v),
+            BasisPrecision::Snorm8 => crate::snorm8::round_vector(v, Curve::Linear),
+            BasisPrecision::Snorm8Sq => crate::snorm8::round_vector(v, Curve::Square),
         }
     }
 
@@ -127,7 +144,8 @@ impl BasisPrecision {
         match self {
             BasisPrecision::F32 => true,
             BasisPrecision::F16 => v.iter().all(|&x| f16::from_f32(x).to_f32() == x),
-            BasisPrecision::Snorm8 => crate::snorm8::represents(v),
+            BasisPrecision::Snorm8 => crate::snorm8::represents(v, Curve::Linear),
+            BasisPrecision::Snorm8Sq => crate::snorm8::represents(v, Curve::Square),
         }
     }
 }
@@ -135,14 +153,16 @@ impl BasisPrecision {
 impl std::str::FromStr for BasisPrecision {
     type Err = SpmmError;
 
-    /// `f32`, `f16`, or `u8` (also `snorm8`).
+    /// `f32`, `f16`, `u8` (also `snorm8`) or `u8sq` (also `snorm8sq`).
     fn from_str(s: &str) -> Result<BasisPrecision> {
         match s {
             "f32" => Ok(BasisPrecision::F32),
             "f16" => Ok(BasisPrecision::F16),
             "u8" | "snorm8" => Ok(BasisPrecision::Snorm8),
+            "u8sq" | "snorm8sq" => Ok(BasisPrecision::Snorm8Sq),
             other => Err(SpmmError::invalid(format!(
-                "basis precision `{other}`: expected f16, f32 or u8 (snorm8)"
+                "basis precision `{other}`: expected f16, f32, u8 (snorm8, linear) or u8sq \
+                 (snorm8sq, square curve)"
             ))),
         }
     }
@@ -1312,14 +1332,21 @@ mod tests {
 
     #[test]
     fn snorm8_and_f16_texel_rounding() {
+        for p in [BasisPrecision::Snorm8, BasisPrecision::Snorm8Sq] {
+            snorm8_and_f16_texel_rounding_at(p);
+        }
+    }
+
+    fn snorm8_and_f16_texel_rounding_at(precision: BasisPrecision) {
+        let curve = precision.curve().unwrap();
         let m = model();
         let mut parts = m.clone().into_parts();
-        parts.basis_precision = BasisPrecision::Snorm8;
+        parts.basis_precision = precision;
         parts.texel_precision = TexelPrecision::F16;
         // A vector too small to quantise.
         parts.clusters[1].components[..m.values_per_texel()].fill(1e-33);
         let q = Spmm::from_parts(parts.clone()).unwrap();
-        assert_eq!(q.basis_precision(), BasisPrecision::Snorm8);
+        assert_eq!(q.basis_precision(), precision);
         assert_eq!(q.texel_precision(), TexelPrecision::F16);
         for c in 0..q.n_clusters() {
             for k in 0..=q.components() {
@@ -1330,9 +1357,9 @@ mod tests {
                     let vpt = q.values_per_texel();
                     &parts.clusters[c].components[(k - 1) * vpt..k * vpt]
                 };
-                let qv = crate::snorm8::quantise_vector(src);
+                let qv = crate::snorm8::quantise_vector(src, curve);
                 assert_eq!(v, &qv.decoded()[..], "cluster {c} vector {k}");
-                assert_eq!(crate::snorm8::quantise_vector(v), qv);
+                assert_eq!(crate::snorm8::quantise_vector(v, curve), qv);
             }
         }
         assert!(q.cluster_component(1, 0).iter().all(|&x| x == 0.0));
@@ -1371,10 +1398,16 @@ mod tests {
 
     #[test]
     fn precisions_parse_from_their_names() {
-        for p in [BasisPrecision::F32, BasisPrecision::F16, BasisPrecision::Snorm8] {
+        for p in [
+            BasisPrecision::F32,
+            BasisPrecision::F16,
+            BasisPrecision::Snorm8,
+            BasisPrecision::Snorm8Sq,
+        ] {
             assert_eq!(p.name().parse::<BasisPrecision>().unwrap(), p);
         }
         assert_eq!("u8".parse::<BasisPrecision>().unwrap(), BasisPrecision::Snorm8);
+        assert_eq!("u8sq".parse::<BasisPrecision>().unwrap(), BasisPrecision::Snorm8Sq);
         assert!("f8".parse::<BasisPrecision>().is_err());
         for p in [TexelPrecision::F32, TexelPrecision::F16] {
             assert_eq!(p.name().parse::<TexelPrecision>().unwrap(), p);

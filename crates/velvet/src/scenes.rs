@@ -40,9 +40,10 @@ pub struct DemoArgs {
 /// (`velvet render`, `view`, `bench`).
 #[derive(Clone, Copy, Debug, clap::Args)]
 pub struct GpuBasisArgs {
-    /// GPU residual basis: `stored` (the file's f16 or f32) or `u8` (8-bit, one scale per
-    /// cluster and basis vector; half the bytes of f16 or less).
-    #[arg(long, default_value = "stored", value_name = "stored|u8")]
+    /// GPU residual basis: `stored` (the file's own: f16, f32 or 8-bit), `u8sq` (8-bit on the
+    /// square curve, one scale per cluster and basis vector; half the bytes of f16 or less) or
+    /// `u8` (the same on the linear curve).
+    #[arg(long, default_value = "stored", value_name = "stored|u8sq|u8")]
     pub gpu_basis: GpuBasis,
 }
 

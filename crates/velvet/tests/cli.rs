@@ -167,7 +167,27 @@ fn fit_with_an_8bit_basis_and_f16_texel_data() {
     assert_eq!(a, std::fs::read(d.join("b.spmm")).unwrap());
     assert_eq!(a, std::fs::read(d.join("c.spmm")).unwrap());
     let e = fails(&["fit", "l.vbtf", "--basis", "f8", "-o", "x.spmm"], d);
-    assert!(e.contains("--basis") && e.contains("expected f16, f32 or u8"), "{e}");
+    assert!(e.contains("--basis") && e.contains("expected f16, f32, u8"), "{e}");
+    // The square curve: another precision tag.
+    ok(
+        &[
+            "fit",
+            "l.vbtf",
+            "--clusters",
+            "2",
+            "--components",
+            "3",
+            "--basis",
+            "u8sq",
+            "-o",
+            "q.spmm",
+        ],
+        d,
+    );
+    let info = ok(&["info", "q.spmm"], d);
+    assert!(info.contains("3 components per cluster (snorm8sq basis)"), "{info}");
+    let q = std::fs::read(d.join("q.spmm")).unwrap();
+    assert_eq!((q[12], a[12]), (3, 2), "basis precision tags");
     let e = fails(&["fit", "l.vbtf", "--texel-precision", "u8", "-o", "x.spmm"], d);
     assert!(e.contains("--texel-precision") && e.contains("expected f16 or f32"), "{e}");
 }

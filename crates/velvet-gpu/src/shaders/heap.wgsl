@@ -37,6 +37,7 @@ const KIND_BTF: u32 = 4u;
 const MAT_BASIS_F16: u32 = 1u;
 const MAT_RESIDUAL_OFF: u32 = 2u;
 const MAT_BASIS_SNORM8: u32 = 4u;
+const MAT_BASIS_SQUARE: u32 = 8u;
 
 // One material, 32 words (Rust mirror: `layout::GpuMaterial`).
 struct Material {
@@ -131,8 +132,15 @@ fn hhalf(base: u32, i: u32) -> f32 {
     return select(v.x, v.y, (i & 1u) == 1u);
 }
 
-// snorm8 number `i` of the byte array starting at word `base`, as `unpack4x8snorm` decodes it
-// (code / 127).
-fn hsnorm8(base: u32, i: u32) -> f32 {
-    return unpack4x8snorm(hw(base + (i >> 2u)))[i & 3u];
+// The four snorm8 numbers of word `q` on their curve: u = code / 127 (`unpack4x8snorm`), or
+// u |u| on the square curve (`velvet_spmm::snorm8::Curve`).
+fn snorm8x4(q: u32, square: bool) -> vec4f {
+    let u = unpack4x8snorm(q);
+    return u * select(vec4f(1.0), abs(u), square);
+}
+
+// snorm8 number `i` of the byte array starting at word `base` on its curve (as `snorm8x4`).
+fn hsnorm8(base: u32, i: u32, square: bool) -> f32 {
+    let u = unpack4x8snorm(hw(base + (i >> 2u)))[i & 3u];
+    return u * select(1.0, abs(u), square);
 }

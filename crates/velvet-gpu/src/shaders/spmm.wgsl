@@ -109,17 +109,18 @@ fn basis_pair_words(m: Material) -> u32 {
 
 // RGB of basis vector `k` (0 = mean) of the pair at heap word `pair_base`, word by word (the
 // path of models with more than SHARED_COEFFS components); an snorm8 vector comes without its
-// scale (code / 127).
+// scale (code / 127 on its curve).
 fn basis_rgb(m: Material, pair_base: u32, k: u32) -> vec3f {
     let j = 3u * k;
     if ((m.flags & MAT_BASIS_F16) != 0u) {
         return vec3f(hhalf(pair_base, j), hhalf(pair_base, j + 1u), hhalf(pair_base, j + 2u));
     }
     if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
+        let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
         return vec3f(
-            hsnorm8(pair_base, j),
-            hsnorm8(pair_base, j + 1u),
-            hsnorm8(pair_base, j + 2u),
+            hsnorm8(pair_base, j, square),
+            hsnorm8(pair_base, j + 1u, square),
+            hsnorm8(pair_base, j + 2u, square),
         );
     }
     return hvec3(pair_base + k * 4u);
@@ -223,30 +224,31 @@ fn tap_f32(pair_base: u32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
 }
 
 // One tap of an snorm8 basis: as `tap_f16` with the mean weighted by `a0` (the mean's scale)
-// and `ca`, `cb` the coefficients times their components' scales. Byte j of the pair is
-// channel j % 3 of vector j / 3; the 3 (kk + 1) bytes take one 16-byte load up to kk = 4, two
-// up to kk = 8 (ceil(ceil(3 (kk + 1) / 4) / 4)).
-fn tap_snorm8(pair_base: u32, a0: f32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
+// and `ca`, `cb` the coefficients times their components' scales, the codes on the square
+// curve when `square` (`snorm8x4`). Byte j of the pair is channel j % 3 of vector j / 3; the
+// 3 (kk + 1) bytes take one 16-byte load up to kk = 4, two up to kk = 8
+// (ceil(ceil(3 (kk + 1) / 4) / 4)).
+fn tap_snorm8(pair_base: u32, a0: f32, ca: vec4f, cb: vec4f, kk: u32, square: bool) -> vec3f {
     let loads = ((3u * (kk + 1u) + 3u) / 4u + 3u) / 4u;
     var s = vec3f(0.0);
     if (loads > 0u) {
         let q = hw4(pair_base + 0u);
-        let v0 = unpack4x8snorm(q.x);
+        let v0 = snorm8x4(q.x, square);
         s.x += a0 * v0.x;
         s.y += a0 * v0.y;
         s.z += a0 * v0.z;
         s.x += ca.x * v0.w;
-        let v1 = unpack4x8snorm(q.y);
+        let v1 = snorm8x4(q.y, square);
         s.y += ca.x * v1.x;
         s.z += ca.x * v1.y;
         s.x += ca.y * v1.z;
         s.y += ca.y * v1.w;
-        let v2 = unpack4x8snorm(q.z);
+        let v2 = snorm8x4(q.z, square);
         s.z += ca.y * v2.x;
         s.x += ca.z * v2.y;
         s.y += ca.z * v2.z;
         s.z += ca.z * v2.w;
-        let v3 = unpack4x8snorm(q.w);
+        let v3 = snorm8x4(q.w, square);
         s.x += ca.w * v3.x;
         s.y += ca.w * v3.y;
         s.z += ca.w * v3.z;
@@ -254,17 +256,17 @@ fn tap_snorm8(pair_base: u32, a0: f32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
     }
     if (loads > 1u) {
         let q = hw4(pair_base + 4u);
-        let v0 = unpack4x8snorm(q.x);
+        let v0 = snorm8x4(q.x, square);
         s.y += cb.x * v0.x;
         s.z += cb.x * v0.y;
         s.x += cb.y * v0.z;
         s.y += cb.y * v0.w;
-        let v1 = unpack4x8snorm(q.y);
+        let v1 = snorm8x4(q.y, square);
         s.z += cb.y * v1.x;
         s.x += cb.z * v1.y;
         s.y += cb.z * v1.z;
         s.z += cb.z * v1.w;
-        let v2 = unpack4x8snorm(q.z);
+        let v2 = snorm8x4(q.z, square);
         s.x += cb.w * v2.x;
         s.y += cb.w * v2.y;
         s.z += cb.w * v2.z;
@@ -278,6 +280,7 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
     let kk = min(k_limit, m.components);
     let f16_basis = (m.flags & MAT_BASIS_F16) != 0u;
     let snorm8_basis = (m.flags & MAT_BASIS_SNORM8) != 0u;
+    let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
     let per_pair = basis_pair_words(m);
     let pairs = m.n_views * m.n_lights;
     let cluster_base = m.basis + h.tx.cluster * pairs * per_pair;
@@ -311,7 +314,7 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
                 if ((BASIS_FORMATS & 1u) != 0u && f16_basis) {
                     r = tap_f16(pair_base, ca, cb, kk);
                 } else if ((BASIS_FORMATS & 4u) != 0u && snorm8_basis) {
-                    r = tap_snorm8(pair_base, h.mean, ca, cb, kk);
+                    r = tap_snorm8(pair_base, h.mean, ca, cb, kk, square);
                 } else if ((BASIS_FORMATS & 2u) != 0u) {
                     r = tap_f32(pair_base, ca, cb, kk);
                 }

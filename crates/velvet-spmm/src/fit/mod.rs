@@ -33,7 +33,7 @@
 //!    while the error falls; RGB weights by NNLS.
 //! 6. **residual**: per cluster, eps = B - analytic over the captured grid; mean and
 //!    [`FitOptions::components`] principal components by subspace iteration ([`pca`]), rounded
-//!    to the basis precision (f16 per value; snorm8 per vector, one scale each). Every later
+//!    to the basis precision (f16 per value; snorm8 and snorm8sq per vector, one scale each). Every later
 //!    stage fits against the rounded basis.
 //! 7. **refinement** ([`FitOptions::rounds`]): every texel's lobes are selected again, this time
 //!    jointly with the residual basis (lobe weights and residual coefficients minimise the
@@ -109,10 +109,12 @@ pub struct FitOptions {
     /// clusters, an 8-bit basis and f16 texel data, an 81 x 81 direction BTF's file stays
     /// within 1:100 of the 8-bit table; the GPU keeps up to 8 in registers).
     pub components: usize,
-    /// Storage of the residual bases. Default snorm8 (one byte per value and an f32 scale per
-    /// vector, an error of up to 1/254 of the vector's largest value, which the coefficients,
-    /// solved against the quantised basis, partly absorb); f16 (about 5e-4 relative) takes
-    /// twice the bytes, f32 four times.
+    /// Storage of the residual bases. Default snorm8sq (one byte per value on the square curve
+    /// and an f32 scale per vector: the error of a value `x` is up to about
+    /// `sqrt(s |x|) / 127` for the vector's largest magnitude `s`, fine where most values lie,
+    /// and the coefficients, solved against the quantised basis, partly absorb it); snorm8
+    /// (the linear curve, up to `s / 254` everywhere) takes the same bytes, f16 (about 5e-4
+    /// relative) twice, f32 four times.
     pub basis_precision: BasisPrecision,
     /// Storage of the per-texel lobe weights and residual coefficients. Default f16 (2^-11
     /// relative rounding, far below the fit error); f32 takes twice the bytes.
@@ -192,7 +194,7 @@ impl Default for FitOptions {
             max_lobes: 4,
             representative_lobes: 6,
             components: 8,
-            basis_precision: BasisPrecision::Snorm8,
+            basis_precision: BasisPrecision::Snorm8Sq,
             texel_precision: TexelPrecision::F16,
             seed: 1,
             feature_dims: 24,
@@ -1278,23 +1280,33 @@ mod tests {
             texel_precision: TexelPrecision::F32,
             ..Default::default()
         };
-        let small = FitOptions {
-            basis_precision: BasisPrecision::Snorm8,
-            texel_precision: TexelPrecision::F16,
-            ..base.clone()
-        };
-        let (a, b) =
-            (fit(&btf, &base, &NoProgress).unwrap(), fit(&btf, &small, &NoProgress).unwrap());
-        assert_eq!(
-            (b.basis_precision(), b.texel_precision()),
-            (BasisPrecision::Snorm8, TexelPrecision::F16)
-        );
-        assert_eq!(b.meta().fit_params["texel_precision"], "F16");
-        assert_eq!(b.meta().fit_params["basis_precision"], "Snorm8");
+        let a = fit(&btf, &base, &NoProgress).unwrap();
+        for (precision, name) in
+            [(BasisPrecision::Snorm8, "Snorm8"), (BasisPrecision::Snorm8Sq, "Snorm8Sq")]
+        {
+            let small = FitOptions {
+                basis_precision: precision,
+                texel_precision: TexelPrecision::F16,
+                ..base.clone()
+            };
+            let b = fit(&btf, &small, &NoProgress).unwrap();
+            assert_eq!(
+                (b.basis_precision(), b.texel_precision()),
+                (precision, TexelPrecision::F16)
+            );
+            assert_eq!(b.meta().fit_params["texel_precision"], "F16");
+            assert_eq!(b.meta().fit_params["basis_precision"], name);
+            eightbit_fit_is_as_stored(&btf, &a, &b, small.components);
+        }
+    }
+
+    /// `b`, fitted with an 8-bit basis and f16 texel data, is consistent with its statistics
+    /// and its quantised basis, and costs little against `a` (f16 basis, f32 texel data).
+    fn eightbit_fit_is_as_stored(btf: &Btf, a: &Spmm, b: &Spmm, components: usize) {
         // The statistics are those of the stored model.
         let stats = b.meta().fit_stats.clone().unwrap();
-        let k = Some(small.components);
-        let (ra, rf) = (rmse(&b, &btf, None), rmse(&b, &btf, k));
+        let k = Some(components);
+        let (ra, rf) = (rmse(b, btf, None), rmse(b, btf, k));
         assert!((ra - stats.rmse_analytic).abs() < 1e-6 && (rf - stats.rmse).abs() < 1e-6);
         // Each texel's coefficients solve its least-squares problem against the stored
         // (quantised) basis, up to their f16 rounding.
@@ -1327,10 +1339,11 @@ mod tests {
             }
         }
         // A quarter of the basis bytes and half the texel bytes cost little.
-        let r16 = rmse(&a, &btf, k);
-        assert!(rf <= 1.1 * r16, "snorm8 + f16 RMSE {rf} against {r16}");
+        let r16 = rmse(a, btf, k);
+        let p = b.basis_precision().name();
+        assert!(rf <= 1.1 * r16, "{p} + f16 RMSE {rf} against {r16}");
         assert!(b.payload_bytes() < a.payload_bytes());
-        eprintln!("RMSE f16 basis {r16:e}, snorm8 basis + f16 texel data {rf:e}");
+        eprintln!("RMSE f16 basis {r16:e}, {p} basis + f16 texel data {rf:e}");
     }
 
     #[test]

@@ -270,7 +270,11 @@ mod tests {
     fn coefficients_refitted_to_the_snorm8_basis_are_never_worse_than_the_old_ones() {
         let (btf, table, lobes, members) = noisy_cluster();
         let vpt = btf.values_per_texel();
-        for k in [1, 2, 3, 5] {
+        for (precision, k) in [BasisPrecision::Snorm8, BasisPrecision::Snorm8Sq]
+            .into_iter()
+            .flat_map(|p| [1, 2, 3, 5].map(|k| (p, k)))
+        {
+            let curve = precision.curve().unwrap();
             let opts = ResidualOptions {
                 components: k,
                 precision: BasisPrecision::F32,
@@ -284,15 +288,15 @@ mod tests {
                 &table,
                 &members,
                 &lobes,
-                &ResidualOptions { precision: BasisPrecision::Snorm8, ..opts },
+                &ResidualOptions { precision, ..opts },
             );
             // The same principal components, quantised one vector at a time.
             let mut mean = exact.mean.clone();
-            crate::snorm8::round_vector(&mut mean);
+            crate::snorm8::round_vector(&mut mean, curve);
             assert_eq!(q.mean, mean);
             for (a, b) in q.comps.chunks_exact(vpt).zip(exact.comps.chunks_exact(vpt)) {
-                assert_eq!(a, &crate::snorm8::quantise_vector(b).decoded()[..]);
-                assert!(BasisPrecision::Snorm8.represents(a));
+                assert_eq!(a, &crate::snorm8::quantise_vector(b, curve).decoded()[..]);
+                assert!(precision.represents(a));
             }
             let (mut b, mut a, mut scratch) = (vec![0f32; vpt], vec![0f32; vpt], vec![0f32; vpt]);
             let (mut sum_old, mut sum_new) = (0.0, 0.0);
@@ -306,13 +310,16 @@ mod tests {
                 let err_new = q.error(&b, &a, &new, &mut scratch);
                 assert!(
                     err_new <= err_old * (1.0 + 1e-5) + 1e-12,
-                    "K {k} texel {t}: refitted {err_new:e} > kept {err_old:e}"
+                    "{precision:?} K {k} texel {t}: refitted {err_new:e} > kept {err_old:e}"
                 );
                 sum_old += err_old;
                 sum_new += err_new;
             }
-            assert!(sum_new < sum_old, "K {k}: refitting gains nothing ({sum_new} vs {sum_old})");
-            eprintln!("K {k}: squared error {sum_old:e} kept, {sum_new:e} refitted");
+            assert!(
+                sum_new < sum_old,
+                "{precision:?} K {k}: refitting gains nothing ({sum_new} vs {sum_old})"
+            );
+            eprintln!("{precision:?} K {k}: squared error {sum_old:e} kept, {sum_new:e} refitted");
         }
     }
 }

@@ -185,7 +185,7 @@ pub struct Settings {
     pub placeholders: bool,
     /// Texels per side of the demo materials.
     pub material_size: u32,
-    /// `--gpu-basis`: `stored` (the files' f16 or f32; records without this field) or `u8`.
+    /// `--gpu-basis`: `stored` (the files' own; records without this field), `u8` or `u8sq`.
     #[serde(default = "stored_basis")]
     pub gpu_basis: String,
     /// Requested streaming buffer of the roofline sweep, MiB.

@@ -27,9 +27,10 @@ pub struct Args {
     /// Representative texels fully fitted per cluster.
     #[arg(long)]
     pub representatives: Option<usize>,
-    /// Storage of the residual bases: f16, f32, or u8 (also `snorm8`: one signed byte per value
-    /// and an f32 scale per basis vector).
-    #[arg(long, value_name = "f16|f32|u8")]
+    /// Storage of the residual bases: f16, f32, u8sq (also `snorm8sq`: one signed byte per
+    /// value on a square curve, fine near zero, and an f32 scale per basis vector) or u8 (also
+    /// `snorm8`: the same bytes on a linear curve).
+    #[arg(long, value_name = "f16|f32|u8sq|u8")]
     pub basis: Option<String>,
     /// Storage of the per-texel lobe weights and residual coefficients: f32 or f16.
     #[arg(long, value_name = "f16|f32")]
