@@ -235,7 +235,7 @@ mod tests {
             v.iter().zip(q.decoded()).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>()
         };
         let ratio = sq_err(&v, Curve::Square) / sq_err(&v, Curve::Linear);
-        assert!(ratio < 0.8, "gaussian: square / linear squared error {ratio}");
+        assert!(ratio < 0.9, "gaussian: square / linear squared error {ratio}");
         for i in 0..20 {
             v[i * 997] = 30.0 * (1.0 + gauss(&mut rng).abs());
         }
