@@ -128,47 +128,8 @@ pub fn dequantised(model: &Spmm, curve: Curve) -> Result<Spmm> {
 mod tests {
     use super::*;
     use crate::layout::basis_pair_words;
-    use rand::{Rng, SeedableRng};
-    use rand_pcg::Pcg64Mcg;
-    use velvet_spmm::model::{SpmmCluster, SpmmParts, TexelPrecision};
-
-    fn small_model(k: usize, precision: BasisPrecision, texel: TexelPrecision) -> Spmm {
-        let mut rng = Pcg64Mcg::seed_from_u64(17);
-        let sampling = |n: usize| {
-            let a: Vec<[f32; 2]> = (0..n).map(|i| [0.2 * i as f32, 1.3 * i as f32]).collect();
-            velvet_btf::Sampling::from_angles(&a).unwrap()
-        };
-        let (views, lights) = (sampling(5), sampling(4));
-        let vpt = views.len() * lights.len() * 3;
-        let clusters = (0..3)
-            .map(|c| SpmmCluster {
-                lobes: Vec::new(),
-                mean: (0..vpt).map(|_| rng.random_range(-0.02f32..0.05)).collect(),
-                // Cluster 2's first component is all zero.
-                components: (0..k * vpt)
-                    .map(|i| if c == 2 && i < vpt { 0.0 } else { rng.random_range(-0.3f32..0.3) })
-                    .collect(),
-            })
-            .collect();
-        let texels = 6;
-        Spmm::from_parts(SpmmParts {
-            width: 3,
-            height: 2,
-            views,
-            lights,
-            components: k,
-            basis_precision: precision,
-            texel_precision: texel,
-            clusters,
-            cluster_ids: (0..texels).map(|t| (t % 3) as u8).collect(),
-            lobe_counts: vec![0; texels],
-            lobe_indices: Vec::new(),
-            lobe_weights: Vec::new(),
-            coefficients: (0..texels * k).map(|_| rng.random_range(-2.0f32..2.0)).collect(),
-            meta: Default::default(),
-        })
-        .unwrap()
-    }
+    use crate::test_models::small_spmm;
+    use velvet_spmm::model::TexelPrecision;
 
     #[test]
     fn a_stored_snorm8_basis_quantises_back_to_its_own_codes_and_scales() {
@@ -181,8 +142,8 @@ mod tests {
         {
             let curve = precision.curve().unwrap();
             assert_eq!(format.curve(), Some(curve));
-            let exact = small_model(k, BasisPrecision::F32, TexelPrecision::F32);
-            let stored = small_model(k, precision, TexelPrecision::F16);
+            let exact = small_spmm(k, BasisPrecision::F32, TexelPrecision::F32);
+            let stored = small_spmm(k, precision, TexelPrecision::F16);
             assert_eq!(GpuBasis::Stored.format(stored.basis_precision()), format);
             // The codes and scales the file stores are those of the original values; the
             // packer quantises the decoded values the model holds and gets them back, bit for

@@ -19,6 +19,8 @@ pub mod material;
 pub mod micro;
 pub mod renderer;
 pub mod shaders;
+#[cfg(test)]
+mod test_models;
 pub mod tonemap;
 
 pub use basis::GpuBasis;

@@ -472,50 +472,8 @@ mod tests {
     use super::*;
     use crate::basis::Curve;
     use crate::layout::{MAT_BASIS_SNORM8, MAT_BASIS_SQUARE};
-    use rand::{Rng, SeedableRng};
-    use rand_pcg::Pcg64Mcg;
-    use velvet_brdf::{Lobe, LobeModel};
-    use velvet_spmm::model::{BasisPrecision, SpmmCluster, SpmmParts, TexelPrecision};
-
-    /// A model over a 4 x 3 direction grid with `k` components, two lobes per cluster and up
-    /// to two per texel.
-    fn model(k: usize, precision: BasisPrecision, texel: TexelPrecision) -> Spmm {
-        let mut rng = Pcg64Mcg::seed_from_u64(3);
-        let sampling = |n: usize| {
-            let a: Vec<[f32; 2]> = (0..n).map(|i| [0.25 * i as f32, 1.1 * i as f32]).collect();
-            Sampling::from_angles(&a).unwrap()
-        };
-        let (views, lights) = (sampling(4), sampling(3));
-        let vpt = views.len() * lights.len() * 3;
-        let lobe = |t: f32| Lobe::with_tilt(LobeModel::BlinnPhong, [20.0, 0.0, 0.0], t, 0.5);
-        let clusters = (0..2)
-            .map(|_| SpmmCluster {
-                lobes: vec![lobe(0.1), lobe(0.3)],
-                mean: (0..vpt).map(|_| rng.random_range(-0.05f32..0.05)).collect(),
-                components: (0..k * vpt).map(|_| rng.random_range(-0.2f32..0.2)).collect(),
-            })
-            .collect();
-        let texels = 8;
-        let lobe_counts: Vec<u8> = (0..texels).map(|t| (t % 3) as u8).collect();
-        let m: usize = lobe_counts.iter().map(|&x| x as usize).sum();
-        Spmm::from_parts(SpmmParts {
-            width: 4,
-            height: 2,
-            views,
-            lights,
-            components: k,
-            basis_precision: precision,
-            texel_precision: texel,
-            clusters,
-            cluster_ids: (0..texels).map(|t| (t % 2) as u8).collect(),
-            lobe_counts,
-            lobe_indices: (0..m).map(|i| (i % 2) as u16).collect(),
-            lobe_weights: (0..m).map(|_| [0.123_456_7, rng.random(), rng.random()]).collect(),
-            coefficients: (0..texels * k).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
-            meta: Default::default(),
-        })
-        .unwrap()
-    }
+    use crate::test_models::small_spmm;
+    use velvet_spmm::model::{BasisPrecision, TexelPrecision};
 
     fn pack(model: Spmm, basis: GpuBasis) -> PackedMaterials {
         let r = ResolvedMaterial {
@@ -542,7 +500,7 @@ mod tests {
             cases.into_iter().flat_map(|c| [0, 3, 8].map(|k| (c, k)))
         {
             let curve = precision.curve().unwrap();
-            let m = model(k, precision, TexelPrecision::F16);
+            let m = small_spmm(k, precision, TexelPrecision::F16);
             let stored = pack(m.clone(), GpuBasis::Stored);
             let g = stored.materials[0];
             assert_eq!(BasisFormat::of_flags(g.flags), format);
@@ -596,7 +554,7 @@ mod tests {
     #[test]
     fn f16_texel_data_packs_like_the_same_values_at_f32() {
         for basis in [BasisPrecision::F16, BasisPrecision::F32] {
-            let m = model(4, basis, TexelPrecision::F16);
+            let m = small_spmm(4, basis, TexelPrecision::F16);
             let mut parts = m.clone().into_parts();
             parts.texel_precision = TexelPrecision::F32;
             let same = Spmm::from_parts(parts).unwrap();
