@@ -171,30 +171,7 @@ mod tests {
     }
 
     #[test]
-    fn every_code_is_the_nearest_of_all_255() {
-        // Brute force over every code against the quantiser's choice.
-        let mut rng = Pcg64Mcg::seed_from_u64(3);
-        for curve in CURVES {
-            for trial in 0..200 {
-                let n = rng.random_range(1..200);
-                let mag: f32 = 10f32.powf(rng.random_range(-25.0..25.0));
-                let v: Vec<f32> = (0..n).map(|_| mag * rng.random_range(-1.0f32..1.0)).collect();
-                let q = quantise_vector(&v, curve);
-                assert_eq!(q.scale, v.iter().fold(0f32, |m, x| m.max(x.abs())));
-                for (&x, &c) in v.iter().zip(&q.codes) {
-                    assert!((-127..=127).contains(&c));
-                    let err = (x - curve.decode(c, q.scale)).abs();
-                    let best = (-127i8..=127)
-                        .map(|b| (x - curve.decode(b, q.scale)).abs())
-                        .fold(f32::INFINITY, f32::min);
-                    assert!(err <= best, "{curve:?} trial {trial}: {x} -> {c}: {err:e} > {best:e}");
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn quantisation_is_within_half_a_step_and_keeps_the_largest_value() {
+    fn codes_are_the_nearest_of_all_255_within_half_a_step_and_keep_the_largest_value() {
         let mut rng = Pcg64Mcg::seed_from_u64(5);
         for curve in CURVES {
             for trial in 0..300 {
@@ -203,8 +180,15 @@ mod tests {
                 let v: Vec<f32> = (0..n).map(|_| mag * rng.random_range(-1.0f32..1.0)).collect();
                 let q = quantise_vector(&v, curve);
                 let s = q.scale;
-                for (x, &c) in v.iter().zip(&q.codes) {
+                assert_eq!(s, v.iter().fold(0f32, |m, x| m.max(x.abs())));
+                for (&x, &c) in v.iter().zip(&q.codes) {
+                    assert!((-127..=127).contains(&c));
                     let err = (x - curve.decode(c, s)).abs();
+                    // Brute force over every code.
+                    let best = (-127i8..=127)
+                        .map(|b| (x - curve.decode(b, s)).abs())
+                        .fold(f32::INFINITY, f32::min);
+                    assert!(err <= best, "{curve:?} trial {trial}: {x} -> {c}: {err:e} > {best:e}");
                     // Half the step from |c| to the next code, whichever side x lies on.
                     let step = match curve {
                         Curve::Linear => s / 127.0,

@@ -169,21 +169,9 @@ fn fit_with_an_8bit_basis_and_f16_texel_data() {
     let e = fails(&["fit", "l.vbtf", "--basis", "f8", "-o", "x.spmm"], d);
     assert!(e.contains("--basis") && e.contains("expected f16, f32, u8"), "{e}");
     // The square curve: another precision tag.
-    ok(
-        &[
-            "fit",
-            "l.vbtf",
-            "--clusters",
-            "2",
-            "--components",
-            "3",
-            "--basis",
-            "u8sq",
-            "-o",
-            "q.spmm",
-        ],
-        d,
-    );
+    let mut square = fit;
+    (square[7], square[11]) = ("u8sq", "q.spmm");
+    ok(&square, d);
     let info = ok(&["info", "q.spmm"], d);
     assert!(info.contains("3 components per cluster (snorm8sq basis)"), "{info}");
     let q = std::fs::read(d.join("q.spmm")).unwrap();
