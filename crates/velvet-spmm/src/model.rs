@@ -130,22 +130,22 @@ impl BasisPrecision {
     /// identity for f32, each value to the nearest f16, or the vector's 8-bit quantisation
     /// decoded ([`crate::snorm8::round_vector`]).
     pub fn round_vector(self, v: &mut [f32]) {
-        match self {
-            BasisPrecision::F32 => {}
-            BasisPrecision::F16 => v.iter_mut().for_each(|x| *x = f16::from_f32(*x).to_f32()),
-            BasisPrecision::Snorm8 => crate::snorm8::round_vector(v, Curve::Linear),
-            BasisPrecision::Snorm8Sq => crate::snorm8::round_vector(v, Curve::Square),
+        match (self, self.curve()) {
+            (_, Some(curve)) => crate::snorm8::round_vector(v, curve),
+            (BasisPrecision::F16, None) => {
+                v.iter_mut().for_each(|x| *x = f16::from_f32(*x).to_f32())
+            }
+            (_, None) => {}
         }
     }
 
     /// Whether the basis vector `v` holds exactly what this precision stores (what
     /// [`BasisPrecision::round_vector`] leaves unchanged).
     pub fn represents(self, v: &[f32]) -> bool {
-        match self {
-            BasisPrecision::F32 => true,
-            BasisPrecision::F16 => v.iter().all(|&x| f16::from_f32(x).to_f32() == x),
-            BasisPrecision::Snorm8 => crate::snorm8::represents(v, Curve::Linear),
-            BasisPrecision::Snorm8Sq => crate::snorm8::represents(v, Curve::Square),
+        match (self, self.curve()) {
+            (_, Some(curve)) => crate::snorm8::represents(v, curve),
+            (BasisPrecision::F16, None) => v.iter().all(|&x| f16::from_f32(x).to_f32() == x),
+            (_, None) => true,
         }
     }
 }

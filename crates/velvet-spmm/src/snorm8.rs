@@ -18,8 +18,6 @@
 //! back the same scale and codes ([`is_canonical`]), which is what makes a file round trip of
 //! an 8-bit model exact.
 
-use serde::{Deserialize, Serialize};
-
 /// Smallest non-zero scale (2^-100, about 7.9e-31): a vector whose largest magnitude is below
 /// it is stored as zero, so that no decoded value is subnormal.
 pub const MIN_SCALE: f32 = 7.888_609e-31;
@@ -29,7 +27,7 @@ pub const MAX_SCALE: f32 = 1.267_650_6e30;
 pub const MAX_CODE: i8 = 127;
 
 /// What a code stands for, relative to its vector's scale.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Curve {
     /// `u = code / 127`: uniform steps of `scale / 127`.
     Linear,
@@ -59,11 +57,12 @@ impl Curve {
             Curve::Square => {
                 let a = x.abs();
                 let t = (127.0 * (a / scale).sqrt()).floor().clamp(0.0, 127.0) as i8;
-                // The float square root may land one code off; the nearest is among these.
+                // The float square root may land one code off; the nearest is among these,
+                // in ascending order, so a tie keeps the smaller.
                 let mut best = (f32::INFINITY, 0i8);
                 for c in [(t - 1).max(0), t, t.saturating_add(1)] {
                     let e = (self.decode(c, scale) - a).abs();
-                    if e < best.0 || (e == best.0 && c < best.1) {
+                    if e < best.0 {
                         best = (e, c);
                     }
                 }
