@@ -659,7 +659,8 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         }
     }
 
-    // 5. Per-texel sparse weights.
+    // 5. Per-texel sparse weights, none beyond what the texel precision stores.
+    let max_weight = opts.texel_precision.max() as f64;
     progress.stage("texels", n_texels as u64);
     let mut tables: Vec<DictTable> =
         dictionaries.into_par_iter().map(|d| DictTable::new(&grid, d)).collect();
@@ -671,7 +672,7 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
             |buf, t| {
                 btf.texel_abrdf(t, buf);
                 let table = &tables[cluster_ids[t] as usize];
-                let r = fit_texel(table, None, buf, opts.max_lobes, opts.min_gain);
+                let r = fit_texel(table, None, buf, opts.max_lobes, opts.min_gain, max_weight);
                 progress.advance(1);
                 r
             },
@@ -742,7 +743,8 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
                     let mut best = (error_in(own, &texel_lobes[t]), None);
                     for c in std::iter::once(own).chain(near.iter().take(others).map(|x| x.1)) {
                         let jt = terms[c].as_ref().map(|jt| (&bases[c], jt));
-                        let lobes = fit_texel(&tables[c], jt, b, opts.max_lobes, opts.min_gain);
+                        let lobes =
+                            fit_texel(&tables[c], jt, b, opts.max_lobes, opts.min_gain, max_weight);
                         let err = error_in(c, &lobes);
                         if err < best.0 {
                             best = (err, Some((c as u8, lobes)));
@@ -778,8 +780,11 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
     // 8. Sharp lobes aimed at every texel's own normals, against the texel less its residual
     // part; the moved lobes join their cluster's dictionary and the residual bases are refitted.
     if opts.sharp_lattice_deg > 0.0 {
-        let sopts =
-            SharpOptions { lattice_deg: opts.sharp_lattice_deg, reach_deg: opts.sharp_reach_deg };
+        let sopts = SharpOptions {
+            lattice_deg: opts.sharp_lattice_deg,
+            reach_deg: opts.sharp_reach_deg,
+            max_weight,
+        };
         let halves = sharp::half_vectors(&grid);
         let flags: Vec<Vec<bool>> =
             tables.par_iter().map(|t| sharp::sharp_lobes(t, &halves)).collect();
@@ -1347,8 +1352,9 @@ mod tests {
     }
 
     #[test]
-    fn f16_texel_data_beyond_its_range_is_clamped() {
-        // A Lambertian texel 10^5 times too bright needs a weight beyond f16's 65504.
+    fn f16_texel_data_stays_within_its_range() {
+        // A Lambertian texel 10^5 times too bright needs a weight beyond f16's 65504: the
+        // texel fit passes that lobe over, and the coefficients are clamped.
         let (views, lights) = (small_sampling(9, 0.2), small_sampling(7, 0.7));
         let mut btf =
             Btf::zeros(2, 2, views.clone(), lights.clone(), Storage::F32, BtfMeta::default())
@@ -1372,9 +1378,9 @@ mod tests {
         };
         let spmm = fit(&btf, &opts, &NoProgress).unwrap();
         let max = half::f16::MAX.to_f32();
-        let w = spmm.lobe_weights().iter().flatten().fold(0f32, |m, &x| m.max(x));
-        assert_eq!(w, max, "the largest weight is clamped to f16's largest value");
+        assert!(spmm.lobe_weights().iter().flatten().all(|&x| (0.0..=max).contains(&x)));
         assert!(spmm.all_coefficients().iter().all(|x| x.abs() <= max));
+        assert!(spmm.all_coefficients().iter().any(|x| x.abs() == max), "clamped");
         spmm.validate().unwrap();
     }
 

@@ -32,6 +32,8 @@ pub(crate) struct SharpOptions {
     pub lattice_deg: f32,
     /// Farthest a normal moves from the dictionary lobe it started from, degrees.
     pub reach_deg: f32,
+    /// Largest weight the texel precision stores; a change that needs more is not made.
+    pub max_weight: f64,
 }
 
 /// Half-angle of the pairs a sharp lobe is evaluated on, around its starting normal: its reach
@@ -283,6 +285,7 @@ pub(crate) fn aim_texel(
     let mut set: Vec<AimedLobe> =
         lobes.iter().map(|&(j, _)| AimedLobe { source: j, lattice: None }).collect();
     let mut cols: Vec<Vec<f32>> = set.iter().map(column).collect();
+    let fits = |w: &[[f64; 3]]| w.iter().flatten().all(|&x| x <= opts.max_weight);
     let (e0, mut w) = solve(&cols, b);
     let mut err = e0;
     let energy = linalg::dot_f32(b, b);
@@ -300,7 +303,7 @@ pub(crate) fn aim_texel(
             let a = AimedLobe { source: j as u16, lattice: Some(ij) };
             trial[k] = column(&a);
             let (te, tw) = solve(&trial, b);
-            if te < err {
+            if te < err && fits(&tw) {
                 (set[k], cols, w, err) = (a, trial, tw, te);
             }
         }
@@ -349,7 +352,7 @@ pub(crate) fn aim_texel(
         trial.push(column(&a));
         trial_set.push(a);
         let (te, tw) = solve(&trial, b);
-        if err - te < min_gain * energy {
+        if err - te < min_gain * energy || !fits(&tw) {
             break;
         }
         (set, cols, w, err) = (trial_set, trial, tw, te);
@@ -382,7 +385,8 @@ mod tests {
         Grid::new(&s, &s)
     }
 
-    const OPTS: SharpOptions = SharpOptions { lattice_deg: 0.4, reach_deg: 4.0 };
+    const OPTS: SharpOptions =
+        SharpOptions { lattice_deg: 0.4, reach_deg: 4.0, max_weight: f64::MAX };
 
     /// `sum_k colour_k * lobe_k` over the grid, pair-major RGB.
     fn texel(grid: &Grid, lobes: &[(Lobe, [f32; 3])]) -> Vec<f32> {

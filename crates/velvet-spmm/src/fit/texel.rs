@@ -202,12 +202,16 @@ impl Problem<'_> {
 /// Greedy non-negative selection of at most `max_lobes` lobes of `dict` for the texel ABRDF
 /// `b`, alone (`joint = None`) or jointly with the residual basis `basis` whose terms are
 /// `joint`. Adding a lobe must lower the error by at least `min_gain` of the texel's energy.
+/// No weight exceeds `max_weight` (the largest the texel precision stores): a choice that
+/// needs more, such as a lobe whose values over the grid are tiny, is passed over, since
+/// clamping its weight afterwards would leave the texel far from its fit.
 pub(crate) fn fit_texel(
     dict: &DictTable,
     basis_terms: Option<(&ResidualBasis, &JointTerms)>,
     b: &[f32],
     max_lobes: usize,
     min_gain: f64,
+    max_weight: f64,
 ) -> TexelLobes {
     let l = dict.len();
     if l == 0 {
@@ -240,7 +244,8 @@ pub(crate) fn fit_texel(
             Problem { dict, joint: Some(jt), r, e0 }
         }
     };
-    let usable: Vec<bool> = (0..l).map(|j| dict.gram[j * l + j] > 0.0).collect();
+    let mut usable: Vec<bool> = (0..l).map(|j| dict.gram[j * l + j] > 0.0).collect();
+    let fits = |w: &[[f64; 3]]| w.iter().flatten().all(|&x| x <= max_weight);
     let mut set: Vec<usize> = Vec::new();
     let mut w: Vec<[f64; 3]> = Vec::new();
     let mut loss = problem.e0;
@@ -248,10 +253,19 @@ pub(crate) fn fit_texel(
     const TRIES: usize = 3;
     while set.len() < max_lobes.min(l) {
         let mut best: Option<(f64, Vec<usize>, Vec<[f64; 3]>)> = None;
-        for &j in problem.ranked(&set, &w, &usable).iter().take(TRIES) {
+        let mut tried = 0;
+        for j in problem.ranked(&set, &w, &usable) {
+            if tried == TRIES {
+                break;
+            }
             let mut trial = set.clone();
             trial.push(j);
             let (tl, tw) = problem.solve(&trial);
+            if !fits(&tw) {
+                usable[j] = false;
+                continue;
+            }
+            tried += 1;
             if best.as_ref().is_none_or(|b| tl < b.0) {
                 best = Some((tl, trial, tw));
             }
@@ -283,7 +297,7 @@ pub(crate) fn fit_texel(
             let mut trial = set.clone();
             trial[k] = j;
             let (tl, tw) = problem.solve(&trial);
-            if tl < best.as_ref().map_or(loss, |b| b.0) - 1e-9 * energy {
+            if fits(&tw) && tl < best.as_ref().map_or(loss, |b| b.0) - 1e-9 * energy {
                 best = Some((tl, trial, tw));
             }
         }
@@ -404,8 +418,8 @@ mod tests {
             ls_error(&e, &us)
         };
         let jt = JointTerms::new(&dict, &basis).expect("regular basis");
-        let joint = fit_texel(&dict, Some((&basis, &jt)), &b, 2, 0.0);
-        let alone = fit_texel(&dict, None, &b, 2, 0.0);
+        let joint = fit_texel(&dict, Some((&basis, &jt)), &b, 2, 0.0, f64::MAX);
+        let alone = fit_texel(&dict, None, &b, 2, 0.0, f64::MAX);
         let (ej, ea) = (error_of(&joint), error_of(&alone));
         assert!(ej < 1e-9 * energy, "joint error {ej} of energy {energy}: {joint:?}");
         assert!(ea > 1e3 * ej.max(1e-12 * energy), "alone {ea} vs joint {ej}");
@@ -488,11 +502,55 @@ mod tests {
                     best = best.min(err);
                 }
             }
-            let lobes = fit_texel(&dict, None, &b, 2, 0.0);
+            let lobes = fit_texel(&dict, None, &b, 2, 0.0, f64::MAX);
             let a = analytic(&dict, &lobes);
             let err: f64 = b.iter().zip(&a).map(|(&x, &y)| (x as f64 - y).powi(2)).sum();
             // Equal up to the f32 rounding of the columns and weights (relative to the energy).
             assert!(err <= best + 1e-6 * bb, "trial {trial}: {err} vs best {best} of {bb}");
         }
+    }
+
+    #[test]
+    fn no_weight_exceeds_the_cap() {
+        let dict = dictionary();
+        let (l, pairs) = (dict.len(), dict.cols.len() / dict.len());
+        // Lobe 5 at weight 3 and lobe 1 at weight 1.
+        let mut b = vec![0f32; pairs * 3];
+        for p in 0..pairs {
+            for ch in 0..3 {
+                b[p * 3 + ch] = 3.0 * dict.cols[p * l + 5] + dict.cols[p * l + 1];
+            }
+        }
+        let cap = 2.0;
+        let free = fit_texel(&dict, None, &b, 3, 0.0, f64::MAX);
+        assert!(free.iter().flat_map(|x| x.1).any(|w| w > cap as f32), "{free:?}");
+        let capped = fit_texel(&dict, None, &b, 3, 0.0, cap);
+        assert!(capped.iter().flat_map(|x| x.1).all(|w| w <= cap as f32), "{capped:?}");
+        // No worse than the best single lobe whose NNLS weights stay within the cap (brute
+        // force): the first step takes it, later steps only lower the error.
+        let err = |lobes: &[(u16, [f32; 3])]| -> f64 {
+            let a = analytic(&dict, lobes);
+            b.iter().zip(&a).map(|(&x, &y)| (x as f64 - y).powi(2)).sum()
+        };
+        let c = dict.correlate(&b);
+        let best_single = (0..l)
+            .filter_map(|j| {
+                let g = dict.gram[j * l + j];
+                let w: [f32; 3] = std::array::from_fn(|ch| (c[3 * j + ch] / g).max(0.0) as f32);
+                w.iter().all(|&x| x as f64 <= cap).then(|| err(&[(j as u16, w)]))
+            })
+            .fold(err(&[]), f64::min);
+        assert!(best_single < err(&[]), "some single lobe fits within the cap");
+        assert!(err(&capped) <= best_single * (1.0 + 1e-5), "{capped:?}");
+        // Jointly with a residual basis too.
+        let vpt = pairs * 3;
+        let mut rng = Pcg64Mcg::seed_from_u64(9);
+        let comp: Vec<f32> = (0..vpt).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let norm = comp.iter().map(|x| x * x).sum::<f32>().sqrt();
+        let basis = ResidualBasis::new(vec![0.0; vpt], comp.iter().map(|x| x / norm).collect(), 1);
+        let jt = JointTerms::new(&dict, &basis).expect("terms");
+        let joint = fit_texel(&dict, Some((&basis, &jt)), &b, 3, 0.0, 2.0);
+        assert!(!joint.is_empty());
+        assert!(joint.iter().flat_map(|x| x.1).all(|w| w <= 2.0), "{joint:?}");
     }
 }

@@ -1,0 +1,119 @@
+//! Two layouts of an SPMM's residual at equal bytes, on the residual its lobes leave: RGB basis
+//! vectors with one coefficient per texel and component (the current layout), against scalar
+//! basis vectors shared by the three channels with one coefficient per texel, channel and
+//! component. Both keep the RGB cluster mean. Prints the PSNR (linear, peak 1) over the
+//! captured directions of each layout against the bytes its components take (1 byte a basis
+//! value, 2 bytes a coefficient), unquantised. Needs the BTF the SPMM was fitted to.
+//!
+//!     cargo run --release -p velvet-spmm --example basis_layout -- m.vbtf m.spmm
+
+use std::path::Path;
+
+use rayon::prelude::*;
+use velvet_spmm::fit::pca::pca;
+
+type Error = Box<dyn std::error::Error>;
+
+const MAX_RGB: usize = 16;
+const MAX_SCALAR: usize = 32;
+
+fn main() -> Result<(), Error> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let [btf_path, spmm_path] = &args[..] else {
+        return Err("usage: basis_layout M.vbtf M.spmm".into());
+    };
+    let btf =
+        velvet_btf::vbtf::read(Path::new(btf_path)).map_err(|e| format!("{btf_path}: {e}"))?;
+    let m = velvet_spmm::format::read(spmm_path).map_err(|e| format!("{spmm_path}: {e}"))?;
+    let vpt = m.values_per_texel();
+    if btf.values_per_texel() != vpt || btf.texel_count() != m.texel_count() {
+        return Err(format!("{spmm_path} was not fitted to {btf_path}: other sizes").into());
+    }
+    let pairs = vpt / 3;
+    let n = m.texel_count();
+    let nc = m.n_clusters();
+    // Per cluster: centred energy, RGB variances, scalar variances.
+    let mut rgb_left = [0f64; MAX_RGB + 1];
+    let mut sc_left = [0f64; MAX_SCALAR + 1];
+    for c in 0..nc {
+        let texels: Vec<usize> = (0..n).filter(|&t| m.cluster_of(t) == c).collect();
+        let nt = texels.len();
+        if nt == 0 {
+            continue;
+        }
+        let resid: Vec<f32> = texels
+            .par_iter()
+            .flat_map_iter(|&t| {
+                let mut b = vec![0f32; vpt];
+                let mut a = vec![0f32; vpt];
+                btf.texel_abrdf(t, &mut b);
+                m.eval_texel_captured(t, None, &mut a);
+                b.iter().zip(&a).map(|(x, y)| x - y).collect::<Vec<f32>>()
+            })
+            .collect();
+        let rgb = pca(
+            nt,
+            vpt,
+            &|i, out: &mut [f32]| out.copy_from_slice(&resid[i * vpt..(i + 1) * vpt]),
+            MAX_RGB,
+            8,
+            3,
+            1,
+        );
+        let total: f64 = (0..nt)
+            .into_par_iter()
+            .map(|i| {
+                resid[i * vpt..(i + 1) * vpt]
+                    .iter()
+                    .zip(&rgb.mean)
+                    .map(|(x, mu)| ((x - mu) as f64).powi(2))
+                    .sum::<f64>()
+            })
+            .sum();
+        let mean = rgb.mean.clone();
+        let sc = pca(
+            3 * nt,
+            pairs,
+            &|i, out: &mut [f32]| {
+                let (t, ch) = (i / 3, i % 3);
+                let r = &resid[t * vpt..(t + 1) * vpt];
+                for (p, o) in out.iter_mut().enumerate() {
+                    *o = r[3 * p + ch] - mean[3 * p + ch];
+                }
+            },
+            MAX_SCALAR,
+            8,
+            3,
+            1,
+        );
+        let mut left = total;
+        rgb_left[0] += total;
+        for k in 0..MAX_RGB {
+            left -= rgb.variances.get(k).copied().unwrap_or(0.0);
+            rgb_left[k + 1] += left.max(0.0);
+        }
+        let mut left = total;
+        sc_left[0] += total;
+        for k in 0..MAX_SCALAR {
+            left -= sc.variances.get(k).copied().unwrap_or(0.0);
+            sc_left[k + 1] += left.max(0.0);
+        }
+        let k8: f64 = total - rgb.variances.iter().take(8).sum::<f64>();
+        eprintln!(
+            "cluster {c}: {nt} texels, PSNR with 8 RGB components {:.2} dB",
+            -10.0 * (k8.max(0.0) / (nt * vpt) as f64).log10()
+        );
+    }
+    let psnr = |sq: f64| -10.0 * (sq / (n * vpt) as f64).log10();
+    println!("| layout | components | component bytes | PSNR (dB) |");
+    println!("| --- | ---: | ---: | ---: |");
+    for (k, &sq) in rgb_left.iter().enumerate() {
+        let bytes = k * (nc * vpt + 2 * n);
+        println!("| rgb | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr(sq));
+    }
+    for (k, &sq) in sc_left.iter().enumerate() {
+        let bytes = k * (nc * pairs + 6 * n);
+        println!("| scalar | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr(sq));
+    }
+    Ok(())
+}
