@@ -1,7 +1,8 @@
 //! Two layouts of an SPMM's residual at equal bytes, on the residual its lobes leave: RGB basis
 //! vectors with one coefficient per texel and component (the current layout), against scalar
 //! basis vectors shared by the three channels with one coefficient per texel, channel and
-//! component. Both keep the RGB cluster mean. Prints the PSNR (linear, peak 1) over the
+//! component; and RGB basis vectors shared by all clusters (one global basis), fitted on every
+//! fourth texel and scored on another fourth. All keep the RGB cluster mean. Prints the PSNR (linear, peak 1) over the
 //! captured directions of each layout against the bytes its components take (1 byte a basis
 //! value, 2 bytes a coefficient), unquantised. Needs the BTF the SPMM was fitted to.
 //!
@@ -16,6 +17,9 @@ type Error = Box<dyn std::error::Error>;
 
 const MAX_RGB: usize = 16;
 const MAX_SCALAR: usize = 32;
+/// Components of the global basis (third layout), and the texel stride of its sample.
+const MAX_GLOBAL: usize = 64;
+const GLOBAL_STRIDE: usize = 4;
 
 fn main() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -35,6 +39,10 @@ fn main() -> Result<(), Error> {
     // Per cluster: centred energy, RGB variances, scalar variances.
     let mut rgb_left = [0f64; MAX_RGB + 1];
     let mut sc_left = [0f64; MAX_SCALAR + 1];
+    // Every GLOBAL_STRIDE-th texel's residual less its cluster mean, for the global basis.
+    let mut sample: Vec<f32> = Vec::new();
+    // Every GLOBAL_STRIDE-th texel from 1: the global basis is scored on these.
+    let mut test: Vec<f32> = Vec::new();
     for c in 0..nc {
         let texels: Vec<usize> = (0..n).filter(|&t| m.cluster_of(t) == c).collect();
         let nt = texels.len();
@@ -71,6 +79,14 @@ fn main() -> Result<(), Error> {
             })
             .sum();
         let mean = rgb.mean.clone();
+        for (i, &t) in texels.iter().enumerate() {
+            let centred = resid[i * vpt..(i + 1) * vpt].iter().zip(&mean).map(|(x, m)| x - m);
+            match t % GLOBAL_STRIDE {
+                0 => sample.extend(centred),
+                1 => test.extend(centred),
+                _ => {}
+            }
+        }
         let sc = pca(
             3 * nt,
             pairs,
@@ -104,6 +120,42 @@ fn main() -> Result<(), Error> {
             -10.0 * (k8.max(0.0) / (nt * vpt) as f64).log10()
         );
     }
+    // Third layout: the cluster means, then one basis shared by all clusters (RGB, one
+    // coefficient per texel and component), fitted to the sampled texels and scored on them.
+    let ns = sample.len() / vpt;
+    let global = pca(
+        ns,
+        vpt,
+        &|i, out: &mut [f32]| out.copy_from_slice(&sample[i * vpt..(i + 1) * vpt]),
+        MAX_GLOBAL,
+        8,
+        3,
+        1,
+    );
+    // Squared error left on the test texels with the first k components, k = 0..=MAX_GLOBAL
+    // (the components are orthonormal, so each takes its squared projection away).
+    let kg = global.components.len() / vpt;
+    let nt = test.len() / vpt;
+    let gl_left: Vec<f64> = (0..nt)
+        .into_par_iter()
+        .map(|i| {
+            let row = &test[i * vpt..(i + 1) * vpt];
+            let mut left = vec![row.iter().map(|&x| (x as f64).powi(2)).sum::<f64>()];
+            for k in 0..MAX_GLOBAL {
+                let p = if k < kg {
+                    let u = &global.components[k * vpt..(k + 1) * vpt];
+                    u.iter().zip(row).map(|(&a, &b)| a as f64 * b as f64).sum::<f64>()
+                } else {
+                    0.0
+                };
+                left.push(left[k] - p * p);
+            }
+            left
+        })
+        .reduce(
+            || vec![0f64; MAX_GLOBAL + 1],
+            |a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect(),
+        );
     let psnr = |sq: f64| -10.0 * (sq / (n * vpt) as f64).log10();
     println!("| layout | components | component bytes | PSNR (dB) |");
     println!("| --- | ---: | ---: | ---: |");
@@ -114,6 +166,11 @@ fn main() -> Result<(), Error> {
     for (k, &sq) in sc_left.iter().enumerate() {
         let bytes = k * (nc * pairs + 6 * n);
         println!("| scalar | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr(sq));
+    }
+    let psnr_s = |sq: f64| -10.0 * (sq.max(0.0) / (nt * vpt) as f64).log10();
+    for (k, &sq) in gl_left.iter().enumerate() {
+        let bytes = k * (vpt + 2 * n);
+        println!("| global | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr_s(sq));
     }
     Ok(())
 }

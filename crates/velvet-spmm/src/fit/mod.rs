@@ -30,7 +30,11 @@
 //!    matrix (the best few candidates by correlation with the residual are each tried with a
 //!    full NNLS, the best is kept; stop when the squared error falls by less than
 //!    [`FitOptions::min_gain`] of the texel's energy), then swaps of one chosen lobe for another
-//!    while the error falls; RGB weights by NNLS.
+//!    while the error falls; RGB weights by NNLS. No weight may exceed the largest the texel
+//!    precision stores (65504 for f16): a choice that needs more (a lobe whose values over the
+//!    grid are tiny) is passed over here, in stage 7 and in stage 8, since clamping it later
+//!    would leave the texel far from its fit and its cluster's basis fitted to another
+//!    residual (the floor tile's bevel clusters fell to 11 to 12 dB that way).
 //! 6. **residual**: per cluster, eps = B - analytic over the captured grid; mean and
 //!    [`FitOptions::components`] principal components by subspace iteration ([`pca`]), rounded
 //!    to the basis precision (f16 per value; snorm8 and snorm8sq per vector, one scale each). Every later
@@ -50,9 +54,8 @@
 //!    [`FitOptions::sharp_max_lobes`] moved lobes proposed by the most texels join the
 //!    dictionary; texels whose proposal needs another keep their lobes. The changed clusters'
 //!    residual bases are recomputed.
-//! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`] (and clamped to
-//!    its range: f16 holds at most 65504, and a lobe whose values are tiny can take a larger
-//!    weight); then per texel the residual coefficients by least squares against its cluster's
+//! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`] (within its
+//!    range by stage 5's bound; clamped as a safeguard); then per texel the residual coefficients by least squares against its cluster's
 //!    rounded basis (a `K x K` system of the rounded components' Gram matrix), so they absorb
 //!    part of the basis' rounding or quantisation error and of the weights' rounding, and are
 //!    rounded in turn. The fit statistics are those of the model as stored.
@@ -90,6 +93,11 @@ type TexelLobes = Vec<(u16, [f32; 3])>;
 
 /// Rec. 709 luminance weights (linear RGB), the channel representatives are fitted on.
 pub const LUMINANCE: [f32; 3] = [0.2126, 0.7152, 0.0722];
+
+/// The fitter's revision: raised whenever the same BTF and [`FitOptions`] give another model
+/// (a fix or an improvement of a stage), so caches keyed on the settings can tell a model of
+/// an older fitter from a current one.
+pub const REVISION: u32 = 2;
 
 /// Fitting settings. The defaults aim at about 1:100 compression of an 81 x 81 direction BTF
 /// at 256 x 256 texels with a PSNR of 38 dB or more on the generated materials.

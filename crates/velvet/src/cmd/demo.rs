@@ -68,9 +68,14 @@ pub fn demo_paths(kind: MaterialKind, size: u32, cache: &Path) -> (PathBuf, Path
     let fit_opts = FitOptions::default();
     let stem = format!("{}-{size}-spp{}-seed{}", kind.name(), gen_opts.spp, gen_opts.seed);
     let btf_path = cache.join(format!("{stem}.vbtf"));
-    // The fitting settings' checksum in the name: a fitter with other defaults (or new
-    // settings) fits anew instead of reusing an SPMM made with the old ones.
-    let settings = serde_json::to_string(&fit_opts).expect("fit options serialise");
+    // The checksum of the fitting settings and the fitter's revision in the name: a fitter
+    // with other defaults, new settings or a changed stage fits anew instead of reusing an
+    // SPMM made by the old one.
+    let settings = format!(
+        "{} r{}",
+        serde_json::to_string(&fit_opts).expect("fit options serialise"),
+        velvet_spmm::fit::REVISION
+    );
     let spmm_path = cache.join(format!(
         "{stem}-c{}-k{}-f{:08x}.spmm",
         fit_opts.clusters,
