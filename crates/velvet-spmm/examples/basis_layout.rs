@@ -1,12 +1,18 @@
-//! Two layouts of an SPMM's residual at equal bytes, on the residual its lobes leave: RGB basis
-//! vectors with one coefficient per texel and component (the current layout), against scalar
-//! basis vectors shared by the three channels with one coefficient per texel, channel and
-//! component; and RGB basis vectors shared by all clusters (one global basis), fitted on every
-//! fourth texel and scored on another fourth. All keep the RGB cluster mean. Prints the PSNR (linear, peak 1) over the
-//! captured directions of each layout against the bytes its components take (1 byte a basis
-//! value, 2 bytes a coefficient), unquantised. Needs the BTF the SPMM was fitted to.
+//! Three layouts of an SPMM's residual at equal bytes, on the residual its lobes leave:
 //!
-//!     cargo run --release -p velvet-spmm --example basis_layout -- m.vbtf m.spmm
+//! - `rgb`: per cluster, RGB basis vectors with one coefficient per texel and component (the
+//!   current layout);
+//! - `scalar`: per cluster, scalar basis vectors shared by the three channels, with one
+//!   coefficient per texel, channel and component;
+//! - `L local + global`: the first L `rgb` components (argument LOCAL, default 0; their bytes
+//!   are those of the `rgb` rows), then RGB basis vectors shared by all clusters (one global
+//!   basis), fitted on every fourth texel and scored on another fourth.
+//!
+//! All keep the RGB cluster mean. Prints the PSNR (linear, peak 1) over the captured directions
+//! against the bytes the components take (1 byte a basis value, 2 bytes a coefficient),
+//! unquantised. Needs the BTF the SPMM was fitted to.
+//!
+//!     cargo run --release -p velvet-spmm --example basis_layout -- m.vbtf m.spmm [LOCAL]
 
 use std::path::Path;
 
@@ -23,9 +29,14 @@ const GLOBAL_STRIDE: usize = 4;
 
 fn main() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [btf_path, spmm_path] = &args[..] else {
-        return Err("usage: basis_layout M.vbtf M.spmm".into());
+    let (btf_path, spmm_path, local) = match &args[..] {
+        [b, s] => (b, s, 0),
+        [b, s, k] => (b, s, k.parse::<usize>().map_err(|e| format!("LOCAL {k}: {e}"))?),
+        _ => return Err("usage: basis_layout M.vbtf M.spmm [LOCAL]".into()),
     };
+    if local > MAX_RGB {
+        return Err(format!("LOCAL is at most {MAX_RGB}").into());
+    }
     let btf =
         velvet_btf::vbtf::read(Path::new(btf_path)).map_err(|e| format!("{btf_path}: {e}"))?;
     let m = velvet_spmm::format::read(spmm_path).map_err(|e| format!("{spmm_path}: {e}"))?;
@@ -79,13 +90,22 @@ fn main() -> Result<(), Error> {
             })
             .sum();
         let mean = rgb.mean.clone();
+        let kl = local.min(rgb.components.len() / vpt);
         for (i, &t) in texels.iter().enumerate() {
-            let centred = resid[i * vpt..(i + 1) * vpt].iter().zip(&mean).map(|(x, m)| x - m);
-            match t % GLOBAL_STRIDE {
-                0 => sample.extend(centred),
-                1 => test.extend(centred),
-                _ => {}
+            if t % GLOBAL_STRIDE > 1 {
+                continue;
             }
+            // Less the mean and the projection on the first `local` cluster components.
+            let mut row: Vec<f32> =
+                resid[i * vpt..(i + 1) * vpt].iter().zip(&mean).map(|(x, m)| x - m).collect();
+            for k in 0..kl {
+                let u = &rgb.components[k * vpt..(k + 1) * vpt];
+                let a: f64 = u.iter().zip(&row).map(|(&x, &y)| x as f64 * y as f64).sum();
+                for (r, &x) in row.iter_mut().zip(u) {
+                    *r -= (a * x as f64) as f32;
+                }
+            }
+            if t % GLOBAL_STRIDE == 0 { sample.extend(row) } else { test.extend(row) }
         }
         let sc = pca(
             3 * nt,
@@ -170,7 +190,8 @@ fn main() -> Result<(), Error> {
     let psnr_s = |sq: f64| -10.0 * (sq.max(0.0) / (nt * vpt) as f64).log10();
     for (k, &sq) in gl_left.iter().enumerate() {
         let bytes = k * (vpt + 2 * n);
-        println!("| global | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr_s(sq));
+        let name = format!("{local} local + global");
+        println!("| {name} | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr_s(sq));
     }
     Ok(())
 }
