@@ -14,12 +14,12 @@
 //!
 //!     cargo run --release -p velvet-spmm --example basis_layout -- m.vbtf m.spmm [LOCAL]
 
-use std::path::Path;
-
 use rayon::prelude::*;
 use velvet_spmm::fit::pca::pca;
 
-type Error = Box<dyn std::error::Error>;
+mod common;
+
+use common::Error;
 
 const MAX_RGB: usize = 16;
 const MAX_SCALAR: usize = 32;
@@ -37,13 +37,8 @@ fn main() -> Result<(), Error> {
     if local > MAX_RGB {
         return Err(format!("LOCAL is at most {MAX_RGB}").into());
     }
-    let btf =
-        velvet_btf::vbtf::read(Path::new(btf_path)).map_err(|e| format!("{btf_path}: {e}"))?;
-    let m = velvet_spmm::format::read(spmm_path).map_err(|e| format!("{spmm_path}: {e}"))?;
+    let (btf, m) = common::read_pair(btf_path, spmm_path)?;
     let vpt = m.values_per_texel();
-    if btf.values_per_texel() != vpt || btf.texel_count() != m.texel_count() {
-        return Err(format!("{spmm_path} was not fitted to {btf_path}: other sizes").into());
-    }
     let pairs = vpt / 3;
     let n = m.texel_count();
     let nc = m.n_clusters();

@@ -5,24 +5,19 @@
 //!
 //!     cargo run --release -p velvet-spmm --example error_concentration -- m.vbtf m.spmm
 
-use std::path::Path;
-
 use rayon::prelude::*;
 
-type Error = Box<dyn std::error::Error>;
+mod common;
+
+use common::Error;
 
 fn main() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [btf_path, spmm_path] = &args[..] else {
         return Err("usage: error_concentration M.vbtf M.spmm".into());
     };
-    let btf =
-        velvet_btf::vbtf::read(Path::new(btf_path)).map_err(|e| format!("{btf_path}: {e}"))?;
-    let m = velvet_spmm::format::read(spmm_path).map_err(|e| format!("{spmm_path}: {e}"))?;
+    let (btf, m) = common::read_pair(btf_path, spmm_path)?;
     let vpt = m.values_per_texel();
-    if btf.values_per_texel() != vpt || btf.texel_count() != m.texel_count() {
-        return Err(format!("{spmm_path} was not fitted to {btf_path}: other sizes").into());
-    }
     let pairs = vpt / 3;
     let worst = [0usize, 1, 2, 4, 8, 16, 32, 64];
     let n = m.texel_count();
