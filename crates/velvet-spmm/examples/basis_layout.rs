@@ -10,12 +10,16 @@
 //!
 //! All keep the RGB cluster mean. Prints the PSNR (linear, peak 1) over the captured directions
 //! against the bytes the components take (1 byte a basis value, 2 bytes a coefficient),
-//! unquantised. Needs the BTF the SPMM was fitted to.
+//! unquantised, then for 8 `rgb`, 12 `scalar` and 28 shared components with each basis vector
+//! rounded to the 8-bit square curve (the local components of the third layout unrounded).
+//! Needs the BTF the SPMM was fitted to.
 //!
 //!     cargo run --release -p velvet-spmm --example basis_layout -- m.vbtf m.spmm [LOCAL]
 
 use rayon::prelude::*;
+use velvet_spmm::fit::linalg::{cholesky_solve, dot_f32};
 use velvet_spmm::fit::pca::pca;
+use velvet_spmm::snorm8::{Curve, round_vector};
 
 mod common;
 
@@ -26,6 +30,42 @@ const MAX_SCALAR: usize = 32;
 /// Components of the global basis (third layout), and the texel stride of its sample.
 const MAX_GLOBAL: usize = 64;
 const GLOBAL_STRIDE: usize = 4;
+
+/// Components of each layout whose 8-bit quantisation is checked: RGB per cluster, scalar per
+/// cluster, shared.
+const QUANTISED: (usize, usize, usize) = (8, 12, 28);
+
+/// Squared error left of the `rows` (`n x d`, row-major) by least squares on the first `k` of
+/// `components` (`k x d`), each rounded to the 8-bit square curve first.
+fn quantised_error(rows: &[f32], d: usize, components: &[f32], k: usize) -> f64 {
+    let k = k.min(components.len() / d);
+    let q: Vec<Vec<f32>> = (0..k)
+        .map(|j| {
+            let mut v = components[j * d..(j + 1) * d].to_vec();
+            round_vector(&mut v, Curve::Square);
+            v
+        })
+        .collect();
+    let mut g = vec![0f64; k * k];
+    for a in 0..k {
+        for b in 0..k {
+            g[a * k + b] = dot_f32(&q[a], &q[b]);
+        }
+    }
+    rows.par_chunks(d)
+        .map(|r| {
+            let mut c: Vec<f64> = q.iter().map(|u| dot_f32(u, r)).collect();
+            let proj = c.clone();
+            let mut f = g.clone();
+            let explained = if k > 0 && cholesky_solve(&mut f, k, &mut c) {
+                c.iter().zip(&proj).map(|(a, b)| a * b).sum::<f64>()
+            } else {
+                0.0
+            };
+            (dot_f32(r, r) - explained).max(0.0)
+        })
+        .sum()
+}
 
 fn main() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -45,6 +85,8 @@ fn main() -> Result<(), Error> {
     // Per cluster: centred energy, RGB variances, scalar variances.
     let mut rgb_left = [0f64; MAX_RGB + 1];
     let mut sc_left = [0f64; MAX_SCALAR + 1];
+    // Squared error with quantised bases: RGB and scalar per cluster.
+    let (mut rgb_q, mut sc_q) = (0f64, 0f64);
     // Every GLOBAL_STRIDE-th texel's residual less its cluster mean, for the global basis.
     let mut sample: Vec<f32> = Vec::new();
     // Every GLOBAL_STRIDE-th texel from 1: the global basis is scored on these.
@@ -117,6 +159,16 @@ fn main() -> Result<(), Error> {
             3,
             1,
         );
+        let centred: Vec<f32> = resid
+            .chunks(vpt)
+            .flat_map(|r| r.iter().zip(&mean).map(|(x, m)| x - m).collect::<Vec<f32>>())
+            .collect();
+        rgb_q += quantised_error(&centred, vpt, &rgb.components, QUANTISED.0);
+        let channels: Vec<f32> = centred
+            .chunks(vpt)
+            .flat_map(|r| (0..3).flat_map(move |ch| (0..pairs).map(move |p| r[3 * p + ch])))
+            .collect();
+        sc_q += quantised_error(&channels, pairs, &sc.components, QUANTISED.1);
         let mut left = total;
         rgb_left[0] += total;
         for k in 0..MAX_RGB {
@@ -188,5 +240,13 @@ fn main() -> Result<(), Error> {
         let name = format!("{local} local + global");
         println!("| {name} | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr_s(sq));
     }
+    let gl_q = quantised_error(&test, vpt, &global.components, QUANTISED.2);
+    println!();
+    println!("Bases rounded to the 8-bit square curve, coefficients by least squares:");
+    println!("| layout | components | PSNR (dB) |");
+    println!("| --- | ---: | ---: |");
+    println!("| rgb | {} | {:.2} |", QUANTISED.0, psnr(rgb_q));
+    println!("| scalar | {} | {:.2} |", QUANTISED.1, psnr(sc_q));
+    println!("| {local} local + global | {} | {:.2} |", QUANTISED.2, psnr_s(gl_q));
     Ok(())
 }
