@@ -82,7 +82,7 @@ fn main() -> Result<(), Error> {
     let pairs = vpt / 3;
     let n = m.texel_count();
     let nc = m.n_clusters();
-    // Per cluster: centred energy, RGB variances, scalar variances.
+    // Squared error left with 0..=MAX components: RGB and scalar per cluster.
     let mut rgb_left = [0f64; MAX_RGB + 1];
     let mut sc_left = [0f64; MAX_SCALAR + 1];
     // Squared error with quantised bases: RGB and scalar per cluster.
@@ -116,58 +116,43 @@ fn main() -> Result<(), Error> {
             3,
             1,
         );
-        let total: f64 = (0..nt)
-            .into_par_iter()
-            .map(|i| {
-                resid[i * vpt..(i + 1) * vpt]
-                    .iter()
-                    .zip(&rgb.mean)
-                    .map(|(x, mu)| ((x - mu) as f64).powi(2))
-                    .sum::<f64>()
-            })
-            .sum();
-        let mean = rgb.mean.clone();
+        // The residual less the cluster mean, each layout's input.
+        let centred: Vec<f32> = resid
+            .chunks(vpt)
+            .flat_map(|r| r.iter().zip(&rgb.mean).map(|(x, m)| x - m).collect::<Vec<f32>>())
+            .collect();
+        let total: f64 = centred.par_iter().map(|&x| (x as f64).powi(2)).sum();
         let kl = local.min(rgb.components.len() / vpt);
-        for (i, &t) in texels.iter().enumerate() {
+        for (row, &t) in centred.chunks(vpt).zip(&texels) {
             if t % GLOBAL_STRIDE > 1 {
                 continue;
             }
-            // Less the mean and the projection on the first `local` cluster components.
-            let mut row: Vec<f32> =
-                resid[i * vpt..(i + 1) * vpt].iter().zip(&mean).map(|(x, m)| x - m).collect();
+            // Less the projection on the first `local` cluster components.
+            let mut row = row.to_vec();
             for k in 0..kl {
                 let u = &rgb.components[k * vpt..(k + 1) * vpt];
-                let a: f64 = u.iter().zip(&row).map(|(&x, &y)| x as f64 * y as f64).sum();
+                let a = dot_f32(u, &row);
                 for (r, &x) in row.iter_mut().zip(u) {
                     *r -= (a * x as f64) as f32;
                 }
             }
             if t % GLOBAL_STRIDE == 0 { sample.extend(row) } else { test.extend(row) }
         }
+        // Scalar layout: each texel's three channels are three rows over the pairs.
+        let channels: Vec<f32> = centred
+            .chunks(vpt)
+            .flat_map(|r| (0..3).flat_map(move |ch| (0..pairs).map(move |p| r[3 * p + ch])))
+            .collect();
         let sc = pca(
             3 * nt,
             pairs,
-            &|i, out: &mut [f32]| {
-                let (t, ch) = (i / 3, i % 3);
-                let r = &resid[t * vpt..(t + 1) * vpt];
-                for (p, o) in out.iter_mut().enumerate() {
-                    *o = r[3 * p + ch] - mean[3 * p + ch];
-                }
-            },
+            &|i, out: &mut [f32]| out.copy_from_slice(&channels[i * pairs..(i + 1) * pairs]),
             MAX_SCALAR,
             8,
             3,
             1,
         );
-        let centred: Vec<f32> = resid
-            .chunks(vpt)
-            .flat_map(|r| r.iter().zip(&mean).map(|(x, m)| x - m).collect::<Vec<f32>>())
-            .collect();
         rgb_q += quantised_error(&centred, vpt, &rgb.components, QUANTISED.0);
-        let channels: Vec<f32> = centred
-            .chunks(vpt)
-            .flat_map(|r| (0..3).flat_map(move |ch| (0..pairs).map(move |p| r[3 * p + ch])))
-            .collect();
         sc_q += quantised_error(&channels, pairs, &sc.components, QUANTISED.1);
         let mut left = total;
         rgb_left[0] += total;
@@ -223,7 +208,10 @@ fn main() -> Result<(), Error> {
             || vec![0f64; MAX_GLOBAL + 1],
             |a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect(),
         );
-    let psnr = |sq: f64| -10.0 * (sq / (n * vpt) as f64).log10();
+    // Over all texels (the per-cluster layouts) and over the test texels (the shared basis).
+    let psnr_of = |sq: f64, texels: usize| -10.0 * (sq.max(0.0) / (texels * vpt) as f64).log10();
+    let psnr = |sq: f64| psnr_of(sq, n);
+    let psnr_s = |sq: f64| psnr_of(sq, nt);
     println!("| layout | components | component bytes | PSNR (dB) |");
     println!("| --- | ---: | ---: | ---: |");
     for (k, &sq) in rgb_left.iter().enumerate() {
@@ -234,10 +222,9 @@ fn main() -> Result<(), Error> {
         let bytes = k * (nc * pairs + 6 * n);
         println!("| scalar | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr(sq));
     }
-    let psnr_s = |sq: f64| -10.0 * (sq.max(0.0) / (nt * vpt) as f64).log10();
+    let name = format!("{local} local + global");
     for (k, &sq) in gl_left.iter().enumerate() {
         let bytes = k * (vpt + 2 * n);
-        let name = format!("{local} local + global");
         println!("| {name} | {k} | {:.2} MB | {:.2} |", bytes as f64 / 1e6, psnr_s(sq));
     }
     let gl_q = quantised_error(&test, vpt, &global.components, QUANTISED.2);
@@ -247,6 +234,6 @@ fn main() -> Result<(), Error> {
     println!("| --- | ---: | ---: |");
     println!("| rgb | {} | {:.2} |", QUANTISED.0, psnr(rgb_q));
     println!("| scalar | {} | {:.2} |", QUANTISED.1, psnr(sc_q));
-    println!("| {local} local + global | {} | {:.2} |", QUANTISED.2, psnr_s(gl_q));
+    println!("| {name} | {} | {:.2} |", QUANTISED.2, psnr_s(gl_q));
     Ok(())
 }

@@ -55,8 +55,8 @@
 //!    dictionary; texels whose proposal needs another keep their lobes. The changed clusters'
 //!    residual bases are recomputed.
 //! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`] (within its
-//!    range by stage 5's bound; clamped as a safeguard); then per texel the residual coefficients by least squares against its cluster's
-//!    rounded basis (a `K x K` system of the rounded components' Gram matrix), so they absorb
+//!    range by stage 5's bound; clamped as a safeguard); then per texel the residual
+//!    coefficients by least squares against its cluster's rounded basis (a `K x K` system of the rounded components' Gram matrix), so they absorb
 //!    part of the basis' rounding or quantisation error and of the weights' rounding, and are
 //!    rounded in turn. The fit statistics are those of the model as stored.
 
