@@ -47,6 +47,8 @@ fn tiny_bench_writes_csv_json_and_charts() {
         "2",
         "--warmup",
         "1",
+        "--settle-ms",
+        "300",
         "--sweep",
         "lights,features",
         "--gpu-basis",
@@ -81,7 +83,12 @@ fn tiny_bench_writes_csv_json_and_charts() {
         assert_eq!(c["rays"].as_u64().unwrap(), sum);
         assert_eq!(c["spmm_evals"], 0, "placeholders have no SPMM");
         assert!(p["rays_per_s"].as_f64().unwrap() > 0.0);
+        // Warm-up: the minimum 200 ms, then settling batches for at most 300 ms more.
+        let spent = p["warmup_spent_ms"].as_f64().unwrap();
+        assert!((200.0..5000.0).contains(&spent), "{p}");
+        assert!(p["settled"].is_boolean(), "{p}");
     }
+    assert_eq!(json["settings"]["settle_ms"], 300.0);
     for scene in SCENES {
         let shadow = |n: u64| {
             points

@@ -2,7 +2,8 @@
 //! that evaluate an SPMM (Silva & Santos 2012, Figures 4-5), image size, residual components
 //! and shading features, plus roofline micro-benchmarks; on any adapter.
 //!
-//! Each point: warm-up frames, then timed frames submitted in batches. GPU time per frame comes
+//! Each point: warm-up frames, then timed batches until their medians settle ([`settled`]), then
+//! timed frames submitted in batches. GPU time per frame comes
 //! from timestamps around the frame pass (wall clock per batch where the adapter has none),
 //! wall-clock time per frame is batch time / frames; one counting frame gives the rays and SPMM
 //! evaluations, divided by the median GPU frame time for the rates.
@@ -114,6 +115,9 @@ pub struct Options {
     pub warmup: u32,
     /// Warm-up continues until this much wall time has passed, milliseconds.
     pub warmup_ms: f64,
+    /// Then timed batches until their medians settle, for at most this long, milliseconds
+    /// (0: none).
+    pub settle_ms: f64,
     pub batch: u32,
     pub scenes: Vec<String>,
     pub light_counts: Vec<u32>,
@@ -139,6 +143,31 @@ pub struct Options {
 /// A CPU adapter's timestamps are not used: on Mesa lavapipe they came out hundreds to
 /// thousands of times below the wall-clock frame time (they do not time the dispatches), so
 /// there, as on adapters without timestamps, every time is wall clock.
+/// Settling batches considered together ([`settled`]).
+pub const SETTLE_BATCHES: usize = 3;
+/// How far the last [`SETTLE_BATCHES`] batch medians may lie above their smallest.
+pub const SETTLE_TOLERANCE: f64 = 0.03;
+/// How far the last batch medians may lie above the fastest batch of the whole series.
+pub const SETTLE_BEST_TOLERANCE: f64 = 0.10;
+/// Fewest frames in a settling batch.
+pub const SETTLE_MIN_BATCH: u32 = 8;
+
+/// Whether a series of batch medians (milliseconds per frame, oldest first) has settled: its
+/// last [`SETTLE_BATCHES`] lie within [`SETTLE_TOLERANCE`] of their smallest (a series still
+/// falling, as while clocks ramp up, has not), and that smallest within
+/// [`SETTLE_BEST_TOLERANCE`] of the fastest batch of the series (a slow stretch after fast
+/// batches has not settled either).
+pub fn settled(medians: &[f64]) -> bool {
+    if medians.len() < SETTLE_BATCHES || medians.iter().any(|m| !(m.is_finite() && *m > 0.0)) {
+        return false;
+    }
+    let last = &medians[medians.len() - SETTLE_BATCHES..];
+    let lo = last.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = last.iter().copied().fold(0.0, f64::max);
+    let best = medians.iter().copied().fold(f64::INFINITY, f64::min);
+    hi <= lo * (1.0 + SETTLE_TOLERANCE) && lo <= best * (1.0 + SETTLE_BEST_TOLERANCE)
+}
+
 pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
     std::fs::create_dir_all(&opts.output)
         .with_context(|| format!("cannot create {}", opts.output.display()))?;
@@ -219,6 +248,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             frames: opts.frames,
             warmup: opts.warmup,
             warmup_ms: opts.warmup_ms,
+            settle_ms: opts.settle_ms,
             batch: opts.batch,
             scenes: opts.scenes.clone(),
             light_counts: opts.light_counts.clone(),
@@ -268,4 +298,31 @@ pub fn replot(record: &std::path::Path, dir: &std::path::Path) -> Result<()> {
         eprintln!("wrote {}", p.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_series_settles_once_three_batches_agree_near_its_best() {
+        assert!(!settled(&[]));
+        assert!(!settled(&[1.0, 1.0]));
+        assert!(settled(&[1.0, 1.0, 1.0]));
+        // Within 3 % of the smallest of the three.
+        assert!(settled(&[0.50, 0.51, 0.505]));
+        assert!(!settled(&[0.50, 0.52, 0.505]));
+        // Clocks ramping up: every batch faster than the last by more than the tolerance.
+        assert!(!settled(&[2.0, 1.5, 1.1, 0.8, 0.6]));
+        assert!(!settled(&[0.70, 0.66, 0.62, 0.58]));
+        assert!(settled(&[2.0, 1.5, 1.1, 0.8, 0.6, 0.6, 0.61, 0.6]));
+        // Noise: a lucky batch 5 % below the rest does not hold the series back.
+        assert!(settled(&[0.95, 1.0, 1.01, 1.0]));
+        // A slow stretch after a fast one: the last three agree, but far above the best.
+        assert!(!settled(&[0.3, 0.3, 0.9, 0.9, 0.9]));
+        assert!(settled(&[0.3, 0.3, 0.9, 0.9, 0.9, 0.3, 0.3, 0.3]));
+        // Non-finite or zero medians never settle.
+        assert!(!settled(&[1.0, f64::NAN, 1.0, 1.0]));
+        assert!(!settled(&[0.0, 0.0, 0.0]));
+    }
 }

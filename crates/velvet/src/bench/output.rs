@@ -267,7 +267,7 @@ fn csv_field(s: &str) -> String {
 pub const CSV_HEADER: &str = "sweep,scene,label,params,width,height,specular_depth,\
 ambient_occlusion,components,frames,warmup,timing,gpu_ms_median,gpu_ms_min,gpu_ms_q1,gpu_ms_q3,\
 gpu_ms_max,wall_ms_median,wall_ms_min,wall_ms_max,primary,shadow,ao,specular,spmm_evals,\
-btf_evals,hits,rays,rays_per_s,spmm_evals_per_s,material_bytes,extra,note,skipped";
+btf_evals,hits,rays,rays_per_s,spmm_evals_per_s,material_bytes,warmup_spent_ms,settled,extra,note,skipped";
 
 /// The CSV of the points: one row per point.
 pub fn csv(points: &[Point]) -> String {
@@ -319,6 +319,8 @@ pub fn csv(points: &[Point]) -> String {
             num(p.rays_per_s),
             num(p.spmm_evals_per_s),
             p.material_bytes.map_or(String::new(), |b| b.to_string()),
+            num(p.warmup_spent_ms),
+            p.settled.map_or(String::new(), |b| b.to_string()),
             csv_field(&extra.join(";")),
             csv_field(p.note.as_deref().unwrap_or("")),
             csv_field(p.skipped.as_deref().unwrap_or("")),

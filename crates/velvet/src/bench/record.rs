@@ -108,6 +108,15 @@ pub struct Point {
     pub spmm_evals_per_s: Option<f64>,
     /// GPU memory of the packed materials, bytes.
     pub material_bytes: Option<u64>,
+    /// Wall time of the warm-up, milliseconds: the untimed frames, then the settling batches
+    /// (`None` in records made before it was kept).
+    #[serde(default)]
+    pub warmup_spent_ms: Option<f64>,
+    /// Whether the settling batches agreed before `--settle-ms` ran out ([`crate::bench::settled`];
+    /// `None` where no settling ran: `--settle-ms 0`, `--warmup 0`, the micro kernels, older
+    /// records).
+    #[serde(default)]
+    pub settled: Option<bool>,
     /// Further figures of the point (measured coverage, bandwidth, ...).
     #[serde(default)]
     pub extra: BTreeMap<String, f64>,
@@ -169,6 +178,10 @@ pub struct Settings {
     /// before it existed).
     #[serde(default)]
     pub warmup_ms: f64,
+    /// After it, timed batches until their medians settle, for at most this long,
+    /// milliseconds (0: none; and in records made before it existed).
+    #[serde(default)]
+    pub settle_ms: f64,
     /// Frames per submission (one wall-clock sample each).
     pub batch: u32,
     pub scenes: Vec<String>,

@@ -96,6 +96,8 @@ fn kernel_point(label: String, times: &KernelTimes, extra: &[(&str, f64)]) -> Po
         rays_per_s: None,
         spmm_evals_per_s: None,
         material_bytes: None,
+        warmup_spent_ms: None,
+        settled: None,
         extra: extra.iter().map(|(k, v)| (k.to_string(), *v)).collect::<BTreeMap<_, _>>(),
         note: None,
         skipped: None,

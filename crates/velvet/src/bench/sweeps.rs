@@ -88,6 +88,8 @@ impl Base {
             rays_per_s: None,
             spmm_evals_per_s: None,
             material_bytes: None,
+            warmup_spent_ms: None,
+            settled: None,
             extra: BTreeMap::new(),
             note: None,
             skipped: None,
@@ -257,19 +259,59 @@ impl<'a> Runner<'a> {
         self.points.push(p);
     }
 
-    /// Warm-up frames, timed frames in batches, one counting frame; records and prints the
-    /// point and returns its index.
+    /// Warm-up frames (at least `--warmup`, for at least `--warmup-ms`), then timed batches
+    /// until their medians settle ([`settled`], at most `--settle-ms`), then the timed frames in
+    /// batches and one counting frame; records and prints the point and returns its index.
     fn measure(&mut self, r: &mut Renderer, base: Base) -> Result<usize> {
         let o = self.opts;
         let ts = self.ctx.timestamps;
         let start = std::time::Instant::now();
+        let elapsed_ms = || start.elapsed().as_secs_f64() * 1e3;
         if o.warmup > 0 {
             r.render(o.warmup, false)?;
         }
         // Until the GPU has worked long enough to leave its idle clocks.
-        while o.warmup > 0 && start.elapsed().as_secs_f64() * 1e3 < o.warmup_ms {
+        while o.warmup > 0 && elapsed_ms() < o.warmup_ms {
             r.render(o.warmup.max(o.batch), false)?;
         }
+        // Until consecutive batches agree: a GPU whose clocks are still ramping up after an
+        // idle gap gives batches that keep getting faster.
+        let mut settled = None;
+        if o.warmup > 0 && o.settle_ms > 0.0 {
+            let limit = elapsed_ms() + o.settle_ms;
+            let mut medians = Vec::new();
+            settled = Some(false);
+            while elapsed_ms() < limit {
+                let n = o.batch.max(super::SETTLE_MIN_BATCH);
+                let t = r.render(n, ts)?;
+                let per_frame = [t.wall.as_secs_f64() * 1e3 / n as f64];
+                let samples = if ts && !t.trace_ms.is_empty() { &t.trace_ms[..] } else { &per_frame };
+                medians.extend(Spread::of(samples).map(|s| s.median));
+                if super::settled(&medians) {
+                    settled = Some(true);
+                    break;
+                }
+            }
+            if settled == Some(false) {
+                self.note(format!(
+                    "{} {} {}: the frame time had not settled after {:.0} ms of settling \
+                     batches (last medians {})",
+                    base.sweep,
+                    base.scene,
+                    base.label,
+                    o.settle_ms,
+                    medians
+                        .iter()
+                        .rev()
+                        .take(super::SETTLE_BATCHES)
+                        .rev()
+                        .map(|m| format!("{m:.3}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+            }
+        }
+        let warmup_spent_ms = (o.warmup > 0).then(elapsed_ms);
         let (mut gpu, mut wall) = (Vec::new(), Vec::new());
         let mut left = o.frames;
         while left > 0 {
@@ -295,6 +337,8 @@ impl<'a> Runner<'a> {
             wall_ms: Spread::of(&wall),
             counts: Some(counts),
             material_bytes: Some(r.material_bytes()),
+            warmup_spent_ms,
+            settled,
             ..base.point(&s)
         };
         print_point(&p);

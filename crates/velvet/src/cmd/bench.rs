@@ -29,6 +29,11 @@ pub struct Args {
     /// a while to reach its working ones. No warm-up at all with `--warmup 0`.
     #[arg(long, default_value_t = 200.0, value_name = "MS")]
     pub warmup_ms: f64,
+    /// Then timed batches (of at least 8 frames) run until the medians of the last three lie
+    /// within 3 % of their smallest, for at most this long, milliseconds; a point that does
+    /// not settle is measured anyway and flagged (`settled: false` in the record). 0: none.
+    #[arg(long, default_value_t = 2000.0, value_name = "MS")]
+    pub settle_ms: f64,
     /// Frames per submission (one wall-clock sample each).
     #[arg(long, default_value_t = 8, value_name = "N")]
     pub batch: u32,
@@ -135,6 +140,7 @@ pub fn options(a: &Args) -> Result<Options> {
         frames: a.frames,
         warmup: a.warmup,
         warmup_ms: a.warmup_ms,
+        settle_ms: a.settle_ms.max(0.0),
         batch: a.batch,
         scenes: list(&a.scenes, "--scenes")?,
         light_counts,
