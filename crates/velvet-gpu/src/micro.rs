@@ -482,7 +482,7 @@ pub fn fma_calibrated(ctx: &GpuContext, target_ms: f64, reps: u32) -> Result<Fma
 /// tests): an f32 add, subtract, multiply or divide counts one flop per vector component;
 /// `dot` of n components 2n - 1; `length` of n components 2n (squares, sums, square root);
 /// `sqrt`, `exp2`, `log2` one; `fma` two per component. Negation, comparisons, `min`, `max`,
-/// `clamp`, `abs`, `select`, conversions, `unpack2x16float`, `unpack4x8snorm` and integer
+/// `clamp`, `abs`, `select`, conversions, `unpack2x16float`, `unpack4x8snorm`, `unpack4xI8` and integer
 /// arithmetic count nothing. Every call of `hw` (one word of the material heap, `heap.wgsl`)
 /// reads 4 bytes and every call of `hw4` (four aligned words in one load) 16; the helpers built
 /// on them (`hf`, `hvec3`, `hbyte`, `hu16`, `hhalf`, `hsnorm8`, `hf4`) count their calls.
@@ -555,8 +555,9 @@ pub mod costs {
     /// `dir_weights_t` after its loop: the rounding fallback when no candidate contains the
     /// point (rare; not on the modelled path).
     pub const DIR_FALLBACK: OpCount = OpCount::new(5, 3);
-    /// `spmm_residual` outside its loops (offsets only).
-    pub const RESIDUAL_SETUP: OpCount = OpCount::new(0, 0);
+    /// `spmm_residual` outside its loops: the mean's weight and the 8 coefficients divided by
+    /// 127 or 127^2 for the unscaled codes of an snorm8 tap (computed whatever the format).
+    pub const RESIDUAL_SETUP: OpCount = OpCount::new(9, 0);
     /// `spmm_residual` per (view, light) tap, without the tap functions and the heap
     /// component loop: tap weight, `s += w * r`.
     pub const RESIDUAL_PER_TAP: OpCount = OpCount::new(7, 0);
@@ -591,7 +592,7 @@ pub mod costs {
     pub const TAP_SNORM8_BYTES: u32 = 27;
     /// Loads `tap_snorm8` can make.
     pub const TAP_SNORM8_LOADS: u32 = 2;
-    /// `tap_snorm8` per word it unpacks (`snorm8x4`: the four values times 1, or their
+    /// `tap_snorm8` per word it unpacks (`codes8x4`: the four codes times 1, or their
     /// magnitudes on the square curve; computed on both curves).
     pub const TAP_SNORM8_PER_WORD: OpCount = OpCount::new(4, 0);
     /// Words `tap_snorm8` can unpack: ceil([`TAP_SNORM8_BYTES`] / 4).
@@ -999,6 +1000,7 @@ mod tests {
                     | M::Abs
                     | M::Unpack2x16float
                     | M::Unpack4x8snorm
+                    | M::Unpack4xI8
                     | M::Saturate => 0,
                     other => panic!("no counting rule for {other:?}"),
                 },
@@ -1184,7 +1186,7 @@ mod tests {
                 + TAP_SNORM8_WORDS * TAP_SNORM8_PER_WORD.flops,
             TAP_SNORM8_LOADS * TAP_SNORM8_PER_LOAD.words,
         );
-        assert_eq!(c.total("snorm8x4"), TAP_SNORM8_PER_WORD, "snorm8x4");
+        assert_eq!(c.total("codes8x4"), TAP_SNORM8_PER_WORD, "codes8x4");
         assert_eq!(c.total("tap_snorm8"), all_snorm8, "tap_snorm8");
 
         let res = c.loops("spmm_residual");
@@ -1240,9 +1242,10 @@ mod tests {
         mix[0] = 1.0;
         let s = stats(mix, 0);
         let c = SpmmEvalCost::of(&s, None);
-        // eval 3 + analytic (6 + 31 + 0) + light lookup (14 + 12) + 9 taps x (7 + one load's
-        // 8 halves x 2).
-        assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 9.0 * 23.0);
+        // eval 3 + analytic (6 + 31 + 0) + light lookup (14 + 12) + residual setup 9 (the
+        // snorm8 code scale, computed whatever the format) + 9 taps x (7 + one load's 8 halves
+        // x 2).
+        assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 9.0 + 9.0 * 23.0);
         // words: analytic 16, light lookup 2 + 17, taps 9 x one 16-byte load.
         assert_eq!(c.bytes, 4.0 * (16.0 + 19.0 + 36.0));
         assert_eq!(c.table_bytes, 4.0 * (16.0 + 19.0));

@@ -132,14 +132,17 @@ fn hhalf(base: u32, i: u32) -> f32 {
     return select(v.x, v.y, (i & 1u) == 1u);
 }
 
-// The four snorm8 numbers of word `q` on their curve: u = code / 127 (`unpack4x8snorm`), or
-// u |u| on the square curve (`velvet_spmm::snorm8::Curve`).
-fn snorm8x4(q: u32, square: bool) -> vec4f {
-    let u = unpack4x8snorm(q);
-    return u * select(vec4f(1.0), abs(u), square);
+// The four signed bytes of word `q` as numbers, unscaled: the code c (linear curve) or c |c|
+// (square curve), that is 127 u or 127^2 u |u| with u = code / 127 (`hsnorm8`). The
+// residual taps multiply their weights by 1 / 127 or 1 / 127^2 once instead (no divide, no
+// clamp per byte; codes are -127..=127, `velvet_spmm::snorm8`).
+fn codes8x4(q: u32, square: bool) -> vec4f {
+    let c = vec4f(unpack4xI8(q));
+    return c * select(vec4f(1.0), abs(c), square);
 }
 
-// snorm8 number `i` of the byte array starting at word `base` on its curve (as `snorm8x4`).
+// snorm8 number `i` of the byte array starting at word `base` on its curve: u = code / 127
+// (`unpack4x8snorm`), or u |u| on the square curve (`velvet_spmm::snorm8::Curve`).
 fn hsnorm8(base: u32, i: u32, square: bool) -> f32 {
     let u = unpack4x8snorm(hw(base + (i >> 2u)))[i & 3u];
     return u * select(1.0, abs(u), square);

@@ -224,31 +224,31 @@ fn tap_f32(pair_base: u32, ca: vec4f, cb: vec4f, kk: u32) -> vec3f {
 }
 
 // One tap of an snorm8 basis: as `tap_f16` with the mean weighted by `a0` (the mean's scale)
-// and `ca`, `cb` the coefficients times their components' scales, the codes on the square
-// curve when `square` (`snorm8x4`). Byte j of the pair is channel j % 3 of vector j / 3; the
-// 3 (kk + 1) bytes take one 16-byte load up to kk = 4, two up to kk = 8
-// (ceil(ceil(3 (kk + 1) / 4) / 4)).
+// and `ca`, `cb` the coefficients times their components' scales, all three divided by 127
+// (linear curve) or 127^2 (square curve, `square`) since the bytes come as unscaled codes
+// (`codes8x4`). Byte j of the pair is channel j % 3 of vector j / 3; the 3 (kk + 1) bytes take
+// one 16-byte load up to kk = 4, two up to kk = 8 (ceil(ceil(3 (kk + 1) / 4) / 4)).
 fn tap_snorm8(pair_base: u32, a0: f32, ca: vec4f, cb: vec4f, kk: u32, square: bool) -> vec3f {
     let loads = ((3u * (kk + 1u) + 3u) / 4u + 3u) / 4u;
     var s = vec3f(0.0);
     if (loads > 0u) {
         let q = hw4(pair_base + 0u);
-        let v0 = snorm8x4(q.x, square);
+        let v0 = codes8x4(q.x, square);
         s.x += a0 * v0.x;
         s.y += a0 * v0.y;
         s.z += a0 * v0.z;
         s.x += ca.x * v0.w;
-        let v1 = snorm8x4(q.y, square);
+        let v1 = codes8x4(q.y, square);
         s.y += ca.x * v1.x;
         s.z += ca.x * v1.y;
         s.x += ca.y * v1.z;
         s.y += ca.y * v1.w;
-        let v2 = snorm8x4(q.z, square);
+        let v2 = codes8x4(q.z, square);
         s.z += ca.y * v2.x;
         s.x += ca.z * v2.y;
         s.y += ca.z * v2.z;
         s.z += ca.z * v2.w;
-        let v3 = snorm8x4(q.w, square);
+        let v3 = codes8x4(q.w, square);
         s.x += ca.w * v3.x;
         s.y += ca.w * v3.y;
         s.z += ca.w * v3.z;
@@ -256,17 +256,17 @@ fn tap_snorm8(pair_base: u32, a0: f32, ca: vec4f, cb: vec4f, kk: u32, square: bo
     }
     if (loads > 1u) {
         let q = hw4(pair_base + 4u);
-        let v0 = snorm8x4(q.x, square);
+        let v0 = codes8x4(q.x, square);
         s.y += cb.x * v0.x;
         s.z += cb.x * v0.y;
         s.x += cb.y * v0.z;
         s.y += cb.y * v0.w;
-        let v1 = snorm8x4(q.y, square);
+        let v1 = codes8x4(q.y, square);
         s.z += cb.y * v1.x;
         s.x += cb.z * v1.y;
         s.y += cb.z * v1.z;
         s.z += cb.z * v1.w;
-        let v2 = snorm8x4(q.z, square);
+        let v2 = codes8x4(q.z, square);
         s.x += cb.w * v2.x;
         s.y += cb.w * v2.y;
         s.z += cb.w * v2.z;
@@ -299,6 +299,11 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
         select(0.0, h.coeff[6], kk >= 7u),
         select(0.0, h.coeff[7], kk >= 8u),
     );
+    // An snorm8 tap reads unscaled codes: its weights carry the curve's 1 / 127 or 1 / 127^2.
+    let code_scale = select(1.0 / 127.0, 1.0 / 16129.0, square);
+    let a0_codes = h.mean * code_scale;
+    let ca_codes = ca * code_scale;
+    let cb_codes = cb * code_scale;
     var s = vec3f(0.0);
     for (var va = 0u; va < 3u; va++) {
         for (var lb = 0u; lb < 3u; lb++) {
@@ -314,7 +319,7 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
                 if ((BASIS_FORMATS & 1u) != 0u && f16_basis) {
                     r = tap_f16(pair_base, ca, cb, kk);
                 } else if ((BASIS_FORMATS & 4u) != 0u && snorm8_basis) {
-                    r = tap_snorm8(pair_base, h.mean, ca, cb, kk, square);
+                    r = tap_snorm8(pair_base, a0_codes, ca_codes, cb_codes, kk, square);
                 } else if ((BASIS_FORMATS & 2u) != 0u) {
                     r = tap_f32(pair_base, ca, cb, kk);
                 }
