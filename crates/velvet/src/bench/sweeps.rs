@@ -285,7 +285,8 @@ impl<'a> Runner<'a> {
                 let n = o.batch.max(super::SETTLE_MIN_BATCH);
                 let t = r.render(n, ts)?;
                 let per_frame = [t.wall.as_secs_f64() * 1e3 / n as f64];
-                let samples = if ts && !t.trace_ms.is_empty() { &t.trace_ms[..] } else { &per_frame };
+                let samples =
+                    if ts && !t.trace_ms.is_empty() { &t.trace_ms[..] } else { &per_frame };
                 medians.extend(Spread::of(samples).map(|s| s.median));
                 if super::settled(&medians) {
                     settled = Some(true);
