@@ -88,6 +88,19 @@ pub fn pack_snorm8_pair(k1: usize, code: impl Fn(usize, usize) -> i8, out: &mut 
     }
 }
 
+/// Packs `n` codes, byte `j` being `code(j)`, into `out` (zeros beyond them): 4 bytes per word,
+/// low byte first. The pair of a scalar-layout basis: the mean's 3 codes, then one per
+/// component ([`crate::layout::scalar_pair_words`]).
+///
+/// # Panics
+/// If `out` has fewer than `ceil(n / 4)` words.
+pub fn pack_snorm8_bytes(n: usize, code: impl Fn(usize) -> i8, out: &mut [u32]) {
+    out.fill(0);
+    for j in 0..n {
+        out[j / 4] |= byte(code(j)) << (8 * (j % 4));
+    }
+}
+
 /// Per cluster, the K + 1 vectors of `model`'s basis (mean first) quantised on `curve`.
 pub fn quantise_basis(model: &Spmm, curve: Curve) -> Vec<Vec<QuantisedVector>> {
     (0..model.n_clusters())

@@ -4,7 +4,9 @@ use wgpu::util::DeviceExt;
 
 use crate::error::{GpuError, Result};
 use crate::heap::{Heap, HeapSplit};
-use crate::layout::{BasisFormat, GpuMaterial, HEAP_BINDINGS, MaterialKindId, SHARED_COEFFS};
+use crate::layout::{
+    BasisFormat, GpuMaterial, HEAP_BINDINGS, MAT_RESIDUAL_SCALAR, MaterialKindId, SHARED_COEFFS,
+};
 
 /// A storage-buffer layout entry for compute.
 pub(crate) fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
@@ -72,6 +74,9 @@ pub(crate) fn heap_bind_group(
     })
 }
 
+/// The `BASIS_FORMATS` bit of the scalar residual layout (`spmm.wgsl`).
+pub const SCALAR_LAYOUT_BIT: u32 = 8;
+
 /// The pipeline constants of a kernel that reads the material heap (`heap.wgsl`): the heap's
 /// split, and which material kinds, residual basis formats and residual paths the packed
 /// materials use. The driver compiles only the code they need, so a scene does not pay (in
@@ -81,9 +86,10 @@ pub struct Specialization {
     pub split: HeapSplit,
     /// `MATERIAL_KINDS`: bit `1 << kind` for each [`crate::layout::MaterialKindId`] present.
     pub kinds: u32,
-    /// `BASIS_FORMATS`: bit 1 f16, 2 f32, 4 snorm8, for each SPMM residual basis format present.
+    /// `BASIS_FORMATS`: bit 1 f16, 2 f32, 4 snorm8, for each SPMM residual basis format present,
+    /// and [`SCALAR_LAYOUT_BIT`] where some SPMM has scalar components.
     pub basis_formats: u32,
-    /// `WIDE_COMPONENTS`: some SPMM has more than [`SHARED_COEFFS`] components.
+    /// `WIDE_COMPONENTS`: some SPMM with RGB components has more than [`SHARED_COEFFS`].
     pub wide_components: bool,
 }
 
@@ -95,7 +101,11 @@ impl Specialization {
             s.kinds |= 1 << m.kind.min(31);
             if m.kind == MaterialKindId::Spmm as u32 {
                 s.basis_formats |= BasisFormat::of_flags(m.flags).specialization_bit();
-                s.wide_components |= m.components > SHARED_COEFFS;
+                if m.flags & MAT_RESIDUAL_SCALAR != 0 {
+                    s.basis_formats |= SCALAR_LAYOUT_BIT;
+                } else {
+                    s.wide_components |= m.components > SHARED_COEFFS;
+                }
             }
         }
         s

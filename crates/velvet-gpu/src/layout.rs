@@ -48,6 +48,16 @@
 //! aligned 32-byte memory sector, where a tighter 2-word padding would straddle two sectors for
 //! half of the pairs). [`crate::basis::dequantised`] is the CPU specification: the model whose
 //! basis holds the decoded values.
+//!
+//! # The scalar residual layout
+//!
+//! A model with scalar components (`velvet_spmm::model::ResidualLayout::Scalar`, flag
+//! [`MAT_RESIDUAL_SCALAR`]) is always packed with an 8-bit basis (its stored snorm8 codes, or
+//! its f16 or f32 basis quantised on the square curve under `stored`). A pair holds the mean's 3
+//! codes, then one code per component: `3 + K` bytes, padded to a multiple of 4 words
+//! ([`scalar_pair_words`]: one 16-byte load up to K = 13). A texel's coefficients are its `3 K`
+//! values `c_{k,ch} s_k` (component-major, channel-minor), then the mean's scale, padded to a
+//! multiple of 4 words ([`scalar_coeff_stride`]) so that the taps read them 16 bytes at a time.
 
 use bytemuck::{Pod, Zeroable};
 use velvet_spmm::snorm8::Curve;
@@ -146,6 +156,22 @@ pub const fn basis_pair_words(k1: usize, format: BasisFormat) -> usize {
     words.next_multiple_of(4)
 }
 
+/// Heap words of one (view, light) pair of a scalar-layout basis with `k` components: the mean's
+/// 3 codes and `k` more, rounded up to a multiple of 4 words (`spmm.wgsl` computes the same).
+pub const fn scalar_pair_words(k: usize) -> usize {
+    (3 + k).div_ceil(4).next_multiple_of(4)
+}
+
+/// Coefficient words per texel of a scalar-layout model with `k` components: `3 k`, the mean's
+/// scale, rounded up to a multiple of 4 (`spmm.wgsl` computes the same).
+pub const fn scalar_coeff_stride(k: usize) -> usize {
+    (3 * k + 1).next_multiple_of(4)
+}
+
+/// Components the scalar taps read in one 16-byte load per pair (`spmm.wgsl`); a model with
+/// more takes the general path.
+pub const SCALAR_FAST_COMPONENTS: u32 = 13;
+
 /// Storage bindings the heap can be split across (`heap.wgsl`).
 pub const HEAP_BINDINGS: usize = 8;
 
@@ -176,6 +202,9 @@ pub const MAT_BASIS_SNORM8: u32 = 4;
 /// [`GpuMaterial::flags`], with [`MAT_BASIS_SNORM8`]: its codes are on the square curve
 /// ([`BasisFormat::Snorm8Sq`]).
 pub const MAT_BASIS_SQUARE: u32 = 8;
+/// [`GpuMaterial::flags`], with [`MAT_BASIS_SNORM8`]: scalar residual components (the module
+/// documentation).
+pub const MAT_RESIDUAL_SCALAR: u32 = 16;
 
 /// One material (128 bytes; WGSL `Material` in `heap.wgsl`).
 #[repr(C)]
@@ -183,7 +212,8 @@ pub const MAT_BASIS_SQUARE: u32 = 8;
 pub struct GpuMaterial {
     /// [`MaterialKindId`].
     pub kind: u32,
-    /// [`MAT_BASIS_F16`] | [`MAT_RESIDUAL_OFF`] | [`MAT_BASIS_SNORM8`].
+    /// [`MAT_BASIS_F16`] | [`MAT_RESIDUAL_OFF`] | [`MAT_BASIS_SNORM8`] | [`MAT_BASIS_SQUARE`] |
+    /// [`MAT_RESIDUAL_SCALAR`].
     pub flags: u32,
     /// Texels along u (SPMM, BTF).
     pub width: u32,

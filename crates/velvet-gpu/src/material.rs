@@ -10,14 +10,14 @@ use half::f16;
 use velvet_btf::interp::{DirectionTable, Outside, Projection, RECORD_LEN};
 use velvet_btf::{Btf, BtfData, Sampling};
 use velvet_scene::{Material, MaterialKind};
-use velvet_spmm::model::Spmm;
+use velvet_spmm::model::{ResidualLayout, Spmm};
 
-use crate::basis::{GpuBasis, pack_snorm8_pair, quantise_basis};
+use crate::basis::{GpuBasis, pack_snorm8_bytes, pack_snorm8_pair, quantise_basis};
 use crate::error::{GpuError, Result};
 use crate::heap::HeapBuilder;
 use crate::layout::{
-    BasisFormat, GpuMaterial, LOBE_WORDS, MAT_RESIDUAL_OFF, MaterialKindId, TABLE_WORDS,
-    basis_pair_words,
+    BasisFormat, GpuMaterial, LOBE_WORDS, MAT_RESIDUAL_OFF, MAT_RESIDUAL_SCALAR, MaterialKindId,
+    TABLE_WORDS, basis_pair_words, scalar_coeff_stride, scalar_pair_words,
 };
 
 /// What a material slot renders with, files loaded.
@@ -226,6 +226,18 @@ pub struct SpmmOffsets {
     pub dict: u32,
 }
 
+/// How `m`'s residual basis is packed under `basis`: [`GpuBasis::format`], except that scalar
+/// components are always packed with an 8-bit basis (on the square curve for a model stored as
+/// f16 or f32; `layout`).
+pub fn gpu_basis_format(m: &Spmm, basis: GpuBasis) -> BasisFormat {
+    match basis.format(m.basis_precision()) {
+        BasisFormat::F16 | BasisFormat::F32 if m.residual_layout() == ResidualLayout::Scalar => {
+            BasisFormat::Snorm8Sq
+        }
+        f => f,
+    }
+}
+
 /// Packs one SPMM with its basis as `basis` says; fills the SPMM fields of `g`.
 fn pack_spmm(
     heap: &mut HeapBuilder,
@@ -265,7 +277,8 @@ fn pack_spmm(
     g.counts = heap.push_bytes(&counts, &what)?;
     g.indices = heap.push_u16s(&indices, &what)?;
     g.weights = heap.push_f32s(&weights, &what)?;
-    let format = basis.format(m.basis_precision());
+    let scalar = m.residual_layout() == ResidualLayout::Scalar;
+    let format = gpu_basis_format(m, basis);
     let k = m.components();
     // The 8-bit basis: per cluster its K + 1 quantised vectors; the texels' coefficients carry
     // the component scales, and the mean's scale follows them (see `layout`). A model stored
@@ -274,7 +287,20 @@ fn pack_spmm(
     let curve = format.curve();
     let snorm8 = curve.is_some();
     let quantised = curve.map(|c| quantise_basis(m, c)).unwrap_or_default();
-    g.coeffs = if snorm8 {
+    g.coeffs = if scalar {
+        let stride = scalar_coeff_stride(k);
+        let mut coeffs = vec![0f32; n * stride];
+        for (t, out) in coeffs.chunks_exact_mut(stride).enumerate() {
+            let vectors = &quantised[m.cluster_of(t)];
+            let c = m.coefficients(t);
+            for (i, o) in out[..3 * k].iter_mut().enumerate() {
+                *o = c[i] * vectors[i / 3 + 1].scale;
+            }
+            out[3 * k] = vectors[0].scale;
+        }
+        heap.align(4, &what)?;
+        heap.push_f32s(&coeffs, &what)?
+    } else if snorm8 {
         let mut coeffs = Vec::with_capacity(n * (k + 1));
         for t in 0..n {
             let vectors = &quantised[m.cluster_of(t)];
@@ -294,7 +320,7 @@ fn pack_spmm(
     // each pair padded to a multiple of 4 words.
     let k1 = k + 1;
     let pairs = m.views().len() * m.lights().len();
-    let per = basis_pair_words(k1, format);
+    let per = if scalar { scalar_pair_words(k) } else { basis_pair_words(k1, format) };
     let total = m.n_clusters() * pairs * per;
     heap.align(4, &what)?;
     g.basis = heap.push_zeros(total, &what)?;
@@ -309,6 +335,13 @@ fn pack_spmm(
                 let at = (c * pairs + p) * per;
                 let pair = &mut words[at..at + per];
                 match format {
+                    _ if scalar => {
+                        let q = &quantised[c];
+                        let code = |j: usize| {
+                            if j < 3 { q[0].codes[p * 3 + j] } else { q[j - 2].codes[p] }
+                        };
+                        pack_snorm8_bytes(3 + k, code, pair);
+                    }
                     BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => {
                         let q = &quantised[c];
                         pack_snorm8_pair(k1, |k, ch| q[k].codes[p * 3 + ch], pair);
@@ -335,7 +368,7 @@ fn pack_spmm(
             }
         }
     }
-    g.flags |= format.flag();
+    g.flags |= format.flag() | if scalar { MAT_RESIDUAL_SCALAR } else { 0 };
     g.view_table = tables.get(heap, m.views())?;
     g.light_table = tables.get(heap, m.lights())?;
     Ok(SpmmOffsets { weights: g.weights, dict: g.dict })

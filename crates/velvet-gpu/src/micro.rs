@@ -17,7 +17,7 @@ use std::time::Instant;
 use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use velvet_btf::interp::{DirectionTable, Outside, Projection, RECORD_LEN, slot};
-use velvet_spmm::model::Spmm;
+use velvet_spmm::model::{ResidualLayout, Spmm};
 use wgpu::util::DeviceExt;
 
 use crate::basis::GpuBasis;
@@ -613,6 +613,34 @@ pub mod costs {
     /// (view, light) taps of the residual: 3 view weights x 3 light weights (a tap of weight
     /// exactly 0 is skipped; inside a triangle none is).
     pub const TAPS: u32 = 9;
+    /// `spmm_residual_scalar` per tap (K <= [`SCALAR_FAST_COMPONENTS`]) besides its groups:
+    /// the tap's weight and its one 16-byte load.
+    pub const SCALAR_PER_TAP: OpCount = OpCount::new(1, 4);
+    /// `spmm_residual_scalar` per tap and group of 4 codes it sums (`codes8x4`, `b += w * v`):
+    /// the mean's 3 codes and component 0, then components 1 to 4, 5 to 8, 9 to 12, each group
+    /// only where the component limit reaches it.
+    pub const SCALAR_PER_GROUP: OpCount = OpCount::new(12, 0);
+    /// Groups of codes a scalar tap can sum.
+    pub const SCALAR_GROUPS: u32 = 4;
+    /// `spmm_residual_scalar` after its taps besides the components: the mean's scale times
+    /// its code sums, the curve's scale at the end.
+    pub const SCALAR_COMBINE: OpCount = OpCount::new(6, 0);
+    /// `spmm_residual_scalar` after its taps per component it can weigh (all
+    /// [`SCALAR_FAST_COMPONENTS`], those past the limit selected away): RGB coefficient times
+    /// the code sum, `s +=`.
+    pub const SCALAR_PER_COMPONENT: OpCount = OpCount::new(6, 0);
+    /// `spmm_residual_scalar` per 16-byte load of the texel's coefficient words (four words;
+    /// as many as the component limit needs, at most [`SCALAR_COEFF_LOADS`]).
+    pub const SCALAR_COEFF_LOAD: OpCount = OpCount::new(0, 4);
+    /// Coefficient loads the scalar path can make: ceil((3 x 13 + 1) / 4).
+    pub const SCALAR_COEFF_LOADS: u32 = 10;
+    /// Components the scalar taps read in one load (`SCALAR_FAST_COMPONENTS` in `spmm.wgsl`).
+    pub const SCALAR_FAST_COMPONENTS: u32 = 13;
+    /// `spmm_residual_scalar` past [`SCALAR_FAST_COMPONENTS`], per tap besides its
+    /// components: the weight, the mean's 3 codes (`hsnorm8`) times its scale, `s += w * r`.
+    pub const SCALAR_HEAP_PER_TAP: OpCount = OpCount::new(13, 3);
+    /// The same per tap and component: the RGB coefficient (3 words) times the code.
+    pub const SCALAR_HEAP_PER_COMPONENT: OpCount = OpCount::new(7, 4);
 }
 
 /// What an SPMM looks like to the cost model.
@@ -632,6 +660,8 @@ pub struct SpmmStats {
     pub components: u32,
     /// How the residual basis is stored on the GPU.
     pub basis: BasisFormat,
+    /// Scalar residual components (`velvet_spmm::model::ResidualLayout::Scalar`).
+    pub scalar: bool,
     /// Mean candidate triangles `dir_weights_t` tests in the light table (see
     /// [`mean_candidates`]).
     pub light_candidates: f64,
@@ -708,7 +738,8 @@ impl SpmmStats {
             heap_texels: heap_texels as f64 / n,
             hit_lobes: hit_lobes as f64 / n,
             components: model.components() as u32,
-            basis: basis.format(model.basis_precision()),
+            basis: crate::material::gpu_basis_format(model, basis),
+            scalar: model.residual_layout() == ResidualLayout::Scalar,
             light_candidates: mean_candidates(&table(model.lights())?),
             view_candidates: mean_candidates(&table(model.views())?),
         })
@@ -734,6 +765,7 @@ impl SpmmStats {
             hit_lobes: avg(&|s| s.hit_lobes),
             components: (avg(&|s| s.components as f64)).round() as u32,
             basis: first.basis,
+            scalar: first.scalar,
             light_candidates: avg(&|s| s.light_candidates),
             view_candidates: avg(&|s| s.view_candidates),
         })
@@ -825,10 +857,36 @@ impl SpmmEvalCost {
             )
         };
         let taps = TAPS as f64;
-        let residual_flops = f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + tap_flops);
-        let residual_words = w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + tap_words);
+        let (mut residual_flops, mut residual_words) = (
+            f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + tap_flops),
+            w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + tap_words),
+        );
+        let mut tap_words = w(RESIDUAL_PER_TAP) + tap_words;
+        if stats.scalar {
+            (residual_flops, residual_words, tap_words) =
+                if stats.components <= SCALAR_FAST_COMPONENTS {
+                    let groups = [0.0, 1.0, 5.0, 9.0].iter().filter(|&&t| k > t).count() as f64;
+                    let loads = [0.0, 1.0, 2.0, 4.0, 5.0, 6.0, 8.0, 9.0, 10.0, 12.0]
+                        .iter()
+                        .filter(|&&t| k > t)
+                        .count() as f64;
+                    let tap_f = f(SCALAR_PER_TAP) + groups * f(SCALAR_PER_GROUP);
+                    let combine =
+                        f(SCALAR_COMBINE) + SCALAR_FAST_COMPONENTS as f64 * f(SCALAR_PER_COMPONENT);
+                    (
+                        combine + taps * tap_f,
+                        loads * w(SCALAR_COEFF_LOAD) + taps * w(SCALAR_PER_TAP),
+                        w(SCALAR_PER_TAP),
+                    )
+                } else {
+                    let (t, c) = (SCALAR_HEAP_PER_TAP, SCALAR_HEAP_PER_COMPONENT);
+                    let tap_w = w(t) + k * w(c);
+                    (taps * (f(t) + k * f(c)), taps * tap_w, tap_w)
+                };
+        }
         let (view_flops, view_words) = dir(stats.view_candidates);
-        let kept_coeffs = stats.components.min(SHARED_COEFFS) as f64;
+        let kept_coeffs =
+            if stats.scalar { 0.0 } else { stats.components.min(SHARED_COEFFS) as f64 };
         let mean_scale = if stats.basis.curve().is_some() { w(HIT_MEAN_SCALE) } else { 0.0 };
         let hit_words = w(HIT_SETUP)
             + mean_scale
@@ -840,7 +898,7 @@ impl SpmmEvalCost {
             flops: f(EVAL) + analytic_flops + light_flops + residual_flops,
             bytes: 4.0 * (w(EVAL) + analytic_words + light_words + residual_words),
             table_bytes: 4.0 * (stats.lobes_per_texel * w(LOBE_EVAL) + light_words),
-            tap_bytes: 4.0 * (w(RESIDUAL_PER_TAP) + tap_words),
+            tap_bytes: 4.0 * tap_words,
             hit_flops: view_flops,
             hit_bytes: 4.0 * hit_words,
         }
@@ -860,6 +918,22 @@ mod tests {
 
     fn context() -> Option<GpuContext> {
         crate::context::context_or_skip(&ContextOptions::default())
+    }
+
+    /// The value of `const NAME: u32 = ...u;` in `spmm.wgsl`.
+    fn konst_wgsl(name: &str) -> u32 {
+        let line = crate::shaders::SPMM
+            .lines()
+            .find(|l| l.starts_with(&format!("const {name}:")))
+            .unwrap_or_else(|| panic!("no const {name} in spmm.wgsl"));
+        line.split('=')
+            .nth(1)
+            .unwrap()
+            .trim()
+            .trim_end_matches(';')
+            .trim_end_matches('u')
+            .parse()
+            .unwrap()
     }
 
     fn parse(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
@@ -1128,6 +1202,7 @@ mod tests {
             "dir_weights_t",
             "spmm_analytic",
             "spmm_residual",
+            "spmm_residual_scalar",
         ];
         let c = Counter { module: &module, info: &info, excluded: &excluded };
         for (name, want) in [("half_vec", 13), ("schlick", 7), ("fast_exp", 2), ("fast_pow", 3)] {
@@ -1201,6 +1276,27 @@ mod tests {
         assert_eq!(sub(c.total("spmm_residual"), res[0]), RESIDUAL_SETUP);
         assert_eq!(c.total("spmm_eval_hit"), EVAL);
 
+        // The scalar layout: byte-by-byte path (view, light, component loops), then the fast
+        // path (view, light loops), then the combination with the coefficient loads.
+        let sc = c.loops("spmm_residual_scalar");
+        assert_eq!(sc.len(), 5, "spmm_residual_scalar loops");
+        assert_eq!(sc[2], SCALAR_HEAP_PER_COMPONENT, "scalar heap component loop");
+        assert_eq!(sub(sc[1], sc[2]), SCALAR_HEAP_PER_TAP, "scalar heap tap");
+        assert_eq!((sc[0], sc[3]), (sc[1], sc[4]), "view loops add nothing");
+        let groups = OpCount::new(SCALAR_GROUPS * SCALAR_PER_GROUP.flops, 0);
+        assert_eq!(sc[4], sum(&[SCALAR_PER_TAP, groups]), "scalar fast tap");
+        assert_eq!(c.total("codes8x4").flops * 3, SCALAR_PER_GROUP.flops, "group: 4 + 8 flops");
+        let components = OpCount::new(SCALAR_FAST_COMPONENTS * SCALAR_PER_COMPONENT.flops, 0);
+        let loads = OpCount::new(0, SCALAR_COEFF_LOADS * SCALAR_COEFF_LOAD.words);
+        assert_eq!(
+            sub(c.total("spmm_residual_scalar"), sum(&[sc[0], sc[3]])),
+            sum(&[SCALAR_COMBINE, components, loads]),
+            "spmm_residual_scalar outside its taps"
+        );
+        assert_eq!(konst_wgsl("SCALAR_FAST_COMPONENTS"), SCALAR_FAST_COMPONENTS);
+        assert_eq!(SCALAR_FAST_COMPONENTS, crate::layout::SCALAR_FAST_COMPONENTS);
+        assert_eq!(SCALAR_COEFF_LOADS as usize * 4, crate::layout::scalar_coeff_stride(13));
+
         // The per-hit limits are the shader's.
         let konst = |name: &str| -> u32 {
             let line = crate::shaders::SPMM
@@ -1230,6 +1326,7 @@ mod tests {
             hit_lobes: lobes,
             components,
             basis: BasisFormat::F16,
+            scalar: false,
             light_candidates: 1.0,
             view_candidates: 2.0,
         }
@@ -1253,6 +1350,14 @@ mod tests {
         // lookup 2 + 2 x 17 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
         assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 36.0));
+        // Twelve scalar components: per tap one load and all four groups of codes (1 + 48
+        // flops); after the taps the combination (6 + 13 x 6 flops) and nine 16-byte loads of
+        // the 36 coefficient words.
+        let s12 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 12) };
+        let c12 = SpmmEvalCost::of(&s12, None);
+        assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 84.0 + 9.0 * 49.0);
+        assert_eq!(c12.bytes, 4.0 * (16.0 + 19.0 + 36.0 + 9.0 * 4.0));
+        assert_eq!(c12.tap_bytes, 16.0);
         // Four components: 15 halves in two loads (16 halves, 32 flops) per tap instead of one
         // (16 flops), and a coefficient per hit; the limit clamps to K.
         let s4 = stats(mix, 4);

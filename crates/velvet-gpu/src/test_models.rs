@@ -37,6 +37,7 @@ pub(crate) fn small_spmm(k: usize, precision: BasisPrecision, texel: TexelPrecis
         components: k,
         basis_precision: precision,
         texel_precision: texel,
+        residual_layout: Default::default(),
         clusters,
         cluster_ids: (0..texels).map(|t| (t % 3) as u8).collect(),
         lobe_counts,

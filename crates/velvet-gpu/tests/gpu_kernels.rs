@@ -6,7 +6,7 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{context, random_spmm, upper};
+use common::{context, random_spmm_layout, upper};
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -17,7 +17,7 @@ use velvet_gpu::material::{MaterialData, ResolvedMaterial};
 use velvet_gpu::{ALL_COMPONENTS, ContextOptions, EvalQuery, GpuBasis, GpuEvaluator, GpuTracer};
 use velvet_scene::bvh::intersect_triangle;
 use velvet_scene::{BuiltinScene, Mesh, MeshData, Ray, RenderSettings, SceneGeometry};
-use velvet_spmm::model::{BasisPrecision, Spmm, TexelPrecision};
+use velvet_spmm::model::{BasisPrecision, ResidualLayout, Spmm, TexelPrecision};
 
 /// Relative error of `gpu` against `cpu`: the largest channel difference over the value's
 /// magnitude (its largest channel), with the floor `1e-3` on the magnitude (values are
@@ -70,6 +70,20 @@ fn queries(seed: u64, texels: u32, k: u32, n: usize) -> Vec<EvalQuery> {
 /// evaluation of the dequantised model (for a model stored as snorm8, the model itself).
 fn check_spmm(
     opts: &ContextOptions,
+    precisions: (BasisPrecision, TexelPrecision),
+    basis: GpuBasis,
+    k: usize,
+    max_lobes: usize,
+    expect_split: bool,
+) {
+    check_spmm_in(ResidualLayout::Rgb, opts, precisions, basis, k, max_lobes, expect_split);
+}
+
+/// [`check_spmm`] for a model whose residual components are in `layout`. Scalar components are
+/// always packed with an 8-bit basis, on the square curve for a model stored as f16 or f32.
+fn check_spmm_in(
+    layout: ResidualLayout,
+    opts: &ContextOptions,
     (precision, texel): (BasisPrecision, TexelPrecision),
     basis: GpuBasis,
     k: usize,
@@ -78,10 +92,13 @@ fn check_spmm(
 ) {
     let Some(ctx) = context(opts) else { return };
     let s = Sampling::ubo2003();
-    let mut parts = random_spmm(7, 8, s.clone(), s.clone(), k, max_lobes, precision).into_parts();
+    let mut parts = random_spmm_layout(7, 8, s.clone(), s.clone(), k, max_lobes, precision, layout)
+        .into_parts();
     parts.texel_precision = texel;
     let model = Spmm::from_parts(parts).unwrap();
+    let scalar_f = layout == ResidualLayout::Scalar && precision.curve().is_none();
     let reference = match basis {
+        GpuBasis::Stored if scalar_f => dequantised(&model, Curve::Square).unwrap(),
         GpuBasis::Stored => model.clone(),
         GpuBasis::Snorm8 => dequantised(&model, Curve::Linear).unwrap(),
         GpuBasis::Snorm8Sq => dequantised(&model, Curve::Square).unwrap(),
@@ -112,8 +129,8 @@ fn check_spmm(
             assert!(worst_stored > 1e-4, "8-bit basis within {worst_stored:e} of the stored one");
         }
         eprintln!(
-            "{precision:?} basis ({texel:?} texel data) on the GPU as {} K {k} residual \
-             {residual}: worst relative error {worst:e}",
+            "{precision:?} {layout:?} basis ({texel:?} texel data) on the GPU as {} K {k} \
+             residual {residual}: worst relative error {worst:e}",
             basis.name()
         );
     }
@@ -169,6 +186,24 @@ fn spmm_eval_of_a_model_stored_with_an_8bit_basis_matches_the_model() {
     check_spmm(&o, q16, GpuBasis::Stored, 8, 4, false);
     check_spmm(&o, q16, GpuBasis::Stored, 12, 7, false);
     check_spmm(&o, q16, GpuBasis::Snorm8, 8, 4, false);
+}
+
+#[test]
+fn spmm_eval_of_scalar_components_matches_the_cpu_specification() {
+    // The mean alone (K = 0), one 16-byte load per tap at every count of the fast path's
+    // groups (K = 1, 5, 9, 12, 13), and the byte-by-byte path past 13 components; stored as
+    // snorm8 on either curve, or as f16 and quantised at upload.
+    let o = ContextOptions::default();
+    let sq16 = (BasisPrecision::Snorm8Sq, TexelPrecision::F16);
+    let s8 = (BasisPrecision::Snorm8, TexelPrecision::F32);
+    let scalar = ResidualLayout::Scalar;
+    for k in [0, 1, 5, 9, 12, 13] {
+        check_spmm_in(scalar, &o, sq16, GpuBasis::Stored, k, 4, false);
+    }
+    check_spmm_in(scalar, &o, sq16, GpuBasis::Stored, 16, 7, false);
+    check_spmm_in(scalar, &o, s8, GpuBasis::Stored, 12, 4, false);
+    check_spmm_in(scalar, &o, F16, GpuBasis::Stored, 12, 4, false);
+    check_spmm_in(scalar, &o, F32, GpuBasis::Snorm8, 6, 4, false);
 }
 
 #[test]

@@ -320,6 +320,89 @@ fn the_8bit_basis_renders_as_its_dequantised_model() {
     }
 }
 
+/// The RGB-layout model with 3 K components equal to the scalar-layout `model`: component
+/// `3 k + ch` is the scalar component `k` in channel `ch` (zeros in the others), with the same
+/// coefficients in the same order.
+fn scalar_as_rgb(model: &velvet_spmm::model::Spmm) -> velvet_spmm::model::Spmm {
+    use velvet_spmm::model::ResidualLayout;
+    let k = model.components();
+    let mut parts = model.clone().into_parts();
+    for (c, cluster) in parts.clusters.iter_mut().enumerate() {
+        let pairs = model.component_len();
+        let mut rgb = vec![0f32; 3 * k * 3 * pairs];
+        for kk in 0..k {
+            let u = model.cluster_component(c, kk);
+            for ch in 0..3 {
+                let v = &mut rgb[(3 * kk + ch) * 3 * pairs..(3 * kk + ch + 1) * 3 * pairs];
+                for (p, &x) in u.iter().enumerate() {
+                    v[3 * p + ch] = x;
+                }
+            }
+        }
+        cluster.components = rgb;
+    }
+    parts.components = 3 * k;
+    parts.residual_layout = ResidualLayout::Rgb;
+    velvet_spmm::model::Spmm::from_parts(parts).unwrap()
+}
+
+#[test]
+fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
+    // A scalar model and the RGB model that equals it, both packed with the 8-bit square-curve
+    // basis: a scalar vector and its RGB copy quantise to the same codes and scales, so the
+    // renders agree to rounding, whether the scene's other material is scalar or RGB (one
+    // pipeline with both residual paths, or the RGB path alone).
+    use velvet_gpu::GpuBasis;
+    use velvet_spmm::model::{BasisPrecision, ResidualLayout};
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = velvet_btf::Sampling::ubo2003();
+    let scalar = common::random_spmm_layout(
+        9,
+        8,
+        s.clone(),
+        s.clone(),
+        4,
+        3,
+        BasisPrecision::Snorm8Sq,
+        ResidualLayout::Scalar,
+    );
+    let rgb = scalar_as_rgb(&scalar);
+    let other = common::random_spmm(10, 8, s.clone(), s, 3, 2, BasisPrecision::Snorm8Sq);
+    let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();
+    scene.ambient = AmbientLight { color: Vec3::splat(0.05), ao_distance: 0.05 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let slot = |name: &str, model: &velvet_spmm::model::Spmm| ResolvedMaterial {
+        name: name.into(),
+        data: MaterialData::Spmm {
+            model: Arc::new(model.clone()),
+            tile_mm: 4.0,
+            rotation_deg: 0.0,
+            residual: true,
+        },
+        mirror: Vec3::ZERO,
+        file: None,
+    };
+    let render = |a: &velvet_spmm::model::Spmm, b: &velvet_spmm::model::Spmm| {
+        let opts = RendererOptions { seed: 3, basis: GpuBasis::Stored, ..Default::default() };
+        let mut r = scene_renderer(&ctx, &g, &[slot("spmm0", a), slot("spmm1", b)], &scene, opts);
+        r.render(1, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let reference = render(&other, &rgb);
+    let peak = reference.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+    assert!(peak > 0.01, "the spheres are lit (peak {peak})");
+    let mixed = render(&other, &scalar);
+    let d = max_diff(&mixed, &reference);
+    eprintln!("scalar beside RGB: {d:e} from the RGB equivalent (peak {peak})");
+    assert!(d <= 1e-4 * peak, "scalar beside RGB: {d:e} (peak {peak})");
+    let both = render(&scalar, &scalar);
+    let both_ref = render(&rgb, &rgb);
+    let d = max_diff(&both, &both_ref);
+    assert!(d <= 1e-4 * peak, "scalar alone: {d:e} (peak {peak})");
+    // The two layouts are not confused: the scalar model is not the other material.
+    assert!(max_diff(&render(&other, &other), &reference) > 1e-3 * peak);
+}
+
 #[test]
 fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
     use velvet_spmm::model::BasisPrecision;

@@ -1,14 +1,16 @@
-//! The `.spmm` file format (version 2; version 1 files are read too), byte-exact description in
+//! The `.spmm` file format (version 3; versions 1 and 2 are read too), byte-exact description in
 //! `docs/FORMATS.md`.
 //!
 //! Little-endian. An 80-byte header (magic, version, the precisions of the residual bases and
-//! of the per-texel data, dimensions, counts, total length, a CRC-32 of the header), then
+//! of the per-texel data, the residual layout, dimensions, counts, total length, a CRC-32 of
+//! the header), then
 //! sections each starting at a multiple of 8 bytes (zero padding): metadata JSON, view angles,
 //! light angles, dictionary sizes, dictionary lobes, residual basis scales (snorm8 only),
 //! residual bases (f32, f16 or snorm8 codes), cluster ids, lobe counts, lobe indices, lobe
 //! weights and residual coefficients (f32 or f16); then a CRC-32 of every byte before it.
-//! Version 1 is version 2 restricted to f32 or f16 bases and f32 per-texel data, its flags word
-//! (bit 0: f16 bases) read as the two precision tags.
+//! Version 2 is version 3 restricted to the RGB residual layout (header byte 14 zero). Version
+//! 1 is version 2 restricted to f32 or f16 bases and f32 per-texel data, its flags word (bit 0:
+//! f16 bases) read as the two precision tags.
 //!
 //! Reading validates the header against the file length before allocating anything, then the
 //! checksum, then every value (indices in range, finite numbers, valid lobes), and reports the
@@ -26,14 +28,14 @@ use velvet_btf::sampling::MAX_DIRECTIONS;
 use crate::error::{Result, SpmmError};
 use crate::model::{
     BasisPrecision, MAX_CLUSTERS, MAX_COMPONENTS, MAX_DICTIONARY_LOBES, MAX_TEXEL_LOBES,
-    MAX_TEXELS, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision,
+    MAX_TEXELS, ResidualLayout, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision,
 };
 use crate::snorm8;
 
 /// The first 8 bytes of every `.spmm` file.
 pub const MAGIC: &[u8; 8] = b"VSPMM\r\n\x1a";
 /// The format version this module writes (it reads [`OLDEST_VERSION`] to this one).
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 /// The oldest format version this module reads.
 pub const OLDEST_VERSION: u32 = 1;
 /// Bytes of the fixed header.
@@ -63,6 +65,23 @@ pub fn basis_from_tag(tag: u8) -> Option<BasisPrecision> {
         1 => Some(BasisPrecision::F16),
         2 => Some(BasisPrecision::Snorm8),
         3 => Some(BasisPrecision::Snorm8Sq),
+        _ => None,
+    }
+}
+
+/// The header tag (byte 14 from version 3) of a residual layout.
+pub fn layout_tag(l: ResidualLayout) -> u8 {
+    match l {
+        ResidualLayout::Rgb => 0,
+        ResidualLayout::Scalar => 1,
+    }
+}
+
+/// The residual layout of a header tag, if known.
+pub fn layout_from_tag(tag: u8) -> Option<ResidualLayout> {
+    match tag {
+        0 => Some(ResidualLayout::Rgb),
+        1 => Some(ResidualLayout::Scalar),
         _ => None,
     }
 }
@@ -98,6 +117,8 @@ pub struct SpmmHeader {
     pub basis_precision: BasisPrecision,
     /// Storage of the lobe weights and residual coefficients.
     pub texel_precision: TexelPrecision,
+    /// RGB or scalar residual components.
+    pub residual_layout: ResidualLayout,
     /// Lobes used by all texels together.
     pub texel_lobes: u64,
     /// Lobes in all cluster dictionaries together.
@@ -122,6 +143,7 @@ struct Layout {
     components: u64,
     precision: BasisPrecision,
     texel_precision: TexelPrecision,
+    residual_layout: ResidualLayout,
     texel_lobes: u64,
     dictionary_lobes: u64,
     meta_bytes: u64,
@@ -158,12 +180,22 @@ impl Layout {
         components: u64,
         precision: BasisPrecision,
         texel_precision: TexelPrecision,
+        residual_layout: ResidualLayout,
         texel_lobes: u64,
         dictionary_lobes: u64,
         meta_bytes: u64,
     ) -> Option<Layout> {
         let texels = width as u64 * height as u64;
-        let vpt = n_views.checked_mul(n_lights)?.checked_mul(3)?;
+        let pairs = n_views.checked_mul(n_lights)?;
+        let vpt = pairs.checked_mul(3)?;
+        let ulen = match residual_layout {
+            ResidualLayout::Rgb => vpt,
+            ResidualLayout::Scalar => pairs,
+        };
+        let per_texel = match residual_layout {
+            ResidualLayout::Rgb => components,
+            ResidualLayout::Scalar => components.checked_mul(3)?,
+        };
         let mut at = HEADER_BYTES;
         let mut section = |bytes: Option<u64>| -> Option<u64> {
             let start = at;
@@ -177,13 +209,15 @@ impl Layout {
         let dict = section(dictionary_lobes.checked_mul(LOBE_RECORD_BYTES))?;
         let vectors = n_clusters.checked_mul(components.checked_add(1)?)?;
         let scales = section(vectors.checked_mul(precision.scale_bytes() as u64))?;
-        let basis = section(vectors.checked_mul(vpt)?.checked_mul(precision.bytes() as u64))?;
+        let cluster_values = vpt.checked_add(components.checked_mul(ulen)?)?;
+        let basis_values = n_clusters.checked_mul(cluster_values)?;
+        let basis = section(basis_values.checked_mul(precision.bytes() as u64))?;
         let tb = texel_precision.bytes() as u64;
         let cluster_ids = section(Some(texels))?;
         let lobe_counts = section(Some(texels))?;
         let lobe_indices = section(texel_lobes.checked_mul(2))?;
         let lobe_weights = section(texel_lobes.checked_mul(3 * tb))?;
-        let coefficients = section(texels.checked_mul(components)?.checked_mul(tb))?;
+        let coefficients = section(texels.checked_mul(per_texel)?.checked_mul(tb))?;
         let crc = at;
         let file_bytes = crc.checked_add(4)?;
         Some(Layout {
@@ -196,6 +230,7 @@ impl Layout {
             components,
             precision,
             texel_precision,
+            residual_layout,
             texel_lobes,
             dictionary_lobes,
             meta_bytes,
@@ -226,6 +261,7 @@ impl Layout {
             spmm.components() as u64,
             spmm.basis_precision(),
             spmm.texel_precision(),
+            spmm.residual_layout(),
             spmm.lobe_indices().len() as u64,
             spmm.dictionary().len() as u64,
             meta_bytes,
@@ -240,6 +276,17 @@ impl Layout {
     /// Basis vectors: clusters x (K + 1).
     fn vectors(&self) -> u64 {
         self.n_clusters * (self.components + 1)
+    }
+
+    /// Values of one residual component (the mean has `3 n_views n_lights`).
+    fn component_len(&self) -> u64 {
+        ResidualLayout::component_len(self.residual_layout, (self.n_views * self.n_lights) as usize)
+            as u64
+    }
+
+    /// Residual coefficients per texel.
+    fn coefficients_per_texel(&self) -> u64 {
+        self.residual_layout.coefficients_per_texel(self.components as usize) as u64
     }
 
     /// Bytes of everything but the metadata section.
@@ -299,7 +346,12 @@ pub fn to_bytes(spmm: &Spmm) -> Result<Vec<u8>> {
     let mut b = Vec::with_capacity(l.file_bytes as usize);
     b.extend_from_slice(MAGIC);
     put_u32(&mut b, VERSION);
-    b.extend_from_slice(&[basis_tag(l.precision), texel_tag(l.texel_precision), 0, 0]);
+    b.extend_from_slice(&[
+        basis_tag(l.precision),
+        texel_tag(l.texel_precision),
+        layout_tag(l.residual_layout),
+        0,
+    ]);
     put_u32(&mut b, l.width);
     put_u32(&mut b, l.height);
     put_u32(&mut b, l.n_views as u32);
@@ -354,9 +406,11 @@ pub fn to_bytes(spmm: &Spmm) -> Result<Vec<u8>> {
         BasisPrecision::Snorm8 | BasisPrecision::Snorm8Sq => {
             // The model holds the decoded values: quantising them gives back the codes.
             let curve = l.precision.curve().expect("an 8-bit precision has a curve");
-            let q: Vec<snorm8::QuantisedVector> = spmm
-                .residual_basis()
-                .chunks_exact(spmm.values_per_texel())
+            let q: Vec<snorm8::QuantisedVector> = (0..spmm.n_clusters())
+                .flat_map(|c| {
+                    std::iter::once(spmm.cluster_mean(c))
+                        .chain((0..spmm.components()).map(move |k| spmm.cluster_component(c, k)))
+                })
                 .map(|v| snorm8::quantise_vector(v, curve))
                 .collect();
             q.iter().for_each(|v| put_f32(&mut b, v.scale));
@@ -482,7 +536,7 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
             format!("format version {version}, this program reads {OLDEST_VERSION} to {VERSION}"),
         ));
     }
-    let (precision, texel_precision) = if version == 1 {
+    let (precision, texel_precision, residual_layout) = if version == 1 {
         let flags = c.u32(12);
         if flags & !FLAG_BASIS_F16 != 0 {
             return Err(c.err(
@@ -491,7 +545,7 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
             ));
         }
         let p = if flags & FLAG_BASIS_F16 != 0 { BasisPrecision::F16 } else { BasisPrecision::F32 };
-        (p, TexelPrecision::F32)
+        (p, TexelPrecision::F32, ResidualLayout::Rgb)
     } else {
         let b = c.slice(12, 1)[0];
         let p = basis_from_tag(b).ok_or_else(|| {
@@ -506,12 +560,20 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
         let tp = texel_from_tag(t).ok_or_else(|| {
             c.err(13, format!("unknown per-texel precision tag {t} (expected 0 f32 or 1 f16)"))
         })?;
-        if c.u16(14) != 0 {
+        let r = c.slice(14, 1)[0];
+        let layout = if version == 2 && r != 0 {
+            return Err(c.err(14, format!("reserved header byte 14 is {r}, not 0 (version 2)")));
+        } else {
+            layout_from_tag(r).ok_or_else(|| {
+                c.err(14, format!("unknown residual layout tag {r} (expected 0 rgb or 1 scalar)"))
+            })?
+        };
+        if c.slice(15, 1)[0] != 0 {
             return Err(
-                c.err(14, format!("reserved header bytes 14..16 are {:#06x}, not 0", c.u16(14)))
+                c.err(15, format!("reserved header byte 15 is {}, not 0", c.slice(15, 1)[0]))
             );
         }
-        (p, tp)
+        (p, tp, layout)
     };
     let crc = crc32fast::hash(c.slice(0, 72));
     if c.u32(72) != crc {
@@ -562,6 +624,7 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
         components,
         precision,
         texel_precision,
+        residual_layout,
         texel_lobes,
         dictionary_lobes,
         meta_bytes,
@@ -613,6 +676,7 @@ pub fn read_header(path: impl AsRef<Path>) -> Result<SpmmHeader> {
         components: l.components as u32,
         basis_precision: l.precision,
         texel_precision: l.texel_precision,
+        residual_layout: l.residual_layout,
         texel_lobes: l.texel_lobes,
         dictionary_lobes: l.dictionary_lobes,
         file_bytes: l.file_bytes,
@@ -734,14 +798,18 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
     c.zeros(l.dict + l.dictionary_lobes * LOBE_RECORD_BYTES, l.scales)?;
 
     let vpt = (l.n_views * l.n_lights * 3) as usize;
+    let ulen = l.component_len() as usize;
     let k1 = l.components as usize + 1;
-    let n_basis = l.n_clusters as usize * k1 * vpt;
+    let cluster_values = vpt + (k1 - 1) * ulen;
+    let n_basis = l.n_clusters as usize * cluster_values;
     let sb = l.precision.bytes() as u64;
     let scales_end = l.scales + l.vectors() * l.precision.scale_bytes() as u64;
     c.zeros(scales_end, l.basis)?;
     let mut basis = Vec::with_capacity(n_basis);
     if let Some(curve) = l.precision.curve() {
+        let mut at = l.basis;
         for i in 0..l.vectors() {
+            let len = if i % k1 as u64 == 0 { vpt } else { ulen };
             let what =
                 || format!("cluster {} residual basis vector {}", i / k1 as u64, i % k1 as u64);
             let o = l.scales + 4 * i;
@@ -762,8 +830,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
                     ),
                 ));
             }
-            let at = l.basis + i * vpt as u64;
-            let codes: Vec<i8> = c.slice(at, vpt).iter().map(|&b| b as i8).collect();
+            let codes: Vec<i8> = c.slice(at, len).iter().map(|&b| b as i8).collect();
             if let Some(j) = codes.iter().position(|&x| x == i8::MIN) {
                 return Err(c.err(
                     at + j as u64,
@@ -780,6 +847,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
                 return Err(c.err(o, format!("{}: scale {scale:e} and codes: {expected}", what())));
             }
             basis.extend(codes.iter().map(|&x| curve.decode(x, scale)));
+            at += len as u64;
         }
     } else {
         for i in 0..n_basis as u64 {
@@ -845,7 +913,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
     }
     c.zeros(l.lobe_indices + 2 * l.texel_lobes, l.lobe_weights)?;
     c.zeros(l.lobe_weights + 3 * tb * l.texel_lobes, l.coefficients)?;
-    let n_coef = texels * l.components as usize;
+    let n_coef = texels * l.coefficients_per_texel() as usize;
     let mut coefficients = Vec::with_capacity(n_coef);
     for i in 0..n_coef as u64 {
         let o = l.coefficients + tb * i;
@@ -856,7 +924,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
     let mut clusters = Vec::with_capacity(l.n_clusters as usize);
     let mut start = 0;
     for (k, &n) in dict_sizes.iter().enumerate() {
-        let b = &basis[k * k1 * vpt..(k + 1) * k1 * vpt];
+        let b = &basis[k * cluster_values..(k + 1) * cluster_values];
         clusters.push(SpmmCluster {
             lobes: lobes[start..start + n].to_vec(),
             mean: b[..vpt].to_vec(),
@@ -872,6 +940,7 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
         components: l.components as usize,
         basis_precision: l.precision,
         texel_precision: l.texel_precision,
+        residual_layout: l.residual_layout,
         clusters,
         cluster_ids,
         lobe_counts,
@@ -931,11 +1000,32 @@ mod tests {
         parse_header(Path::new("x"), &b[..80], b.len() as u64).unwrap()
     }
 
+    /// [`model_with`] in the residual `layout`.
+    fn model_in(precision: BasisPrecision, texel: TexelPrecision, layout: ResidualLayout) -> Spmm {
+        let mut p = crate::model::test_models::random_spmm_layout(
+            5,
+            5,
+            3,
+            small_sampling(6, 0.2),
+            small_sampling(5, 0.9),
+            3,
+            2,
+            precision,
+            layout,
+        )
+        .into_parts();
+        p.texel_precision = texel;
+        Spmm::from_parts(p).unwrap()
+    }
+
     #[test]
     fn round_trip_is_bit_exact() {
         let dir = tempfile::tempdir().unwrap();
-        for (precision, texel) in ALL_PRECISIONS {
-            let m = model_with(precision, texel);
+        let layouts = [ResidualLayout::Rgb, ResidualLayout::Scalar];
+        for ((precision, texel), layout) in
+            ALL_PRECISIONS.into_iter().flat_map(|p| layouts.map(|l| (p, l)))
+        {
+            let m = model_in(precision, texel, layout);
             let path = dir.path().join("m.spmm");
             write(&path, &m).unwrap();
             let back = read(&path).unwrap();
@@ -946,8 +1036,12 @@ mod tests {
             let h = read_header(&path).unwrap();
             assert_eq!((h.width, h.height, h.n_clusters, h.components), (5, 3, 3, 2));
             assert_eq!((h.basis_precision, h.texel_precision), (precision, texel));
+            assert_eq!(h.residual_layout, layout);
             assert_eq!(h.version, VERSION);
-            assert_eq!(&bytes[12..16], &[basis_tag(precision), texel_tag(texel), 0, 0]);
+            assert_eq!(
+                &bytes[12..16],
+                &[basis_tag(precision), texel_tag(texel), layout_tag(layout), 0]
+            );
             assert_eq!(h.file_bytes, bytes.len() as u64);
             assert_eq!(h.payload_bytes, m.payload_bytes());
             assert_eq!(&h.meta, m.meta());
@@ -970,21 +1064,21 @@ mod tests {
         let (off, msg) = format_error(from_bytes("x", &x));
         assert_eq!(off, 0);
         assert!(msg.contains("not an .spmm file"), "{msg}");
-        for version in [0u8, 3, 200] {
+        for version in [0u8, 4, 200] {
             let mut x = b.clone();
             x[8] = version;
             fix_crcs(&mut x);
             let (off, msg) = format_error(from_bytes("x", &x));
             assert_eq!(off, 8, "{msg}");
-            assert!(msg.contains("reads 1 to 2"), "{msg}");
+            assert!(msg.contains("reads 1 to 3"), "{msg}");
         }
-        // Unknown basis and texel precision tags, non-zero reserved bytes.
+        // Unknown basis, texel precision and layout tags, non-zero reserved bytes.
         for (at, value, expect, what) in [
             (12, 4u8, 12, "basis precision tag 4"),
             (12, 255, 12, "basis precision tag 255"),
             (13, 2, 13, "per-texel precision tag 2"),
-            (14, 1, 14, "reserved"),
-            (15, 0x80, 14, "reserved"),
+            (14, 2, 14, "residual layout tag 2"),
+            (15, 0x80, 15, "reserved"),
         ] {
             let mut x = b.clone();
             x[at] = value;
@@ -994,7 +1088,7 @@ mod tests {
             assert!(msg.contains(what), "{msg}");
         }
         // A tag that changes the layout: the counts then need another length.
-        for (at, value) in [(12, 2u8), (12, 0), (13, 1)] {
+        for (at, value) in [(12, 2u8), (12, 0), (13, 1), (14, 1)] {
             let mut x = b.clone();
             x[at] = value;
             fix_crcs(&mut x);
@@ -1002,6 +1096,19 @@ mod tests {
             assert_eq!(off, 64, "{msg}");
             assert!(msg.contains("its counts need"), "{msg}");
         }
+        // Version 2 is version 3 with the RGB layout: such a file loads, a layout tag in a
+        // version 2 header does not.
+        let mut x = b.clone();
+        x[8] = 2;
+        fix_crcs(&mut x);
+        assert_eq!(from_bytes("x", &x).unwrap(), model(BasisPrecision::F16));
+        let scalar = model_in(BasisPrecision::F16, TexelPrecision::F32, ResidualLayout::Scalar);
+        let mut x = to_bytes(&scalar).unwrap();
+        x[8] = 2;
+        fix_crcs(&mut x);
+        let (off, msg) = format_error(from_bytes("x", &x));
+        assert_eq!(off, 14, "{msg}");
+        assert!(msg.contains("version 2"), "{msg}");
         let mut x = b;
         x[30] ^= 1; // header checksum catches an unfixed header change
         assert_eq!(format_error(from_bytes("x", &x)).0, 72);
@@ -1030,7 +1137,7 @@ mod tests {
             // Written again, only the version (and so the checksums) differ: the layouts agree.
             let mut v2 = to_bytes(&m).unwrap();
             assert_eq!(v2.len(), v1.len());
-            assert_eq!(v2[8], 2);
+            assert_eq!(v2[8], VERSION as u8);
             v2[8] = 1;
             fix_crcs(&mut v2);
             assert_eq!(v2, v1, "{name}");
@@ -1099,6 +1206,7 @@ mod tests {
             3,
             BasisPrecision::F16,
             TexelPrecision::F32,
+            ResidualLayout::Rgb,
             x[40] as u64,
             x[48] as u64,
             u64::from_le_bytes(x[56..64].try_into().unwrap()),

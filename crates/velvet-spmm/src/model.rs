@@ -11,10 +11,14 @@
 //! ```
 //!
 //! with `alpha_j` a non-negative RGB weight per lobe, `p_j` a rotated analytic lobe from
-//! [`velvet_brdf::Lobe`], and the residual `eps` stored per cluster `c` as a mean and `K`
-//! component vectors over the captured (view, light) grid, with `K` scalar coefficients `a` per
-//! texel. Between captured directions the residual is interpolated with the 9 (view, light)
-//! taps of a [`BtfInterpolator`].
+//! [`velvet_brdf::Lobe`], and the residual `eps` stored per cluster `c` as an RGB mean and `K`
+//! component vectors over the captured (view, light) grid in one of two layouts
+//! ([`ResidualLayout`]): RGB components with one coefficient `a_{x,k}` per texel and component
+//! ([`ResidualLayout::Rgb`]), or scalar components shared by the three channels with one
+//! coefficient per texel, component and channel, `eps_x(v, l)[ch] = mean_c(v, l)[ch] + sum_k
+//! a_{x,k,ch} u_{c,k}(v, l)` ([`ResidualLayout::Scalar`]: a component costs a third of the
+//! basis bytes). Between captured directions the residual is interpolated with the 9 (view,
+//! light) taps of a [`BtfInterpolator`].
 //!
 //! # Layout
 //!
@@ -22,11 +26,13 @@
 //!
 //! * per texel `t` (`t = y * width + x`): `cluster_ids[t]` (u8), lobes
 //!   `lobe_offsets[t] .. lobe_offsets[t + 1]` of `lobe_indices` (u16, into the cluster's
-//!   dictionary) and `lobe_weights` (RGB f32), coefficients `coefficients[t * K .. (t + 1) * K]`;
+//!   dictionary) and `lobe_weights` (RGB f32), coefficients `coefficients[t * C .. (t + 1) * C]`
+//!   with `C = K` (RGB layout) or `C = 3 K` (scalar layout, coefficient `3 k + channel`);
 //! * per cluster `c`: dictionary lobes `dictionary_offsets[c] .. dictionary_offsets[c + 1]` of
-//!   `dictionary`, and the residual basis `basis[(c * (K + 1) + k) * V .. + V]` with `k = 0` the
-//!   mean and `k = 1..=K` the components, `V = views x lights x 3` values indexed
-//!   `(view * n_lights + light) * 3 + channel` (the BTF's own texel layout).
+//!   `dictionary`, and the residual basis at `c * (V + K * U)`: the mean, `V = views x lights x
+//!   3` values indexed `(view * n_lights + light) * 3 + channel` (the BTF's own texel layout),
+//!   then the `K` components of `U` values each: `U = V` (RGB layout) or `U = views x lights`
+//!   values indexed `view * n_lights + light` (scalar layout).
 //!
 //! # Evaluation order (the specification the GPU kernel is tested against)
 //!
@@ -35,8 +41,9 @@
 //! 1. `analytic[ch] = 0`, then for each of the texel's lobes in stored order
 //!    `p = lobe.eval(wi, wo)` and `analytic[ch] = analytic[ch] + weight[ch] * p` (ch = R, G, B).
 //! 2. With a residual of `k` components (`k` clamped to `K`), at a captured pair (v, l):
-//!    `r[ch] = mean[i + ch]`, then for `k' = 0..k`: `r[ch] = r[ch] + a[k'] * u_{k'}[i + ch]`, with
-//!    `i = (v * n_lights + l) * 3`.
+//!    `r[ch] = mean[i + ch]`, then for `k' = 0..k`: `r[ch] = r[ch] + a[k'] * u_{k'}[i + ch]`
+//!    (RGB layout) or `r[ch] = r[ch] + a[3 k' + ch] * u_{k'}[p]` (scalar layout), with
+//!    `p = v * n_lights + l` and `i = 3 p`.
 //! 3. At a captured pair the result is `analytic[ch] + r[ch]`. At arbitrary directions the 9 taps
 //!    `(v_t, l_t, w_t)` of [`BtfInterpolator::taps`]`(wi, wo)` are combined in tap order:
 //!    `s[ch] = 0`, `s[ch] = s[ch] + w_t * r_t[ch]`, and the result is `analytic[ch] + s[ch]`.
@@ -230,6 +237,60 @@ impl std::str::FromStr for TexelPrecision {
     }
 }
 
+/// How a model's residual components are laid out (the mean is RGB in both).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ResidualLayout {
+    /// RGB components (`views x lights x 3` values each), one coefficient per texel and
+    /// component.
+    #[default]
+    Rgb,
+    /// Scalar components (`views x lights` values each) shared by the three channels, one
+    /// coefficient per texel, component and channel: a component takes a third of the basis
+    /// bytes of an RGB one and three coefficients instead of one.
+    Scalar,
+}
+
+impl ResidualLayout {
+    /// Lower-case name (`rgb`, `scalar`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ResidualLayout::Rgb => "rgb",
+            ResidualLayout::Scalar => "scalar",
+        }
+    }
+
+    /// Values of one component vector over `pairs` captured (view, light) pairs.
+    pub fn component_len(self, pairs: usize) -> usize {
+        match self {
+            ResidualLayout::Rgb => 3 * pairs,
+            ResidualLayout::Scalar => pairs,
+        }
+    }
+
+    /// Coefficients per texel for `k` components.
+    pub fn coefficients_per_texel(self, k: usize) -> usize {
+        match self {
+            ResidualLayout::Rgb => k,
+            ResidualLayout::Scalar => 3 * k,
+        }
+    }
+}
+
+impl std::str::FromStr for ResidualLayout {
+    type Err = SpmmError;
+
+    /// `rgb` or `scalar`.
+    fn from_str(s: &str) -> Result<ResidualLayout> {
+        match s {
+            "rgb" => Ok(ResidualLayout::Rgb),
+            "scalar" => Ok(ResidualLayout::Scalar),
+            other => Err(SpmmError::invalid(format!(
+                "residual layout `{other}`: expected rgb or scalar"
+            ))),
+        }
+    }
+}
+
 /// Statistics of a fit, measured by the fitter over every texel, captured (view, light) pair
 /// and channel (linear values). Only deterministic quantities are kept (no timings), so the
 /// same input and options give the same file.
@@ -286,7 +347,8 @@ pub struct SpmmCluster {
     pub lobes: Vec<Lobe>,
     /// Residual mean, `views x lights x 3` values.
     pub mean: Vec<f32>,
-    /// `K` residual components, component `k` at `[k * V .. (k + 1) * V]`, `V = views x lights x 3`.
+    /// `K` residual components, component `k` at `[k * U .. (k + 1) * U]`, `U = views x lights
+    /// x 3` (RGB layout) or `views x lights` (scalar layout).
     pub components: Vec<f32>,
 }
 
@@ -306,6 +368,8 @@ pub struct SpmmParts {
     /// How the lobe weights and residual coefficients are stored (values are rounded to it by
     /// `from_parts`).
     pub texel_precision: TexelPrecision,
+    /// RGB or scalar residual components.
+    pub residual_layout: ResidualLayout,
     /// The clusters (1 to 256).
     pub clusters: Vec<SpmmCluster>,
     /// Per texel: its cluster.
@@ -317,7 +381,8 @@ pub struct SpmmParts {
     pub lobe_indices: Vec<u16>,
     /// Linear RGB weight (non-negative) of each entry of `lobe_indices`.
     pub lobe_weights: Vec<[f32; 3]>,
-    /// Per texel its `K` residual coefficients (`texels x K`, texel-major).
+    /// Per texel its residual coefficients (`texels x C`, texel-major; `C = K` for the RGB
+    /// layout, `3 K` for the scalar one, coefficient `3 k + channel`).
     pub coefficients: Vec<f32>,
     pub meta: SpmmMeta,
 }
@@ -333,6 +398,7 @@ pub struct Spmm {
     components: usize,
     basis_precision: BasisPrecision,
     texel_precision: TexelPrecision,
+    residual_layout: ResidualLayout,
     cluster_ids: Vec<u8>,
     /// texels + 1 prefix sums into `lobe_indices` / `lobe_weights`.
     lobe_offsets: Vec<u32>,
@@ -342,7 +408,8 @@ pub struct Spmm {
     /// clusters + 1 prefix sums into `dictionary`.
     dictionary_offsets: Vec<u32>,
     dictionary: Vec<Lobe>,
-    /// clusters x (K + 1) x values-per-texel.
+    /// Per cluster the mean (values per texel) and `K` components ([`Spmm::component_len`]
+    /// values each).
     basis: Vec<f32>,
     meta: SpmmMeta,
     /// Per cluster: its dictionary evaluated over the captured grid (lobe-major, `views x
@@ -361,6 +428,7 @@ impl Clone for Spmm {
             components: self.components,
             basis_precision: self.basis_precision,
             texel_precision: self.texel_precision,
+            residual_layout: self.residual_layout,
             cluster_ids: self.cluster_ids.clone(),
             lobe_offsets: self.lobe_offsets.clone(),
             lobe_indices: self.lobe_indices.clone(),
@@ -385,6 +453,7 @@ impl PartialEq for Spmm {
             && self.components == o.components
             && self.basis_precision == o.basis_precision
             && self.texel_precision == o.texel_precision
+            && self.residual_layout == o.residual_layout
             && self.cluster_ids == o.cluster_ids
             && self.lobe_offsets == o.lobe_offsets
             && self.lobe_indices == o.lobe_indices
@@ -414,6 +483,7 @@ impl Spmm {
             components,
             basis_precision,
             texel_precision,
+            residual_layout,
             clusters,
             cluster_ids,
             lobe_counts,
@@ -456,12 +526,15 @@ impl Spmm {
                 lobe_weights.len()
             )
         })?;
-        check(coefficients.len() == texels * components, || {
+        let per_texel = residual_layout.coefficients_per_texel(components);
+        check(coefficients.len() == texels * per_texel, || {
             format!(
-                "{} coefficients for {texels} texels x {components} components",
-                coefficients.len()
+                "{} coefficients for {texels} texels x {per_texel} ({components} {} components)",
+                coefficients.len(),
+                residual_layout.name()
             )
         })?;
+        let ulen = residual_layout.component_len(vpt / 3);
         let mut dictionary_offsets = Vec::with_capacity(clusters.len() + 1);
         dictionary_offsets.push(0u32);
         let mut dictionary = Vec::new();
@@ -470,29 +543,37 @@ impl Spmm {
             check(cl.lobes.len() <= MAX_DICTIONARY_LOBES, || {
                 format!("cluster {c}: {} lobes (at most {MAX_DICTIONARY_LOBES})", cl.lobes.len())
             })?;
-            check(cl.mean.len() == vpt && cl.components.len() == components * vpt, || {
+            check(cl.mean.len() == vpt && cl.components.len() == components * ulen, || {
                 format!(
                     "cluster {c}: residual mean of {} and components of {} values; need {vpt} \
-                     and {components} x {vpt}",
+                     and {components} x {ulen}",
                     cl.mean.len(),
                     cl.components.len()
                 )
             })?;
             // Checked before rounding: a quantised vector would hide a NaN.
-            let mut values = cl.mean.iter().chain(&cl.components).enumerate();
-            if let Some((i, x)) = values.find(|(_, x)| !x.is_finite()) {
+            if let Some(i) = cl.mean.iter().position(|x| !x.is_finite()) {
                 return Err(SpmmError::invalid(format!(
-                    "cluster {c} residual basis vector {} value {}: {x} is not finite",
-                    i / vpt.max(1),
-                    i % vpt.max(1),
+                    "cluster {c} residual mean value {i}: {} is not finite",
+                    cl.mean[i]
+                )));
+            }
+            if let Some(i) = cl.components.iter().position(|x| !x.is_finite()) {
+                return Err(SpmmError::invalid(format!(
+                    "cluster {c} residual basis vector {} value {}: {} is not finite",
+                    i / ulen.max(1) + 1,
+                    i % ulen.max(1),
+                    cl.components[i]
                 )));
             }
             dictionary.extend_from_slice(&cl.lobes);
             dictionary_offsets.push(dictionary.len() as u32);
             let start = basis.len();
             basis.extend_from_slice(&cl.mean);
+            basis_precision.round_vector(&mut basis[start..]);
+            let start = basis.len();
             basis.extend_from_slice(&cl.components);
-            for v in basis[start..].chunks_exact_mut(vpt.max(1)) {
+            for v in basis[start..].chunks_exact_mut(ulen.max(1)) {
                 basis_precision.round_vector(v);
             }
         }
@@ -527,6 +608,7 @@ impl Spmm {
             components,
             basis_precision,
             texel_precision,
+            residual_layout,
             cluster_ids,
             lobe_offsets,
             lobe_indices,
@@ -545,10 +627,10 @@ impl Spmm {
     /// The model's parts (the inverse of [`Spmm::from_parts`]).
     pub fn into_parts(self) -> SpmmParts {
         let vpt = self.values_per_texel();
-        let k1 = self.components + 1;
+        let stride = self.cluster_basis_len();
         let clusters = (0..self.n_clusters())
             .map(|c| {
-                let b = &self.basis[c * k1 * vpt..(c + 1) * k1 * vpt];
+                let b = &self.basis[c * stride..(c + 1) * stride];
                 SpmmCluster {
                     lobes: self.cluster_lobes(c).to_vec(),
                     mean: b[..vpt].to_vec(),
@@ -565,6 +647,7 @@ impl Spmm {
             components: self.components,
             basis_precision: self.basis_precision,
             texel_precision: self.texel_precision,
+            residual_layout: self.residual_layout,
             clusters,
             cluster_ids: self.cluster_ids,
             lobe_counts,
@@ -583,7 +666,6 @@ impl Spmm {
     pub fn validate(&self) -> Result<()> {
         let texels = self.texel_count();
         let n_clusters = self.n_clusters();
-        let vpt = self.values_per_texel();
         check((1..=MAX_CLUSTERS).contains(&n_clusters), || {
             format!("{n_clusters} clusters (need 1 to {MAX_CLUSTERS})")
         })?;
@@ -595,13 +677,13 @@ impl Spmm {
                 && self.lobe_indices.len() == self.lobe_weights.len(),
             || "lobe offsets disagree with the lobe arrays".to_string(),
         )?;
-        check(self.coefficients.len() == texels * self.components, || {
-            "coefficient array disagrees with texels x components".to_string()
+        check(self.coefficients.len() == texels * self.coefficients_per_texel(), || {
+            "coefficient array disagrees with texels x coefficients per texel".to_string()
         })?;
         check(
             self.dictionary_offsets.len() == n_clusters + 1
                 && self.dictionary_offsets[n_clusters] as usize == self.dictionary.len()
-                && self.basis.len() == n_clusters * (self.components + 1) * vpt,
+                && self.basis.len() == n_clusters * self.cluster_basis_len(),
             || "cluster arrays disagree with the cluster count".to_string(),
         )?;
         for c in 0..n_clusters {
@@ -614,27 +696,22 @@ impl Spmm {
                     .map_err(|e| SpmmError::invalid(format!("cluster {c} lobe {j}: {e}")))?;
             }
         }
-        for (i, &x) in self.basis.iter().enumerate() {
-            check(x.is_finite(), || {
-                let per = (self.components + 1) * vpt;
-                format!(
-                    "cluster {} residual basis vector {} value {}: {x} is not finite",
-                    i / per,
-                    i % per / vpt,
-                    i % vpt
-                )
-            })?;
-        }
-        for (i, v) in self.basis.chunks_exact(vpt.max(1)).enumerate() {
-            let k1 = self.components + 1;
-            check(self.basis_precision.represents(v), || {
-                format!(
-                    "cluster {} residual basis vector {}: values not representable in {}",
-                    i / k1,
-                    i % k1,
-                    self.basis_precision.name()
-                )
-            })?;
+        for c in 0..n_clusters {
+            for k in 0..=self.components {
+                let v = self.basis_vector(c, k);
+                if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                    return Err(SpmmError::invalid(format!(
+                        "cluster {c} residual basis vector {k} value {i}: {} is not finite",
+                        v[i]
+                    )));
+                }
+                check(self.basis_precision.represents(v), || {
+                    format!(
+                        "cluster {c} residual basis vector {k}: values not representable in {}",
+                        self.basis_precision.name()
+                    )
+                })?;
+            }
         }
         let tp = self.texel_precision;
         // Non-finite values are reported by the checks below.
@@ -724,9 +801,30 @@ impl Spmm {
         self.dictionary_offsets.len() - 1
     }
 
-    /// `K`: residual components stored per cluster (coefficients per texel).
+    /// `K`: residual components stored per cluster.
     pub fn components(&self) -> usize {
         self.components
+    }
+
+    /// RGB or scalar residual components.
+    pub fn residual_layout(&self) -> ResidualLayout {
+        self.residual_layout
+    }
+
+    /// Values of one residual component: `views x lights x 3` (RGB layout) or `views x lights`
+    /// (scalar layout).
+    pub fn component_len(&self) -> usize {
+        self.residual_layout.component_len(self.views.len() * self.lights.len())
+    }
+
+    /// Residual coefficients per texel: `K` (RGB layout) or `3 K` (scalar layout).
+    pub fn coefficients_per_texel(&self) -> usize {
+        self.residual_layout.coefficients_per_texel(self.components)
+    }
+
+    /// Values of one cluster's residual basis: the mean and the `K` components.
+    fn cluster_basis_len(&self) -> usize {
+        self.values_per_texel() + self.components * self.component_len()
     }
 
     /// How the residual bases are stored.
@@ -785,16 +883,18 @@ impl Spmm {
             .map(move |(&j, &w)| (dict[j as usize], w))
     }
 
-    /// `texel`'s `K` residual coefficients.
+    /// `texel`'s residual coefficients: `K` (RGB layout) or `3 K`, coefficient `3 k + channel`
+    /// (scalar layout).
     pub fn coefficients(&self, texel: usize) -> &[f32] {
-        &self.coefficients[texel * self.components..(texel + 1) * self.components]
+        let n = self.coefficients_per_texel();
+        &self.coefficients[texel * n..(texel + 1) * n]
     }
 
     /// `texel`'s residual coefficients, mutably (keep them finite and representable in the texel
     /// precision).
     pub fn coefficients_mut(&mut self, texel: usize) -> &mut [f32] {
-        let k = self.components;
-        &mut self.coefficients[texel * k..(texel + 1) * k]
+        let n = self.coefficients_per_texel();
+        &mut self.coefficients[texel * n..(texel + 1) * n]
     }
 
     /// The lobe dictionary of cluster `c`.
@@ -819,7 +919,7 @@ impl Spmm {
         self.basis_vector(c, 0)
     }
 
-    /// Residual component `k` (`k < K`) of cluster `c`, `views x lights x 3` values.
+    /// Residual component `k` (`k < K`) of cluster `c`, [`Spmm::component_len`] values.
     ///
     /// # Panics
     /// If `k >= components()`.
@@ -828,10 +928,17 @@ impl Spmm {
         self.basis_vector(c, k + 1)
     }
 
+    /// Vector `k` of cluster `c`'s basis: 0 the mean, `k >= 1` component `k - 1`.
     fn basis_vector(&self, c: usize, k: usize) -> &[f32] {
         let vpt = self.values_per_texel();
-        let s = (c * (self.components + 1) + k) * vpt;
-        &self.basis[s..s + vpt]
+        let ulen = self.component_len();
+        let base = c * self.cluster_basis_len();
+        if k == 0 {
+            &self.basis[base..base + vpt]
+        } else {
+            let s = base + vpt + (k - 1) * ulen;
+            &self.basis[s..s + ulen]
+        }
     }
 
     // ----------------------------------------------------------------------------------------
@@ -870,7 +977,7 @@ impl Spmm {
         &mut self.lobe_weights[r]
     }
 
-    /// All coefficients, `texels x K`, texel-major.
+    /// All coefficients, `texels x` [`Spmm::coefficients_per_texel`], texel-major.
     pub fn all_coefficients(&self) -> &[f32] {
         &self.coefficients
     }
@@ -892,8 +999,8 @@ impl Spmm {
         &mut self.dictionary
     }
 
-    /// All residual bases: per cluster `K + 1` vectors (mean, then components) of
-    /// `views x lights x 3` values.
+    /// All residual bases: per cluster the mean (`views x lights x 3` values), then the `K`
+    /// components ([`Spmm::component_len`] values each).
     pub fn residual_basis(&self) -> &[f32] {
         &self.basis
     }
@@ -933,14 +1040,27 @@ impl Spmm {
     #[inline]
     fn residual_at(&self, texel: usize, i: usize, k: usize) -> [f32; 3] {
         let vpt = self.values_per_texel();
+        let ulen = self.component_len();
         let c = self.cluster_of(texel);
-        let base = c * (self.components + 1) * vpt;
+        let base = c * self.cluster_basis_len();
         let a = self.coefficients(texel);
         let mut r = [self.basis[base + i], self.basis[base + i + 1], self.basis[base + i + 2]];
-        for (kk, &ak) in a.iter().enumerate().take(k) {
-            let u = base + (kk + 1) * vpt + i;
-            for ch in 0..3 {
-                r[ch] += ak * self.basis[u + ch];
+        match self.residual_layout {
+            ResidualLayout::Rgb => {
+                for (kk, &ak) in a.iter().enumerate().take(k) {
+                    let u = base + vpt + kk * ulen + i;
+                    for ch in 0..3 {
+                        r[ch] += ak * self.basis[u + ch];
+                    }
+                }
+            }
+            ResidualLayout::Scalar => {
+                for (kk, ak) in a.chunks_exact(3).enumerate().take(k) {
+                    let u = self.basis[base + vpt + kk * ulen + i / 3];
+                    for ch in 0..3 {
+                        r[ch] += ak[ch] * u;
+                    }
+                }
             }
         }
         r
@@ -1015,12 +1135,24 @@ impl Spmm {
         }
         if let Some(k) = residual {
             let k = k.min(self.components);
-            let base = c * (self.components + 1) * vpt;
-            let mut r = self.basis[base..base + vpt].to_vec();
-            for (kk, &ak) in self.coefficients(texel).iter().enumerate().take(k) {
-                let u = &self.basis[base + (kk + 1) * vpt..base + (kk + 2) * vpt];
-                for (x, &b) in r.iter_mut().zip(u) {
-                    *x += ak * b;
+            let mut r = self.cluster_mean(c).to_vec();
+            let a = self.coefficients(texel);
+            for kk in 0..k {
+                let u = self.cluster_component(c, kk);
+                match self.residual_layout {
+                    ResidualLayout::Rgb => {
+                        for (x, &b) in r.iter_mut().zip(u) {
+                            *x += a[kk] * b;
+                        }
+                    }
+                    ResidualLayout::Scalar => {
+                        let ak = &a[3 * kk..3 * kk + 3];
+                        for (x, &b) in r.chunks_exact_mut(3).zip(u) {
+                            x[0] += ak[0] * b;
+                            x[1] += ak[1] * b;
+                            x[2] += ak[2] * b;
+                        }
+                    }
                 }
             }
             for (o, x) in out.iter_mut().zip(&r) {
@@ -1139,7 +1271,7 @@ pub(crate) mod test_models {
         )
     }
 
-    /// A random valid model over the given samplings.
+    /// A random valid model over the given samplings (RGB residual layout).
     #[expect(clippy::too_many_arguments, reason = "test helper with one argument per dimension")]
     pub fn random_spmm(
         seed: u64,
@@ -1151,15 +1283,42 @@ pub(crate) mod test_models {
         k: usize,
         precision: BasisPrecision,
     ) -> Spmm {
+        random_spmm_layout(
+            seed,
+            width,
+            height,
+            views,
+            lights,
+            n_clusters,
+            k,
+            precision,
+            ResidualLayout::Rgb,
+        )
+    }
+
+    /// [`random_spmm`] with the given residual layout.
+    #[expect(clippy::too_many_arguments, reason = "test helper with one argument per dimension")]
+    pub fn random_spmm_layout(
+        seed: u64,
+        width: u32,
+        height: u32,
+        views: Sampling,
+        lights: Sampling,
+        n_clusters: usize,
+        k: usize,
+        precision: BasisPrecision,
+        layout: ResidualLayout,
+    ) -> Spmm {
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
         let vpt = views.len() * lights.len() * 3;
+        let ulen = layout.component_len(vpt / 3);
         let clusters: Vec<SpmmCluster> = (0..n_clusters)
             .map(|_| {
                 let n = rng.random_range(1..6);
                 SpmmCluster {
                     lobes: (0..n).map(|_| random_lobe(&mut rng)).collect(),
                     mean: (0..vpt).map(|_| rng.random_range(-0.01..0.01)).collect(),
-                    components: (0..k * vpt).map(|_| rng.random_range(-0.1..0.1)).collect(),
+                    components: (0..k * ulen).map(|_| rng.random_range(-0.1..0.1)).collect(),
                 }
             })
             .collect();
@@ -1182,7 +1341,9 @@ pub(crate) mod test_models {
                 ]);
             }
         }
-        let coefficients = (0..texels * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let coefficients = (0..texels * layout.coefficients_per_texel(k))
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         Spmm::from_parts(SpmmParts {
             width,
             height,
@@ -1191,6 +1352,7 @@ pub(crate) mod test_models {
             components: k,
             basis_precision: precision,
             texel_precision: TexelPrecision::F32,
+            residual_layout: layout,
             clusters,
             cluster_ids,
             lobe_counts,
@@ -1218,7 +1380,11 @@ mod tests {
     use velvet_btf::interp::{Outside, Projection};
 
     fn model() -> Spmm {
-        random_spmm(
+        model_in(ResidualLayout::Rgb, BasisPrecision::F16)
+    }
+
+    fn model_in(layout: ResidualLayout, precision: BasisPrecision) -> Spmm {
+        random_spmm_layout(
             3,
             4,
             3,
@@ -1226,13 +1392,22 @@ mod tests {
             small_sampling(7, 1.1),
             3,
             3,
-            BasisPrecision::F16,
+            precision,
+            layout,
         )
     }
 
+    const LAYOUTS: [ResidualLayout; 2] = [ResidualLayout::Rgb, ResidualLayout::Scalar];
+
     #[test]
     fn texel_evaluation_equals_per_value_evaluation_bit_for_bit() {
-        let m = model();
+        for layout in LAYOUTS {
+            texel_evaluation_equals_per_value_evaluation_in(layout);
+        }
+    }
+
+    fn texel_evaluation_equals_per_value_evaluation_in(layout: ResidualLayout) {
+        let m = model_in(layout, BasisPrecision::F16);
         let mut out = vec![0f32; m.values_per_texel()];
         for t in 0..m.texel_count() {
             for residual in [None, Some(0), Some(1), Some(3), Some(99)] {
@@ -1256,7 +1431,13 @@ mod tests {
 
     #[test]
     fn captured_evaluation_follows_the_formula() {
-        let m = model();
+        for layout in LAYOUTS {
+            captured_evaluation_follows_the_formula_in(layout);
+        }
+    }
+
+    fn captured_evaluation_follows_the_formula_in(layout: ResidualLayout) {
+        let m = model_in(layout, BasisPrecision::F16);
         let t = (0..m.texel_count()).find(|&t| m.lobe_count(t) > 0).unwrap();
         let (v, l) = (4, 2);
         let (wi, wo) = (m.lights().direction(l), m.views().direction(v));
@@ -1272,8 +1453,15 @@ mod tests {
         for ch in 0..3 {
             expect[ch] += m.cluster_mean(c)[i + ch] as f64;
             for k in 0..2 {
-                expect[ch] +=
-                    m.coefficients(t)[k] as f64 * m.cluster_component(c, k)[i + ch] as f64;
+                let (a, u) = match layout {
+                    ResidualLayout::Rgb => {
+                        (m.coefficients(t)[k], m.cluster_component(c, k)[i + ch])
+                    }
+                    ResidualLayout::Scalar => {
+                        (m.coefficients(t)[3 * k + ch], m.cluster_component(c, k)[i / 3])
+                    }
+                };
+                expect[ch] += a as f64 * u as f64;
             }
         }
         let got = m.eval_captured(t, v, l, Some(2));
@@ -1285,7 +1473,13 @@ mod tests {
 
     #[test]
     fn eval_at_captured_directions_equals_eval_captured() {
-        let m = model();
+        for layout in LAYOUTS {
+            eval_at_captured_directions_equals_eval_captured_in(layout);
+        }
+    }
+
+    fn eval_at_captured_directions_equals_eval_captured_in(layout: ResidualLayout) {
+        let m = model_in(layout, BasisPrecision::F16);
         for projection in [Projection::Parabolic, Projection::Orthographic] {
             let interp =
                 BtfInterpolator::new(m.views(), m.lights(), projection, Outside::Clamp).unwrap();
@@ -1328,6 +1522,41 @@ mod tests {
         assert_eq!(m.components(), 3);
         assert_eq!(m.coefficients(5).len(), 3);
         assert_eq!(m.lobes_of(2).count(), m.lobe_count(2));
+    }
+
+    #[test]
+    fn scalar_layout_sizes_round_trip_and_rounding() {
+        for precision in [BasisPrecision::F16, BasisPrecision::Snorm8Sq] {
+            let m = model_in(ResidualLayout::Scalar, precision);
+            let pairs = m.views().len() * m.lights().len();
+            assert_eq!(m.residual_layout(), ResidualLayout::Scalar);
+            assert_eq!((m.component_len(), m.coefficients_per_texel()), (pairs, 9));
+            assert_eq!(m.cluster_mean(1).len(), 3 * pairs);
+            assert_eq!(m.cluster_component(1, 2).len(), pairs);
+            assert_eq!(m.coefficients(5).len(), 9);
+            assert_eq!(m.residual_basis().len(), m.n_clusters() * (3 * pairs + 3 * pairs));
+            // Every vector is held as its precision stores it, the mean and each component on
+            // its own (one scale each for snorm8).
+            for c in 0..m.n_clusters() {
+                assert!(precision.represents(m.cluster_mean(c)));
+                for k in 0..3 {
+                    assert!(precision.represents(m.cluster_component(c, k)));
+                }
+            }
+            let again = Spmm::from_parts(m.clone().into_parts()).unwrap();
+            assert_eq!(m, again);
+        }
+        // Sizes are checked against the layout.
+        let mut p = model_in(ResidualLayout::Scalar, BasisPrecision::F32).into_parts();
+        p.coefficients.truncate(p.coefficients.len() - 1);
+        let e = Spmm::from_parts(p).unwrap_err().to_string();
+        assert!(e.contains("scalar"), "{e}");
+        let mut p = model_in(ResidualLayout::Scalar, BasisPrecision::F32).into_parts();
+        p.residual_layout = ResidualLayout::Rgb;
+        assert!(Spmm::from_parts(p).is_err(), "scalar parts read as RGB");
+        assert_eq!("scalar".parse::<ResidualLayout>().unwrap(), ResidualLayout::Scalar);
+        assert_eq!("rgb".parse::<ResidualLayout>().unwrap(), ResidualLayout::Rgb);
+        assert!("grb".parse::<ResidualLayout>().is_err());
     }
 
     #[test]

@@ -252,6 +252,7 @@ pub(crate) mod tests {
             components: k,
             basis_precision: BasisPrecision::F32,
             texel_precision: TexelPrecision::F32,
+            residual_layout: Default::default(),
             clusters,
             cluster_ids: (0..texels).map(|t| (t % 2) as u8).collect(),
             lobe_counts,

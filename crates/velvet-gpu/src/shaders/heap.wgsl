@@ -15,10 +15,11 @@ override HEAP_SHIFT: u32 = 28u;
 override HEAP_SLICES: u32 = 1u;
 // What the bound materials use (`gpu_util::Specialization`): code for anything else is left
 // out when the pipeline is compiled. MATERIAL_KINDS: bit 1 << KIND_* per kind present;
-// BASIS_FORMATS: 1 f16, 2 f32, 4 snorm8 per SPMM basis format present; WIDE_COMPONENTS: some
-// SPMM has more than SHARED_COEFFS components. The defaults compile everything.
+// BASIS_FORMATS: 1 f16, 2 f32, 4 snorm8 per SPMM basis format present, 8 where some SPMM has
+// scalar residual components; WIDE_COMPONENTS: some SPMM with RGB components has more than
+// SHARED_COEFFS. The defaults compile everything.
 override MATERIAL_KINDS: u32 = 0x1fu;
-override BASIS_FORMATS: u32 = 7u;
+override BASIS_FORMATS: u32 = 15u;
 override WIDE_COMPONENTS: bool = true;
 
 const PI: f32 = 3.14159265358979;
@@ -38,6 +39,7 @@ const MAT_BASIS_F16: u32 = 1u;
 const MAT_RESIDUAL_OFF: u32 = 2u;
 const MAT_BASIS_SNORM8: u32 = 4u;
 const MAT_BASIS_SQUARE: u32 = 8u;
+const MAT_RESIDUAL_SCALAR: u32 = 16u;
 
 // One material, 32 words (Rust mirror: `layout::GpuMaterial`).
 struct Material {

@@ -39,9 +39,18 @@ struct SpmmHit {
 
 // Coefficient words per texel (`layout::BasisFormat::coeff_stride`): K, and for an snorm8
 // basis one more, the texel's cluster mean scale, after the K coefficients (which the packer
-// multiplied by their components' scales).
+// multiplied by their components' scales). Scalar components (`layout::scalar_coeff_stride`):
+// 3 K coefficients and the mean scale, padded to a multiple of 4 words.
 fn coeff_stride(m: Material) -> u32 {
+    if ((m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
+        return (3u * m.components + 4u) & ~3u;
+    }
     return m.components + select(0u, 1u, (m.flags & MAT_BASIS_SNORM8) != 0u);
+}
+
+// The heap word of a texel's mean scale (an snorm8 basis): after its coefficients.
+fn mean_scale_word(m: Material) -> u32 {
+    return select(m.components, 3u * m.components, (m.flags & MAT_RESIDUAL_SCALAR) != 0u);
 }
 
 fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
@@ -57,14 +66,16 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
         }
     }
     let coeff_base = m.coeffs + t * coeff_stride(m);
+    // Scalar components read their coefficients per light (`spmm_residual_scalar`).
+    let rgb = (m.flags & MAT_RESIDUAL_SCALAR) == 0u;
     for (var c = 0u; c < SHARED_COEFFS; c++) {
-        if (c < m.components) {
+        if (rgb && c < m.components) {
             h.coeff[c] = hf(coeff_base + c);
         }
     }
     h.mean = 1.0;
     if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
-        h.mean = hf(coeff_base + m.components);
+        h.mean = hf(coeff_base + mean_scale_word(m));
     }
     h.lt = load_table(m.light_table);
     h.vw = dir_weights(m.view_table, wo);
@@ -335,6 +346,161 @@ fn spmm_residual(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f
     return s;
 }
 
+// Heap words of one (view, light) pair of a scalar-layout basis (`layout::scalar_pair_words`):
+// the mean's 3 codes and K more, padded to a multiple of 4 words.
+fn scalar_pair_words(m: Material) -> u32 {
+    return (((3u + m.components + 3u) / 4u) + 3u) & ~3u;
+}
+
+// Components the scalar taps read in one 16-byte load (`layout::SCALAR_FAST_COMPONENTS`).
+const SCALAR_FAST_COMPONENTS: u32 = 13u;
+
+// Coefficient `j` (RGB) of the scalar layout from the three 16-byte groups of coefficient
+// words that hold it (component-major, channel-minor: word 3 j + channel; the groups of
+// components 4 i to 4 i + 3 are words 12 i to 12 i + 11). Written out so that everything stays
+// in registers.
+fn scalar_coeff(q0: vec4f, q1: vec4f, q2: vec4f, j: u32) -> vec3f {
+    switch (j % 4u) {
+        case 0u: {
+            return q0.xyz;
+        }
+        case 1u: {
+            return vec3f(q0.w, q1.x, q1.y);
+        }
+        case 2u: {
+            return vec3f(q1.z, q1.w, q2.x);
+        }
+        default: {
+            return q2.yzw;
+        }
+    }
+}
+
+// The scalar-layout residual interpolated with the 9 taps, first `k_limit` components
+// (clamped to K). Linear in the taps: each component's code is summed over the taps with the
+// taps' weights first (one 16-byte load a tap: the mean's 3 codes and up to 13 components, in
+// `b0` = (mean, component 0), `b1`..`b3` = components 1 to 12), then weighted by the texel's
+// RGB coefficients (which carry their components' scales) and the mean by its scale; the
+// curve's 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read
+// byte by byte (`hsnorm8`).
+fn spmm_residual_scalar(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f {
+    let kk = min(k_limit, m.components);
+    let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
+    let per_pair = scalar_pair_words(m);
+    let pairs = m.n_views * m.n_lights;
+    let cluster_base = m.basis + h.tx.cluster * pairs * per_pair;
+    let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
+    if (m.components > SCALAR_FAST_COMPONENTS) {
+        var s = vec3f(0.0);
+        for (var va = 0u; va < 3u; va++) {
+            for (var lb = 0u; lb < 3u; lb++) {
+                let w = h.vw.w[va] * lw.w[lb];
+                if (w == 0.0) {
+                    continue;
+                }
+                let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
+                var r = h.mean * vec3f(
+                    hsnorm8(pair_base, 0u, square),
+                    hsnorm8(pair_base, 1u, square),
+                    hsnorm8(pair_base, 2u, square),
+                );
+                for (var j = 0u; j < kk; j++) {
+                    let c = vec3f(
+                        hf(coeff_base + 3u * j),
+                        hf(coeff_base + 3u * j + 1u),
+                        hf(coeff_base + 3u * j + 2u),
+                    );
+                    r = r + c * hsnorm8(pair_base, 3u + j, square);
+                }
+                s = s + w * r;
+            }
+        }
+        return s;
+    }
+    var b0 = vec4f(0.0);
+    var b1 = vec4f(0.0);
+    var b2 = vec4f(0.0);
+    var b3 = vec4f(0.0);
+    for (var va = 0u; va < 3u; va++) {
+        for (var lb = 0u; lb < 3u; lb++) {
+            let w = h.vw.w[va] * lw.w[lb];
+            if (w == 0.0) {
+                continue;
+            }
+            let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
+            let q = hw4(pair_base);
+            b0 += w * codes8x4(q.x, square);
+            if (kk > 1u) {
+                b1 += w * codes8x4(q.y, square);
+            }
+            if (kk > 5u) {
+                b2 += w * codes8x4(q.z, square);
+            }
+            if (kk > 9u) {
+                b3 += w * codes8x4(q.w, square);
+            }
+        }
+    }
+    let code_scale = select(1.0 / 127.0, 1.0 / 16129.0, square);
+    // The coefficient words, 16 bytes at a time, as far as kk needs them.
+    var q0 = vec4f(0.0);
+    var q1 = vec4f(0.0);
+    var q2 = vec4f(0.0);
+    var q3 = vec4f(0.0);
+    var q4 = vec4f(0.0);
+    var q5 = vec4f(0.0);
+    var q6 = vec4f(0.0);
+    var q7 = vec4f(0.0);
+    var q8 = vec4f(0.0);
+    var q9 = vec4f(0.0);
+    if (kk > 0u) {
+        q0 = hf4(coeff_base);
+    }
+    if (kk > 1u) {
+        q1 = hf4(coeff_base + 4u);
+    }
+    if (kk > 2u) {
+        q2 = hf4(coeff_base + 8u);
+    }
+    if (kk > 4u) {
+        q3 = hf4(coeff_base + 12u);
+    }
+    if (kk > 5u) {
+        q4 = hf4(coeff_base + 16u);
+    }
+    if (kk > 6u) {
+        q5 = hf4(coeff_base + 20u);
+    }
+    if (kk > 8u) {
+        q6 = hf4(coeff_base + 24u);
+    }
+    if (kk > 9u) {
+        q7 = hf4(coeff_base + 28u);
+    }
+    if (kk > 10u) {
+        q8 = hf4(coeff_base + 32u);
+    }
+    if (kk > 12u) {
+        q9 = hf4(coeff_base + 36u);
+    }
+    // Components from kk on are left out (a loaded word may hold the next one's coefficient).
+    var s = h.mean * b0.xyz;
+    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 0u) * b0.w, kk > 0u);
+    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 1u) * b1.x, kk > 1u);
+    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 2u) * b1.y, kk > 2u);
+    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 3u) * b1.z, kk > 3u);
+    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 4u) * b1.w, kk > 4u);
+    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 5u) * b2.x, kk > 5u);
+    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 6u) * b2.y, kk > 6u);
+    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 7u) * b2.z, kk > 7u);
+    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 8u) * b2.w, kk > 8u);
+    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 9u) * b3.x, kk > 9u);
+    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 10u) * b3.y, kk > 10u);
+    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 11u) * b3.z, kk > 11u);
+    s += select(vec3f(0.0), scalar_coeff(q9, q9, q9, 12u) * b3.w, kk > 12u);
+    return s * code_scale;
+}
+
 // An SPMM at (wi, wo), the per-light part; `k_limit` residual components (ALL_COMPONENTS for
 // all); the material's MAT_RESIDUAL_OFF flag drops the residual.
 fn spmm_eval_hit(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f, k_limit: u32) -> vec3f {
@@ -344,7 +510,13 @@ fn spmm_eval_hit(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f, k_limit: u32) ->
     var out = spmm_analytic(m, h, wi, wo);
     if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
         let lw = dir_weights_t(h.lt, wi);
-        out = out + spmm_residual(m, h, lw, k_limit);
+        var r: vec3f;
+        if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
+            r = spmm_residual_scalar(m, h, lw, k_limit);
+        } else {
+            r = spmm_residual(m, h, lw, k_limit);
+        }
+        out = out + r;
     }
     return out;
 }

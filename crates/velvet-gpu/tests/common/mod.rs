@@ -9,7 +9,9 @@ use rand_pcg::Pcg64Mcg;
 use velvet_brdf::{Lobe, LobeModel};
 use velvet_btf::Sampling;
 use velvet_gpu::{ContextOptions, GpuContext};
-use velvet_spmm::model::{BasisPrecision, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision};
+use velvet_spmm::model::{
+    BasisPrecision, ResidualLayout, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision,
+};
 
 /// A GPU context, or `None` (with a message) when the machine has no adapter. Under `CI` a
 /// missing adapter fails the test instead.
@@ -37,8 +39,8 @@ pub fn random_lobe(rng: &mut Pcg64Mcg) -> Lobe {
     Lobe::with_tilt(model, params, rng.random_range(0.0..0.6), rng.random_range(0.0..TAU))
 }
 
-/// A random valid SPMM over `views` x `lights` with `k` components and at most `max_lobes`
-/// lobes per texel.
+/// A random valid SPMM over `views` x `lights` with `k` RGB components and at most
+/// `max_lobes` lobes per texel.
 pub fn random_spmm(
     seed: u64,
     size: u32,
@@ -48,8 +50,24 @@ pub fn random_spmm(
     max_lobes: usize,
     precision: BasisPrecision,
 ) -> Spmm {
+    random_spmm_layout(seed, size, views, lights, k, max_lobes, precision, ResidualLayout::Rgb)
+}
+
+/// [`random_spmm`] with the residual components in `layout`.
+#[allow(clippy::too_many_arguments, dead_code)]
+pub fn random_spmm_layout(
+    seed: u64,
+    size: u32,
+    views: Sampling,
+    lights: Sampling,
+    k: usize,
+    max_lobes: usize,
+    precision: BasisPrecision,
+    layout: ResidualLayout,
+) -> Spmm {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let vpt = views.len() * lights.len() * 3;
+    let ulen = layout.component_len(vpt / 3);
     let n_clusters = 3;
     let clusters: Vec<SpmmCluster> = (0..n_clusters)
         .map(|_| {
@@ -57,7 +75,7 @@ pub fn random_spmm(
             SpmmCluster {
                 lobes: (0..n).map(|_| random_lobe(&mut rng)).collect(),
                 mean: (0..vpt).map(|_| rng.random_range(-0.01..0.01)).collect(),
-                components: (0..k * vpt).map(|_| rng.random_range(-0.1..0.1)).collect(),
+                components: (0..k * ulen).map(|_| rng.random_range(-0.1..0.1)).collect(),
             }
         })
         .collect();
@@ -79,7 +97,9 @@ pub fn random_spmm(
             ]);
         }
     }
-    let coefficients = (0..texels * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let coefficients = (0..texels * layout.coefficients_per_texel(k))
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
     Spmm::from_parts(SpmmParts {
         width: size,
         height: size,
@@ -88,6 +108,7 @@ pub fn random_spmm(
         components: k,
         basis_precision: precision,
         texel_precision: TexelPrecision::F32,
+        residual_layout: layout,
         clusters,
         cluster_ids,
         lobe_counts,

@@ -79,8 +79,8 @@ use velvet_btf::{Btf, BtfData};
 
 use crate::error::{Result, SpmmError};
 use crate::model::{
-    BasisPrecision, FitStats, MAX_CLUSTERS, MAX_COMPONENTS, MAX_TEXEL_LOBES, Spmm, SpmmCluster,
-    SpmmMeta, SpmmParts, TexelPrecision,
+    BasisPrecision, FitStats, MAX_CLUSTERS, MAX_COMPONENTS, MAX_TEXEL_LOBES, ResidualLayout, Spmm,
+    SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision,
 };
 use candidates::{Candidates, Grid};
 use refine::{RefineOptions, fit_representative};
@@ -127,6 +127,12 @@ pub struct FitOptions {
     /// Storage of the per-texel lobe weights and residual coefficients. Default f16 (2^-11
     /// relative rounding, far below the fit error); f32 takes twice the bytes.
     pub texel_precision: TexelPrecision,
+    /// Layout of the stored residual components: `rgb` (one RGB vector and one coefficient per
+    /// texel each) or `scalar` (one scalar vector shared by the channels and three coefficients
+    /// per texel each: a third of the basis bytes). Stages 6 to 8 fit with RGB components
+    /// whatever the layout ([`FitOptions::working_components`] of them); with `scalar`, stage 9
+    /// replaces them by scalar components fitted to the final residual. Default rgb.
+    pub residual_layout: ResidualLayout,
     /// Seed of every random choice. Default 1.
     pub seed: u64,
     /// Dimensions of the clustering features. Default 24.
@@ -204,6 +210,7 @@ impl Default for FitOptions {
             components: 8,
             basis_precision: BasisPrecision::Snorm8Sq,
             texel_precision: TexelPrecision::F16,
+            residual_layout: ResidualLayout::Rgb,
             seed: 1,
             feature_dims: 24,
             feature_pairs: 8192,
@@ -231,6 +238,16 @@ impl Default for FitOptions {
 }
 
 impl FitOptions {
+    /// RGB residual components of the working bases of stages 6 to 8: `components` for the
+    /// RGB layout; for the scalar layout two thirds of them (rounded up), about the basis
+    /// bytes of the stored scalar components.
+    pub fn working_components(&self) -> usize {
+        match self.residual_layout {
+            ResidualLayout::Rgb => self.components,
+            ResidualLayout::Scalar => (2 * self.components).div_ceil(3),
+        }
+    }
+
     /// Check the ranges of every setting.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(SpmmError::invalid(m));
@@ -687,10 +704,9 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         )
         .collect();
 
-    // 6. Residual local PCA.
-    let k = opts.components;
+    // 6. Residual local PCA (RGB working bases; see `FitOptions::residual_layout`).
     let ropts = |c: usize| ResidualOptions {
-        components: k,
+        components: opts.working_components(),
         precision: opts.basis_precision,
         oversample: opts.pca_oversample,
         iters: opts.pca_iters,
@@ -911,6 +927,22 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
     for w in texel_lobes.iter_mut().flatten() {
         w.1 = w.1.map(clamp);
     }
+    let k = opts.components;
+    if opts.residual_layout == ResidualLayout::Scalar {
+        // The stored scalar components, fitted to the residual the final (rounded) lobes leave.
+        progress.stage("scalar residual", members.len() as u64);
+        let sopts = |c: usize| ResidualOptions { components: k, ..ropts(c) };
+        bases = members
+            .iter()
+            .enumerate()
+            .map(|(c, m)| {
+                let b = residual::scalar_cluster_basis(btf, &tables[c], m, &texel_lobes, &sopts(c));
+                progress.advance(1);
+                b
+            })
+            .collect();
+    }
+    let per_texel = opts.residual_layout.coefficients_per_texel(k);
     progress.stage("coefficients", n_texels as u64);
     let results: Vec<(Vec<f32>, f64, f64, f32)> = (0..n_texels)
         .into_par_iter()
@@ -932,13 +964,13 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
             },
         )
         .collect();
-    let mut coefficients = vec![0f32; n_texels * k];
+    let mut coefficients = vec![0f32; n_texels * per_texel];
     let mut err_analytic = vec![0f64; n_texels];
     let mut err_full = vec![0f64; n_texels];
     let mut source_max = 0f32;
     for (t, (coef, ea, ef, bmax)) in results.into_iter().enumerate() {
         source_max = source_max.max(bmax);
-        coefficients[t * k..(t + 1) * k].copy_from_slice(&coef);
+        coefficients[t * per_texel..(t + 1) * per_texel].copy_from_slice(&coef);
         err_analytic[t] = ea;
         err_full[t] = ef;
     }
@@ -990,6 +1022,7 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
         components: k,
         basis_precision: opts.basis_precision,
         texel_precision: opts.texel_precision,
+        residual_layout: opts.residual_layout,
         clusters,
         cluster_ids,
         lobe_counts,
@@ -1197,6 +1230,13 @@ mod tests {
 
     #[test]
     fn residual_error_falls_with_components_and_vanishes_with_all() {
+        // 16 texels: 16 RGB components span the centred texels, 48 scalar ones their 48
+        // channel rows.
+        residual_error_falls_in(ResidualLayout::Rgb, 16);
+        residual_error_falls_in(ResidualLayout::Scalar, 48);
+    }
+
+    fn residual_error_falls_in(layout: ResidualLayout, all: usize) {
         let (views, lights) = (small_sampling(9, 0.2), small_sampling(7, 0.7));
         let mut btf =
             Btf::zeros(4, 4, views.clone(), lights.clone(), Storage::F32, BtfMeta::default())
@@ -1218,20 +1258,26 @@ mod tests {
         let opts = FitOptions {
             clusters: 1,
             representatives: 1,
-            components: 16,
+            components: all,
             basis_precision: BasisPrecision::F32,
             texel_precision: TexelPrecision::F32,
+            residual_layout: layout,
             ..FitOptions::default()
         };
         let spmm = fit(&btf, &opts, &NoProgress).unwrap();
-        let errors: Vec<f64> = (0..=16).map(|k| rmse(&spmm, &btf, Some(k))).collect();
+        assert_eq!(spmm.residual_layout(), layout);
+        assert_eq!(spmm.coefficients_per_texel(), layout.coefficients_per_texel(all));
+        let errors: Vec<f64> = (0..=all).map(|k| rmse(&spmm, &btf, Some(k))).collect();
         let analytic = rmse(&spmm, &btf, None);
         assert!(errors[0] <= analytic + 1e-9, "mean alone {} vs analytic {analytic}", errors[0]);
         for w in errors.windows(2) {
-            assert!(w[1] <= w[0] + 1e-9, "{errors:?}");
+            assert!(w[1] <= w[0] + 1e-9, "{layout:?}: {errors:?}");
         }
-        assert!(errors[16] < 1e-5, "all components: {}", errors[16]);
-        assert!(errors[4] < errors[0] * 0.9);
+        assert!(errors[all] < 1e-5, "{layout:?}, all components: {}", errors[all]);
+        assert!(errors[4] < errors[0] * 0.9, "{layout:?}: {errors:?}");
+        // The statistics are those of the model as stored.
+        let stats = spmm.meta().fit_stats.clone().unwrap();
+        assert!((stats.rmse - errors[all]).abs() <= 1e-6 * (1.0 + errors[all]), "{stats:?}");
     }
 
     #[test]

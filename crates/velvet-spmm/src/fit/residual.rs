@@ -11,35 +11,55 @@ use rayon::prelude::*;
 use velvet_btf::Btf;
 
 use crate::fit::{DictTable, TexelLobes, linalg, pca};
-use crate::model::BasisPrecision;
+use crate::model::{BasisPrecision, ResidualLayout};
 
 /// A cluster's residual basis as stored (values rounded to the basis precision).
 #[derive(Clone, Debug)]
 pub(crate) struct ResidualBasis {
     /// Mean residual, `vpt` values.
     pub mean: Vec<f32>,
-    /// `k` components, component `q` at `[q * vpt .. (q + 1) * vpt]` (zero-padded to `k`).
+    /// `k` components of `ulen` values each ([`ResidualLayout::component_len`]), component `q`
+    /// at `[q * ulen .. (q + 1) * ulen]` (zero-padded to `k`).
     pub comps: Vec<f32>,
     /// Components kept.
     pub k: usize,
+    /// RGB components (one coefficient each) or scalar ones (one coefficient per channel).
+    pub layout: ResidualLayout,
     /// Gram matrix of the rounded components, `k x k`.
     gram: Vec<f64>,
 }
 
 impl ResidualBasis {
-    /// The basis of `mean` and `comps` (already rounded).
+    /// The RGB-layout basis of `mean` and `comps` (already rounded).
     pub fn new(mean: Vec<f32>, comps: Vec<f32>, k: usize) -> ResidualBasis {
-        let vpt = mean.len();
+        ResidualBasis::with_layout(mean, comps, k, ResidualLayout::Rgb)
+    }
+
+    /// The basis of `mean` and `comps` (already rounded) in `layout`.
+    pub fn with_layout(
+        mean: Vec<f32>,
+        comps: Vec<f32>,
+        k: usize,
+        layout: ResidualLayout,
+    ) -> ResidualBasis {
+        let ulen = layout.component_len(mean.len() / 3);
         let mut gram = vec![0f64; k * k];
         for a in 0..k {
             for b in 0..=a {
-                let v =
-                    linalg::dot_f32(&comps[a * vpt..(a + 1) * vpt], &comps[b * vpt..(b + 1) * vpt]);
+                let v = linalg::dot_f32(
+                    &comps[a * ulen..(a + 1) * ulen],
+                    &comps[b * ulen..(b + 1) * ulen],
+                );
                 gram[a * k + b] = v;
                 gram[b * k + a] = v;
             }
         }
-        ResidualBasis { mean, comps, k, gram }
+        ResidualBasis { mean, comps, k, layout, gram }
+    }
+
+    /// Values of one component.
+    fn ulen(&self) -> usize {
+        self.layout.component_len(self.mean.len() / 3)
     }
 
     /// Gram matrix of the rounded components, `k x k`.
@@ -48,28 +68,72 @@ impl ResidualBasis {
     }
 
     /// Least-squares coefficients of the residual `e = B - analytic` (overwritten by
-    /// `e - mean`) against the components. Zero coefficients when the Gram matrix is singular.
+    /// `e - mean`) against the components: `k` (RGB layout) or `3 k`, coefficient `3 q +
+    /// channel` (scalar layout, each channel solved on its own). Zero coefficients when the
+    /// Gram matrix is singular.
     pub fn coefficients(&self, e: &mut [f32]) -> Vec<f32> {
-        let vpt = self.mean.len();
+        let ulen = self.ulen();
         for (x, m) in e.iter_mut().zip(&self.mean) {
             *x -= m;
         }
-        let mut rhs: Vec<f64> =
-            (0..self.k).map(|q| linalg::dot_f32(&self.comps[q * vpt..(q + 1) * vpt], e)).collect();
-        let mut g = self.gram.clone();
-        if self.k > 0 && !linalg::cholesky_solve(&mut g, self.k, &mut rhs) {
-            rhs.iter_mut().for_each(|x| *x = 0.0);
+        let comp = |q: usize| &self.comps[q * ulen..(q + 1) * ulen];
+        let solve = |mut rhs: Vec<f64>| -> Vec<f32> {
+            let mut g = self.gram.clone();
+            if self.k > 0 && !linalg::cholesky_solve(&mut g, self.k, &mut rhs) {
+                rhs.iter_mut().for_each(|x| *x = 0.0);
+            }
+            rhs.iter().map(|&x| x as f32).collect()
+        };
+        match self.layout {
+            ResidualLayout::Rgb => {
+                solve((0..self.k).map(|q| linalg::dot_f32(comp(q), e)).collect())
+            }
+            ResidualLayout::Scalar => {
+                let per_channel: Vec<Vec<f32>> = (0..3)
+                    .map(|ch| {
+                        let rhs = (0..self.k)
+                            .map(|q| {
+                                comp(q)
+                                    .iter()
+                                    .zip(e.chunks_exact(3))
+                                    .map(|(&u, x)| u as f64 * x[ch] as f64)
+                                    .sum()
+                            })
+                            .collect();
+                        solve(rhs)
+                    })
+                    .collect();
+                (0..self.k)
+                    .flat_map(|q| (0..3).map(move |ch| (q, ch)))
+                    .map(|(q, ch)| per_channel[ch][q])
+                    .collect()
+            }
         }
-        rhs.iter().map(|&x| x as f32).collect()
     }
 
-    /// `mean + sum_q coef_q u_q` into `out` (f32, in the evaluation order).
+    /// `mean + sum_q coef_q u_q` into `out` (f32, in the evaluation order of
+    /// [`crate::model::Spmm::eval_texel_captured`]).
     pub fn reconstruct(&self, coef: &[f32], out: &mut [f32]) {
-        let vpt = self.mean.len();
+        let ulen = self.ulen();
         out.copy_from_slice(&self.mean);
-        for (q, &aq) in coef.iter().enumerate() {
-            for (x, &u) in out.iter_mut().zip(&self.comps[q * vpt..(q + 1) * vpt]) {
-                *x += aq * u;
+        match self.layout {
+            ResidualLayout::Rgb => {
+                for (q, &aq) in coef.iter().enumerate() {
+                    for (x, &u) in out.iter_mut().zip(&self.comps[q * ulen..(q + 1) * ulen]) {
+                        *x += aq * u;
+                    }
+                }
+            }
+            ResidualLayout::Scalar => {
+                for (q, aq) in coef.chunks_exact(3).enumerate() {
+                    for (x, &u) in
+                        out.chunks_exact_mut(3).zip(&self.comps[q * ulen..(q + 1) * ulen])
+                    {
+                        x[0] += aq[0] * u;
+                        x[1] += aq[1] * u;
+                        x[2] += aq[2] * u;
+                    }
+                }
             }
         }
     }
@@ -138,6 +202,76 @@ pub(crate) fn cluster_basis(
         prec.round_vector(v);
     }
     ResidualBasis::new(mean, comps, k)
+}
+
+/// The scalar-layout residual basis of the texels `members` of one cluster
+/// ([`ResidualLayout::Scalar`]): the RGB mean of `eps = B - analytic` over the texels, then the
+/// `opts.components` leading principal components of the centred residual with each texel's
+/// three channels as three rows over the captured pairs, rounded to the basis precision.
+pub(crate) fn scalar_cluster_basis(
+    btf: &Btf,
+    table: &DictTable,
+    members: &[usize],
+    lobes: &[TexelLobes],
+    opts: &ResidualOptions,
+) -> ResidualBasis {
+    let vpt = btf.values_per_texel();
+    let pairs = vpt / 3;
+    let k = opts.components;
+    let residual_row = |i: usize, out: &mut [f32], a: &mut [f32]| {
+        let t = members[i];
+        table.analytic(&lobes[t], a);
+        btf.texel_abrdf(t, out);
+        for (o, x) in out.iter_mut().zip(a.iter()) {
+            *o -= x;
+        }
+    };
+    // Hold the cluster's residuals in memory when they take at most 1 GiB.
+    let cached: Option<Vec<f32>> = (members.len() * vpt * 4 <= 1 << 30).then(|| {
+        let mut all = vec![0f32; members.len() * vpt];
+        all.par_chunks_mut(vpt)
+            .enumerate()
+            .for_each_init(|| vec![0f32; vpt], |a, (i, row)| residual_row(i, row, a));
+        all
+    });
+    let texel_row = |i: usize, out: &mut [f32]| match &cached {
+        Some(all) => out.copy_from_slice(&all[i * vpt..(i + 1) * vpt]),
+        None => residual_row(i, out, &mut vec![0f32; vpt]),
+    };
+    // The RGB mean over the texels.
+    let n = members.len();
+    let mean64 = (0..n)
+        .into_par_iter()
+        .fold(
+            || (vec![0f64; vpt], vec![0f32; vpt]),
+            |(mut acc, mut row), i| {
+                texel_row(i, &mut row);
+                acc.iter_mut().zip(&row).for_each(|(a, &x)| *a += x as f64);
+                (acc, row)
+            },
+        )
+        .map(|(acc, _)| acc)
+        .reduce(|| vec![0f64; vpt], |a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect());
+    let mut mean: Vec<f32> = mean64.iter().map(|&x| (x / n.max(1) as f64) as f32).collect();
+    let prec = opts.precision;
+    prec.round_vector(&mut mean);
+    // Channel rows of the residual less the (rounded) mean: row 3 i + ch is texel i's channel ch
+    // over the pairs.
+    let channel_row = |r: usize, out: &mut [f32]| {
+        let mut row = vec![0f32; vpt];
+        texel_row(r / 3, &mut row);
+        let ch = r % 3;
+        for (p, o) in out.iter_mut().enumerate() {
+            *o = row[3 * p + ch] - mean[3 * p + ch];
+        }
+    };
+    let p = pca::pca(3 * n, pairs, &channel_row, k, opts.oversample, opts.iters, opts.seed);
+    let mut comps = p.components;
+    comps.resize(k * pairs, 0.0);
+    for v in comps.chunks_exact_mut(pairs.max(1)) {
+        prec.round_vector(v);
+    }
+    ResidualBasis::with_layout(mean, comps, k, ResidualLayout::Scalar)
 }
 
 #[cfg(test)]

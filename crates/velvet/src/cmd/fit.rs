@@ -35,6 +35,11 @@ pub struct Args {
     /// Storage of the per-texel lobe weights and residual coefficients: f32 or f16.
     #[arg(long, value_name = "f16|f32")]
     pub texel_precision: Option<String>,
+    /// Layout of the residual components: rgb (an RGB vector and one coefficient per texel
+    /// each) or scalar (a vector shared by the three channels and three coefficients per texel
+    /// each: a third of the basis bytes).
+    #[arg(long, value_name = "rgb|scalar")]
+    pub residual_layout: Option<String>,
     /// Narrowest lobe, as a fraction of the captured directions' spacing (default 0.5; 0: no
     /// bound). Lobes narrower than the sampling can pin down peak unseen between samples.
     #[arg(long, value_name = "FRACTION")]
@@ -83,6 +88,9 @@ pub fn options(a: &Args) -> Result<FitOptions> {
     if let Some(t) = &a.texel_precision {
         o.texel_precision = t.parse().map_err(|e| anyhow!("--texel-precision: {e}"))?;
     }
+    if let Some(l) = &a.residual_layout {
+        o.residual_layout = l.parse().map_err(|e| anyhow!("--residual-layout: {e}"))?;
+    }
     o.validate()?;
     Ok(o)
 }
@@ -106,13 +114,14 @@ pub fn run(a: Args) -> Result<()> {
     let raw8 =
         spmm.texel_count() as u64 * spmm.views().len() as u64 * spmm.lights().len() as u64 * 3;
     eprint!(
-        "{}: {} x {} texels, {} clusters, {} components ({} basis, {} texel data), {:.2} MB \
+        "{}: {} x {} texels, {} clusters, {} {} components ({} basis, {} texel data), {:.2} MB \
          (1:{:.0} against 8-bit)",
         a.output.display(),
         spmm.width(),
         spmm.height(),
         spmm.n_clusters(),
         spmm.components(),
+        spmm.residual_layout().name(),
         spmm.basis_precision().name(),
         spmm.texel_precision().name(),
         bytes as f64 / 1e6,

@@ -188,6 +188,7 @@ fn info_spmm(a: &ResolvedArgs) -> Result<()> {
             "dictionary_lobes": dict, "mean_lobes_per_texel": lobes as f64 / texels.max(1) as f64,
             "lobe_families": fam, "compression_vs_8bit": ratio,
             "basis": spmm.basis_precision().name(),
+            "residual_layout": spmm.residual_layout().name(),
             "texel_precision": spmm.texel_precision().name(),
             "meta": serde_json::to_value(spmm.meta())?,
         });
@@ -212,8 +213,9 @@ fn info_spmm(a: &ResolvedArgs) -> Result<()> {
         .collect();
     println!("families:   {}", fam.join(", "));
     println!(
-        "residual:   {} components per cluster ({} basis)",
+        "residual:   {} {} components per cluster ({} basis)",
         spmm.components(),
+        spmm.residual_layout().name(),
         spmm.basis_precision().name()
     );
     println!(
