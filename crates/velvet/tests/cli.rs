@@ -148,10 +148,11 @@ fn fit_with_an_8bit_basis_and_f16_texel_data() {
     ];
     ok(&fit, d);
     let info = ok(&["info", "a.spmm"], d);
-    assert!(info.contains("3 components per cluster (snorm8 basis)"), "{info}");
+    assert!(info.contains("3 scalar components per cluster (snorm8 basis)"), "{info}");
     assert!(info.contains("texel data: f16"), "{info}");
     let j: serde_json::Value = serde_json::from_str(&ok(&["info", "--json", "a.spmm"], d)).unwrap();
     assert_eq!((&j["basis"], &j["texel_precision"]), (&"snorm8".into(), &"f16".into()));
+    assert_eq!(j["residual_layout"], "scalar");
     let params = &j["meta"]["fit_params"];
     assert_eq!(
         (&params["basis_precision"], &params["texel_precision"]),
@@ -173,11 +174,24 @@ fn fit_with_an_8bit_basis_and_f16_texel_data() {
     (square[7], square[11]) = ("u8sq", "q.spmm");
     ok(&square, d);
     let info = ok(&["info", "q.spmm"], d);
-    assert!(info.contains("3 components per cluster (snorm8sq basis)"), "{info}");
+    assert!(info.contains("3 scalar components per cluster (snorm8sq basis)"), "{info}");
     let q = std::fs::read(d.join("q.spmm")).unwrap();
     assert_eq!((q[12], a[12]), (3, 2), "basis precision tags");
     let e = fails(&["fit", "l.vbtf", "--texel-precision", "u8", "-o", "x.spmm"], d);
     assert!(e.contains("--texel-precision") && e.contains("expected f16 or f32"), "{e}");
+    // RGB components: the other layout tag, K coefficients per texel instead of 3 K.
+    let mut rgb_fit = fit.to_vec();
+    rgb_fit[11] = "r.spmm";
+    rgb_fit.extend(["--residual-layout", "rgb"]);
+    ok(&rgb_fit, d);
+    let info = ok(&["info", "r.spmm"], d);
+    assert!(info.contains("3 rgb components per cluster (snorm8 basis)"), "{info}");
+    let r = std::fs::read(d.join("r.spmm")).unwrap();
+    assert_eq!((r[14], a[14]), (0, 1), "residual layout tags");
+    // With 36 texels the basis dominates: RGB components take three times its bytes.
+    assert!(r.len() > a.len(), "RGB {} vs scalar {} bytes", r.len(), a.len());
+    let e = fails(&["fit", "l.vbtf", "--residual-layout", "grb", "-o", "x.spmm"], d);
+    assert!(e.contains("--residual-layout") && e.contains("expected rgb or scalar"), "{e}");
 }
 
 #[test]

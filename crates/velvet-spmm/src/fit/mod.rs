@@ -55,8 +55,13 @@
 //!    dictionary; texels whose proposal needs another keep their lobes. The changed clusters'
 //!    residual bases are recomputed.
 //! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`] (within its
-//!    range by stage 5's bound; clamped as a safeguard); then per texel the residual
-//!    coefficients by least squares against its cluster's rounded basis (a `K x K` system of the rounded components' Gram matrix), so they absorb
+//!    range by stage 5's bound; clamped as a safeguard); with the scalar residual layout
+//!    ([`FitOptions::residual_layout`]) each cluster's bases are replaced by its RGB mean and
+//!    [`FitOptions::components`] scalar components, the principal components of the residual
+//!    the rounded lobes leave with every texel's three channels as three rows over the pairs;
+//!    then per texel the residual
+//!    coefficients by least squares against its cluster's rounded basis (a `K x K` system of
+//!    the rounded components' Gram matrix, one per channel for scalar components), so they absorb
 //!    part of the basis' rounding or quantisation error and of the weights' rounding, and are
 //!    rounded in turn. The fit statistics are those of the model as stored.
 
@@ -97,7 +102,7 @@ pub const LUMINANCE: [f32; 3] = [0.2126, 0.7152, 0.0722];
 /// The fitter's revision: raised whenever the same BTF and [`FitOptions`] give another model
 /// (a fix or an improvement of a stage), so caches keyed on the settings can tell a model of
 /// an older fitter from a current one.
-pub const REVISION: u32 = 2;
+pub const REVISION: u32 = 3;
 
 /// Fitting settings. The defaults aim at about 1:100 compression of an 81 x 81 direction BTF
 /// at 256 x 256 texels with a PSNR of 38 dB or more on the generated materials.
@@ -113,9 +118,11 @@ pub struct FitOptions {
     pub max_lobes: usize,
     /// Most lobes BLasso selects for one representative. Default 6.
     pub representative_lobes: usize,
-    /// Residual principal components kept per cluster. Default 8 (at 256 x 256 texels, 48
-    /// clusters, an 8-bit basis and f16 texel data, an 81 x 81 direction BTF's file stays
-    /// within 1:100 of the 8-bit table; the GPU keeps up to 8 in registers).
+    /// Residual principal components kept per cluster. Default 13 scalar components (at 256 x
+    /// 256 texels, 48 clusters, an 8-bit basis and f16 texel data, an 81 x 81 direction BTF's
+    /// file stays within 1:100 of the 8-bit table, and the GPU reads a (view, light) pair of
+    /// the mean and 13 components in one 16-byte load); with RGB components 8 fit the same
+    /// budget.
     pub components: usize,
     /// Storage of the residual bases. Default snorm8sq (one byte per value on the square curve
     /// and an f32 scale per vector: the error of a value `x` is up to about
@@ -131,7 +138,9 @@ pub struct FitOptions {
     /// texel each) or `scalar` (one scalar vector shared by the channels and three coefficients
     /// per texel each: a third of the basis bytes). Stages 6 to 8 fit with RGB components
     /// whatever the layout ([`FitOptions::working_components`] of them); with `scalar`, stage 9
-    /// replaces them by scalar components fitted to the final residual. Default rgb.
+    /// replaces them by scalar components fitted to the final residual. Default scalar (at the
+    /// same bytes 13 scalar components give 0.9 to 3.6 dB more than 8 RGB ones on the
+    /// generated materials, BENCHMARKS.md).
     pub residual_layout: ResidualLayout,
     /// Seed of every random choice. Default 1.
     pub seed: u64,
@@ -207,10 +216,10 @@ impl Default for FitOptions {
             representatives: 4,
             max_lobes: 4,
             representative_lobes: 6,
-            components: 8,
+            components: 13,
             basis_precision: BasisPrecision::Snorm8Sq,
             texel_precision: TexelPrecision::F16,
-            residual_layout: ResidualLayout::Rgb,
+            residual_layout: ResidualLayout::Scalar,
             seed: 1,
             feature_dims: 24,
             feature_pairs: 8192,
@@ -1330,6 +1339,12 @@ mod tests {
 
     #[test]
     fn snorm8_bases_and_f16_texel_data_are_fitted_as_stored() {
+        for layout in [ResidualLayout::Rgb, ResidualLayout::Scalar] {
+            snorm8_bases_and_f16_texel_data_are_fitted_as_stored_in(layout);
+        }
+    }
+
+    fn snorm8_bases_and_f16_texel_data_are_fitted_as_stored_in(layout: ResidualLayout) {
         let btf = known_lobe_btf(0.01);
         let base = FitOptions {
             clusters: 2,
@@ -1337,6 +1352,7 @@ mod tests {
             components: 3,
             basis_precision: BasisPrecision::F16,
             texel_precision: TexelPrecision::F32,
+            residual_layout: layout,
             ..Default::default()
         };
         let a = fit(&btf, &base, &NoProgress).unwrap();
@@ -1368,8 +1384,10 @@ mod tests {
         let (ra, rf) = (rmse(b, btf, None), rmse(b, btf, k));
         assert!((ra - stats.rmse_analytic).abs() < 1e-6 && (rf - stats.rmse).abs() < 1e-6);
         // Each texel's coefficients solve its least-squares problem against the stored
-        // (quantised) basis, up to their f16 rounding.
+        // (quantised) basis, up to their f16 rounding: one problem per texel for RGB
+        // components, one per texel and channel for scalar ones.
         let vpt = btf.values_per_texel();
+        let scalar = b.residual_layout() == ResidualLayout::Scalar;
         let (mut bv, mut av) = (vec![0f32; vpt], vec![0f32; vpt]);
         for t in 0..b.texel_count() {
             let c = b.cluster_of(t);
@@ -1379,22 +1397,32 @@ mod tests {
                 .map(|i| bv[i] as f64 - av[i] as f64 - b.cluster_mean(c)[i] as f64)
                 .collect();
             let kk = b.components();
-            let mut g = vec![0f64; kk * kk];
-            let mut rhs = vec![0f64; kk];
-            for p in 0..kk {
-                let up = b.cluster_component(c, p);
-                rhs[p] = (0..vpt).map(|i| up[i] as f64 * e[i]).sum();
-                for q in 0..kk {
-                    let uq = b.cluster_component(c, q);
-                    g[p * kk + q] = (0..vpt).map(|i| up[i] as f64 * uq[i] as f64).sum();
+            for ch in 0..if scalar { 3 } else { 1 } {
+                // The problem's rows: all values (RGB), or channel ch's (scalar).
+                let rows: Vec<(usize, usize)> = if scalar {
+                    (0..vpt / 3).map(|p| (p, 3 * p + ch)).collect()
+                } else {
+                    (0..vpt).map(|i| (i, i)).collect()
+                };
+                let mut g = vec![0f64; kk * kk];
+                let mut rhs = vec![0f64; kk];
+                for p in 0..kk {
+                    let up = b.cluster_component(c, p);
+                    rhs[p] = rows.iter().map(|&(u, i)| up[u] as f64 * e[i]).sum();
+                    for q in 0..kk {
+                        let uq = b.cluster_component(c, q);
+                        g[p * kk + q] =
+                            rows.iter().map(|&(u, _)| up[u] as f64 * uq[u] as f64).sum();
+                    }
                 }
-            }
-            assert!(linalg::cholesky_solve(&mut g, kk, &mut rhs));
-            for (q, (&x, &y)) in b.coefficients(t).iter().zip(&rhs).enumerate() {
-                assert!(
-                    (x as f64 - y).abs() <= 2e-3 * y.abs() + 1e-4,
-                    "texel {t} coefficient {q}: stored {x}, least squares {y}"
-                );
+                assert!(linalg::cholesky_solve(&mut g, kk, &mut rhs));
+                for (q, &y) in rhs.iter().enumerate() {
+                    let x = b.coefficients(t)[if scalar { 3 * q + ch } else { q }];
+                    assert!(
+                        (x as f64 - y).abs() <= 2e-3 * y.abs() + 1e-4,
+                        "texel {t} coefficient {q} channel {ch}: stored {x}, least squares {y}"
+                    );
+                }
             }
         }
         // A quarter of the basis bytes and half the texel bytes cost little.
