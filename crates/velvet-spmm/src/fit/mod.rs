@@ -139,7 +139,7 @@ pub struct FitOptions {
     /// per texel each: a third of the basis bytes). Stages 6 to 8 fit with RGB components
     /// whatever the layout ([`FitOptions::working_components`] of them); with `scalar`, stage 9
     /// replaces them by scalar components fitted to the final residual. Default scalar (at the
-    /// same bytes 13 scalar components give 0.9 to 3.6 dB more than 8 RGB ones on the
+    /// same bytes 13 scalar components give 0.8 to 3.6 dB more than 8 RGB ones on the
     /// generated materials, BENCHMARKS.md).
     pub residual_layout: ResidualLayout,
     /// Seed of every random choice. Default 1.
