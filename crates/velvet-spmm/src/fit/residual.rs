@@ -161,6 +161,54 @@ pub(crate) struct ResidualOptions {
     pub seed: u64,
 }
 
+/// The residuals `eps = B - analytic` of one cluster's texels, held in memory when they take at
+/// most 1 GiB, else computed again for every read.
+struct ClusterResiduals<'a> {
+    btf: &'a Btf,
+    table: &'a DictTable,
+    members: &'a [usize],
+    lobes: &'a [TexelLobes],
+    cached: Option<Vec<f32>>,
+}
+
+impl<'a> ClusterResiduals<'a> {
+    fn new(
+        btf: &'a Btf,
+        table: &'a DictTable,
+        members: &'a [usize],
+        lobes: &'a [TexelLobes],
+    ) -> ClusterResiduals<'a> {
+        let mut r = ClusterResiduals { btf, table, members, lobes, cached: None };
+        let vpt = btf.values_per_texel();
+        if members.len() * vpt * 4 <= 1 << 30 {
+            let mut all = vec![0f32; members.len() * vpt];
+            all.par_chunks_mut(vpt)
+                .enumerate()
+                .for_each_init(|| vec![0f32; vpt], |a, (i, row)| r.compute(i, row, a));
+            r.cached = Some(all);
+        }
+        r
+    }
+
+    /// Member `i`'s residual into `out`, with `a` as scratch.
+    fn compute(&self, i: usize, out: &mut [f32], a: &mut [f32]) {
+        let t = self.members[i];
+        self.table.analytic(&self.lobes[t], a);
+        self.btf.texel_abrdf(t, out);
+        for (o, x) in out.iter_mut().zip(a.iter()) {
+            *o -= x;
+        }
+    }
+
+    /// Member `i`'s residual into `out` (values per texel).
+    fn row(&self, i: usize, out: &mut [f32]) {
+        match &self.cached {
+            Some(all) => out.copy_from_slice(&all[i * out.len()..(i + 1) * out.len()]),
+            None => self.compute(i, out, &mut vec![0f32; out.len()]),
+        }
+    }
+}
+
 /// The residual basis of the texels `members` of one cluster whose analytic parts are
 /// `lobes[t]` over `table`.
 pub(crate) fn cluster_basis(
@@ -172,26 +220,8 @@ pub(crate) fn cluster_basis(
 ) -> ResidualBasis {
     let vpt = btf.values_per_texel();
     let k = opts.components;
-    let residual_row = |i: usize, out: &mut [f32], a: &mut [f32]| {
-        let t = members[i];
-        table.analytic(&lobes[t], a);
-        btf.texel_abrdf(t, out);
-        for (o, x) in out.iter_mut().zip(a.iter()) {
-            *o -= x;
-        }
-    };
-    // Hold the cluster's residuals in memory when they take at most 1 GiB.
-    let cached: Option<Vec<f32>> = (members.len() * vpt * 4 <= 1 << 30).then(|| {
-        let mut all = vec![0f32; members.len() * vpt];
-        all.par_chunks_mut(vpt)
-            .enumerate()
-            .for_each_init(|| vec![0f32; vpt], |a, (i, row)| residual_row(i, row, a));
-        all
-    });
-    let rows = |i: usize, out: &mut [f32]| match &cached {
-        Some(all) => out.copy_from_slice(&all[i * vpt..(i + 1) * vpt]),
-        None => residual_row(i, out, &mut vec![0f32; vpt]),
-    };
+    let residuals = ClusterResiduals::new(btf, table, members, lobes);
+    let rows = |i: usize, out: &mut [f32]| residuals.row(i, out);
     let p = pca::pca(members.len(), vpt, &rows, k, opts.oversample, opts.iters, opts.seed);
     let prec = opts.precision;
     let mut mean = p.mean;
@@ -218,26 +248,8 @@ pub(crate) fn scalar_cluster_basis(
     let vpt = btf.values_per_texel();
     let pairs = vpt / 3;
     let k = opts.components;
-    let residual_row = |i: usize, out: &mut [f32], a: &mut [f32]| {
-        let t = members[i];
-        table.analytic(&lobes[t], a);
-        btf.texel_abrdf(t, out);
-        for (o, x) in out.iter_mut().zip(a.iter()) {
-            *o -= x;
-        }
-    };
-    // Hold the cluster's residuals in memory when they take at most 1 GiB.
-    let cached: Option<Vec<f32>> = (members.len() * vpt * 4 <= 1 << 30).then(|| {
-        let mut all = vec![0f32; members.len() * vpt];
-        all.par_chunks_mut(vpt)
-            .enumerate()
-            .for_each_init(|| vec![0f32; vpt], |a, (i, row)| residual_row(i, row, a));
-        all
-    });
-    let texel_row = |i: usize, out: &mut [f32]| match &cached {
-        Some(all) => out.copy_from_slice(&all[i * vpt..(i + 1) * vpt]),
-        None => residual_row(i, out, &mut vec![0f32; vpt]),
-    };
+    let residuals = ClusterResiduals::new(btf, table, members, lobes);
+    let texel_row = |i: usize, out: &mut [f32]| residuals.row(i, out);
     // The RGB mean over the texels.
     let n = members.len();
     let mean64 = (0..n)
