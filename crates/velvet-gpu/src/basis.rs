@@ -79,13 +79,7 @@ fn byte(code: i8) -> u32 {
 /// # Panics
 /// If `out` has fewer than `ceil(3 k1 / 4)` words.
 pub fn pack_snorm8_pair(k1: usize, code: impl Fn(usize, usize) -> i8, out: &mut [u32]) {
-    out.fill(0);
-    for k in 0..k1 {
-        for ch in 0..3 {
-            let j = 3 * k + ch;
-            out[j / 4] |= byte(code(k, ch)) << (8 * (j % 4));
-        }
-    }
+    pack_snorm8_bytes(3 * k1, |j| code(j / 3, j % 3), out);
 }
 
 /// Packs `n` codes, byte `j` being `code(j)`, into `out` (zeros beyond them): 4 bytes per word,

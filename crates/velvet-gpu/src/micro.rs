@@ -820,70 +820,8 @@ impl SpmmEvalCost {
             )
         };
         let (light_flops, light_words) = dir(stats.light_candidates);
-        // Per tap: the vectors 0..=k from registers-held coefficients (K <= SHARED_COEFFS), or
-        // word by word with the coefficients from the heap.
-        let (tap_flops, tap_words) = if stats.components <= SHARED_COEFFS {
-            match stats.basis {
-                BasisFormat::F16 => {
-                    // Whole loads: every half of a load is combined (with weight 0 beyond k).
-                    let loads = ((3.0 * (k + 1.0) / 2.0).ceil() / 4.0).ceil();
-                    let halves = (8.0 * loads).min(TAP_F16_HALVES as f64);
-                    (halves * f(TAP_F16_PER_HALF), loads * w(TAP_F16_PER_LOAD))
-                }
-                BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => {
-                    // Whole loads as for f16, 16 bytes each.
-                    let loads = ((3.0 * (k + 1.0) / 4.0).ceil() / 4.0).ceil();
-                    let bytes = (16.0 * loads).min(TAP_SNORM8_BYTES as f64);
-                    let unpacked = (4.0 * loads).min(TAP_SNORM8_WORDS as f64);
-                    (
-                        bytes * f(TAP_SNORM8_PER_BYTE) + unpacked * f(TAP_SNORM8_PER_WORD),
-                        loads * w(TAP_SNORM8_PER_LOAD),
-                    )
-                }
-                BasisFormat::F32 => {
-                    ((k + 1.0) * f(TAP_F32_PER_VECTOR), (k + 1.0) * w(TAP_F32_PER_VECTOR))
-                }
-            }
-        } else {
-            let basis = match stats.basis {
-                BasisFormat::F16 => BASIS_F16,
-                BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => BASIS_SNORM8,
-                BasisFormat::F32 => BASIS_F32,
-            };
-            let (comp, mean) = (RESIDUAL_PER_COMPONENT_HEAP, RESIDUAL_MEAN_HEAP);
-            (
-                f(mean) + f(basis) + k * (f(comp) + f(basis)),
-                w(mean) + w(basis) + k * (w(comp) + w(basis)),
-            )
-        };
-        let taps = TAPS as f64;
-        let (mut residual_flops, mut residual_words) = (
-            f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + tap_flops),
-            w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + tap_words),
-        );
-        let mut tap_words = w(RESIDUAL_PER_TAP) + tap_words;
-        if stats.scalar {
-            (residual_flops, residual_words, tap_words) =
-                if stats.components <= SCALAR_FAST_COMPONENTS {
-                    let groups = [0.0, 1.0, 5.0, 9.0].iter().filter(|&&t| k > t).count() as f64;
-                    let loads = [0.0, 1.0, 2.0, 4.0, 5.0, 6.0, 8.0, 9.0, 10.0, 12.0]
-                        .iter()
-                        .filter(|&&t| k > t)
-                        .count() as f64;
-                    let tap_f = f(SCALAR_PER_TAP) + groups * f(SCALAR_PER_GROUP);
-                    let combine =
-                        f(SCALAR_COMBINE) + SCALAR_FAST_COMPONENTS as f64 * f(SCALAR_PER_COMPONENT);
-                    (
-                        combine + taps * tap_f,
-                        loads * w(SCALAR_COEFF_LOAD) + taps * w(SCALAR_PER_TAP),
-                        w(SCALAR_PER_TAP),
-                    )
-                } else {
-                    let (t, c) = (SCALAR_HEAP_PER_TAP, SCALAR_HEAP_PER_COMPONENT);
-                    let tap_w = w(t) + k * w(c);
-                    (taps * (f(t) + k * f(c)), taps * tap_w, tap_w)
-                };
-        }
+        let (residual_flops, residual_words, tap_words) =
+            if stats.scalar { scalar_residual_cost(stats, k) } else { rgb_residual_cost(stats, k) };
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs =
             if stats.scalar { 0.0 } else { stats.components.min(SHARED_COEFFS) as f64 };
@@ -908,6 +846,80 @@ impl SpmmEvalCost {
     pub fn intensity(&self) -> f64 {
         self.flops / self.bytes
     }
+}
+
+/// Flops, heap words and words per tap of `spmm_residual` (RGB components) with `k` of them.
+fn rgb_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
+    use costs::*;
+    let f = |c: OpCount| c.flops as f64;
+    let w = |c: OpCount| c.words as f64;
+    // Per tap: the vectors 0..=k from registers-held coefficients (K <= SHARED_COEFFS), or
+    // word by word with the coefficients from the heap.
+    let (tap_flops, tap_words) = if stats.components <= SHARED_COEFFS {
+        match stats.basis {
+            BasisFormat::F16 => {
+                // Whole loads: every half of a load is combined (with weight 0 beyond k).
+                let loads = ((3.0 * (k + 1.0) / 2.0).ceil() / 4.0).ceil();
+                let halves = (8.0 * loads).min(TAP_F16_HALVES as f64);
+                (halves * f(TAP_F16_PER_HALF), loads * w(TAP_F16_PER_LOAD))
+            }
+            BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => {
+                // Whole loads as for f16, 16 bytes each.
+                let loads = ((3.0 * (k + 1.0) / 4.0).ceil() / 4.0).ceil();
+                let bytes = (16.0 * loads).min(TAP_SNORM8_BYTES as f64);
+                let unpacked = (4.0 * loads).min(TAP_SNORM8_WORDS as f64);
+                (
+                    bytes * f(TAP_SNORM8_PER_BYTE) + unpacked * f(TAP_SNORM8_PER_WORD),
+                    loads * w(TAP_SNORM8_PER_LOAD),
+                )
+            }
+            BasisFormat::F32 => {
+                ((k + 1.0) * f(TAP_F32_PER_VECTOR), (k + 1.0) * w(TAP_F32_PER_VECTOR))
+            }
+        }
+    } else {
+        let basis = match stats.basis {
+            BasisFormat::F16 => BASIS_F16,
+            BasisFormat::Snorm8 | BasisFormat::Snorm8Sq => BASIS_SNORM8,
+            BasisFormat::F32 => BASIS_F32,
+        };
+        let (comp, mean) = (RESIDUAL_PER_COMPONENT_HEAP, RESIDUAL_MEAN_HEAP);
+        (
+            f(mean) + f(basis) + k * (f(comp) + f(basis)),
+            w(mean) + w(basis) + k * (w(comp) + w(basis)),
+        )
+    };
+    let taps = TAPS as f64;
+    (
+        f(RESIDUAL_SETUP) + taps * (f(RESIDUAL_PER_TAP) + tap_flops),
+        w(RESIDUAL_SETUP) + taps * (w(RESIDUAL_PER_TAP) + tap_words),
+        w(RESIDUAL_PER_TAP) + tap_words,
+    )
+}
+
+/// Flops, heap words and words per tap of `spmm_residual_scalar` with `k` components: up to
+/// [`costs::SCALAR_FAST_COMPONENTS`] one load a tap, the groups of codes and the coefficient
+/// loads the component limit reaches (the guards of `spmm.wgsl`), else byte by byte.
+fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
+    use costs::*;
+    let f = |c: OpCount| c.flops as f64;
+    let w = |c: OpCount| c.words as f64;
+    let taps = TAPS as f64;
+    if stats.components > SCALAR_FAST_COMPONENTS {
+        let (t, c) = (SCALAR_HEAP_PER_TAP, SCALAR_HEAP_PER_COMPONENT);
+        let tap_w = w(t) + k * w(c);
+        return (taps * (f(t) + k * f(c)), taps * tap_w, tap_w);
+    }
+    let reached = |after: &[f64]| after.iter().filter(|&&t| k > t).count() as f64;
+    let groups = reached(&[0.0, 1.0, 5.0, 9.0]);
+    let loads = reached(&[0.0, 1.0, 2.0, 4.0, 5.0, 6.0, 8.0, 9.0, 10.0, 12.0]);
+    let tap_f = f(SCALAR_PER_TAP) + groups * f(SCALAR_PER_GROUP);
+    let combine = f(SCALAR_COMBINE) + SCALAR_FAST_COMPONENTS as f64 * f(SCALAR_PER_COMPONENT);
+    (
+        combine + taps * tap_f,
+        loads * w(SCALAR_COEFF_LOAD) + taps * w(SCALAR_PER_TAP),
+        w(SCALAR_PER_TAP),
+    )
 }
 
 #[cfg(test)]

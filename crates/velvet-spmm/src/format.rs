@@ -186,16 +186,12 @@ impl Layout {
         meta_bytes: u64,
     ) -> Option<Layout> {
         let texels = width as u64 * height as u64;
-        let pairs = n_views.checked_mul(n_lights)?;
-        let vpt = pairs.checked_mul(3)?;
-        let ulen = match residual_layout {
-            ResidualLayout::Rgb => vpt,
-            ResidualLayout::Scalar => pairs,
-        };
-        let per_texel = match residual_layout {
-            ResidualLayout::Rgb => components,
-            ResidualLayout::Scalar => components.checked_mul(3)?,
-        };
+        let pairs = usize::try_from(n_views.checked_mul(n_lights)?).ok()?;
+        let vpt = pairs.checked_mul(3)? as u64;
+        // The counts are bounded (directions, components), so these cannot overflow.
+        let ulen = residual_layout.component_len(pairs) as u64;
+        let per_texel =
+            residual_layout.coefficients_per_texel(usize::try_from(components).ok()?) as u64;
         let mut at = HEADER_BYTES;
         let mut section = |bytes: Option<u64>| -> Option<u64> {
             let start = at;
@@ -280,8 +276,7 @@ impl Layout {
 
     /// Values of one residual component (the mean has `3 n_views n_lights`).
     fn component_len(&self) -> u64 {
-        ResidualLayout::component_len(self.residual_layout, (self.n_views * self.n_lights) as usize)
-            as u64
+        self.residual_layout.component_len((self.n_views * self.n_lights) as usize) as u64
     }
 
     /// Residual coefficients per texel.
@@ -561,13 +556,12 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
             c.err(13, format!("unknown per-texel precision tag {t} (expected 0 f32 or 1 f16)"))
         })?;
         let r = c.slice(14, 1)[0];
-        let layout = if version == 2 && r != 0 {
+        if version == 2 && r != 0 {
             return Err(c.err(14, format!("reserved header byte 14 is {r}, not 0 (version 2)")));
-        } else {
-            layout_from_tag(r).ok_or_else(|| {
-                c.err(14, format!("unknown residual layout tag {r} (expected 0 rgb or 1 scalar)"))
-            })?
-        };
+        }
+        let layout = layout_from_tag(r).ok_or_else(|| {
+            c.err(14, format!("unknown residual layout tag {r} (expected 0 rgb or 1 scalar)"))
+        })?;
         if c.slice(15, 1)[0] != 0 {
             return Err(
                 c.err(15, format!("reserved header byte 15 is {}, not 0", c.slice(15, 1)[0]))

@@ -274,6 +274,27 @@ impl ResidualLayout {
             ResidualLayout::Scalar => 3 * k,
         }
     }
+
+    /// Adds component `k` (its values `u`) weighted by a texel's coefficients `coef` to that
+    /// texel's residual `r` (`views x lights x 3` values), in the evaluation order of the
+    /// module documentation: `r[i] += a[k] * u[i]`, or `r[3 p + ch] += a[3 k + ch] * u[p]`.
+    pub fn add_component(self, r: &mut [f32], u: &[f32], coef: &[f32], k: usize) {
+        match self {
+            ResidualLayout::Rgb => {
+                for (x, &b) in r.iter_mut().zip(u) {
+                    *x += coef[k] * b;
+                }
+            }
+            ResidualLayout::Scalar => {
+                let a = &coef[3 * k..3 * k + 3];
+                for (x, &b) in r.chunks_exact_mut(3).zip(u) {
+                    x[0] += a[0] * b;
+                    x[1] += a[1] * b;
+                    x[2] += a[2] * b;
+                }
+            }
+        }
+    }
 }
 
 impl std::str::FromStr for ResidualLayout {
@@ -1138,22 +1159,7 @@ impl Spmm {
             let mut r = self.cluster_mean(c).to_vec();
             let a = self.coefficients(texel);
             for kk in 0..k {
-                let u = self.cluster_component(c, kk);
-                match self.residual_layout {
-                    ResidualLayout::Rgb => {
-                        for (x, &b) in r.iter_mut().zip(u) {
-                            *x += a[kk] * b;
-                        }
-                    }
-                    ResidualLayout::Scalar => {
-                        let ak = &a[3 * kk..3 * kk + 3];
-                        for (x, &b) in r.chunks_exact_mut(3).zip(u) {
-                            x[0] += ak[0] * b;
-                            x[1] += ak[1] * b;
-                            x[2] += ak[2] * b;
-                        }
-                    }
-                }
+                self.residual_layout.add_component(&mut r, self.cluster_component(c, kk), a, kk);
             }
             for (o, x) in out.iter_mut().zip(&r) {
                 *o += x;

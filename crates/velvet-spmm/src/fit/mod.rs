@@ -53,7 +53,7 @@
 //!    where the texel's error falls (`sharp`). Per cluster the
 //!    [`FitOptions::sharp_max_lobes`] moved lobes proposed by the most texels join the
 //!    dictionary; texels whose proposal needs another keep their lobes. The changed clusters'
-//!    residual bases are recomputed.
+//!    residual bases are recomputed (RGB layout; scalar bases are all fitted at stage 9).
 //! 9. **coefficients**: lobe weights rounded to [`FitOptions::texel_precision`] (within its
 //!    range by stage 5's bound; clamped as a safeguard); with the scalar residual layout
 //!    ([`FitOptions::residual_layout`]) each cluster's bases are replaced by its RGB mean and
@@ -904,9 +904,12 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
                 tables[c] = tables[c].extended(&grid, &extra[c]);
             }
         }
-        refit_bases(progress, &changed, &mut bases, |c| {
-            residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c))
-        });
+        // Scalar components are fitted anew for every cluster at stage 9.
+        if opts.residual_layout == ResidualLayout::Rgb {
+            refit_bases(progress, &changed, &mut bases, |c| {
+                residual::cluster_basis(btf, &tables[c], &members[c], &texel_lobes, &ropts(c))
+            });
+        }
     }
 
     // Drop clusters left without texels.

@@ -116,25 +116,9 @@ impl ResidualBasis {
     pub fn reconstruct(&self, coef: &[f32], out: &mut [f32]) {
         let ulen = self.ulen();
         out.copy_from_slice(&self.mean);
-        match self.layout {
-            ResidualLayout::Rgb => {
-                for (q, &aq) in coef.iter().enumerate() {
-                    for (x, &u) in out.iter_mut().zip(&self.comps[q * ulen..(q + 1) * ulen]) {
-                        *x += aq * u;
-                    }
-                }
-            }
-            ResidualLayout::Scalar => {
-                for (q, aq) in coef.chunks_exact(3).enumerate() {
-                    for (x, &u) in
-                        out.chunks_exact_mut(3).zip(&self.comps[q * ulen..(q + 1) * ulen])
-                    {
-                        x[0] += aq[0] * u;
-                        x[1] += aq[1] * u;
-                        x[2] += aq[2] * u;
-                    }
-                }
-            }
+        // `coef` holds the coefficients of its components, one or three each.
+        for q in 0..coef.len() / self.layout.coefficients_per_texel(1) {
+            self.layout.add_component(out, &self.comps[q * ulen..(q + 1) * ulen], coef, q);
         }
     }
 
@@ -202,9 +186,22 @@ impl<'a> ClusterResiduals<'a> {
 
     /// Member `i`'s residual into `out` (values per texel).
     fn row(&self, i: usize, out: &mut [f32]) {
+        let mut scratch = Vec::new();
+        out.copy_from_slice(self.row_ref(i, &mut scratch));
+    }
+
+    /// Member `i`'s residual: the held row, or computed into `scratch` (which allocates only
+    /// then).
+    fn row_ref<'s>(&'s self, i: usize, scratch: &'s mut Vec<f32>) -> &'s [f32] {
+        let vpt = self.btf.values_per_texel();
         match &self.cached {
-            Some(all) => out.copy_from_slice(&all[i * out.len()..(i + 1) * out.len()]),
-            None => self.compute(i, out, &mut vec![0f32; out.len()]),
+            Some(all) => &all[i * vpt..(i + 1) * vpt],
+            None => {
+                scratch.resize(2 * vpt, 0.0);
+                let (out, a) = scratch.split_at_mut(vpt);
+                self.compute(i, out, a);
+                &scratch[..vpt]
+            }
         }
     }
 }
@@ -249,17 +246,16 @@ pub(crate) fn scalar_cluster_basis(
     let pairs = vpt / 3;
     let k = opts.components;
     let residuals = ClusterResiduals::new(btf, table, members, lobes);
-    let texel_row = |i: usize, out: &mut [f32]| residuals.row(i, out);
     // The RGB mean over the texels.
     let n = members.len();
     let mean64 = (0..n)
         .into_par_iter()
         .fold(
-            || (vec![0f64; vpt], vec![0f32; vpt]),
-            |(mut acc, mut row), i| {
-                texel_row(i, &mut row);
-                acc.iter_mut().zip(&row).for_each(|(a, &x)| *a += x as f64);
-                (acc, row)
+            || (vec![0f64; vpt], Vec::new()),
+            |(mut acc, mut scratch), i| {
+                let row = residuals.row_ref(i, &mut scratch);
+                acc.iter_mut().zip(row).for_each(|(a, &x)| *a += x as f64);
+                (acc, scratch)
             },
         )
         .map(|(acc, _)| acc)
@@ -270,8 +266,8 @@ pub(crate) fn scalar_cluster_basis(
     // Channel rows of the residual less the (rounded) mean: row 3 i + ch is texel i's channel ch
     // over the pairs.
     let channel_row = |r: usize, out: &mut [f32]| {
-        let mut row = vec![0f32; vpt];
-        texel_row(r / 3, &mut row);
+        let mut scratch = Vec::new();
+        let row = residuals.row_ref(r / 3, &mut scratch);
         let ch = r % 3;
         for (p, o) in out.iter_mut().enumerate() {
             *o = row[3 * p + ch] - mean[3 * p + ch];

@@ -13,7 +13,7 @@ use velvet_btf::{Btf, Sampling, Storage};
 
 use crate::error::{Result, SpmmError};
 use crate::fit::FitProgress;
-use crate::model::{ResidualLayout, Spmm};
+use crate::model::Spmm;
 use crate::quality::metrics::{ErrorAcc, PEAK_8BIT, PEAK_LINEAR, solid_angle_weights};
 
 /// A residual setting: `None` is the analytic part alone, `Some(k)` adds the mean and the first
@@ -199,21 +199,7 @@ pub fn captured_errors(
                 let coef = spmm.coefficients(t);
                 for k in 0..spmm.components() {
                     let u = spmm.cluster_component(c, k);
-                    match spmm.residual_layout() {
-                        ResidualLayout::Rgb => {
-                            for (x, &u) in b.r.iter_mut().zip(u) {
-                                *x += coef[k] * u;
-                            }
-                        }
-                        ResidualLayout::Scalar => {
-                            let a = &coef[3 * k..3 * k + 3];
-                            for (x, &u) in b.r.chunks_exact_mut(3).zip(u) {
-                                x[0] += a[0] * u;
-                                x[1] += a[1] * u;
-                                x[2] += a[2] * u;
-                            }
-                        }
-                    }
+                    spmm.residual_layout().add_component(&mut b.r, u, coef, k);
                     if levels.get(li) == Some(&Some(k + 1)) {
                         sums[li] = score(true, b);
                         li += 1;
