@@ -66,18 +66,22 @@ pub fn default_pairs(views: &Sampling, lights: &Sampling) -> Vec<(usize, usize)>
 
 /// Bytes of the same `.spmm` file holding fewer residual components: with `k` components
 /// every cluster stores `K - k` fewer basis vectors (with their scales, for snorm8) and every
-/// texel `K - k` fewer coefficients; the analytic part alone also drops the means (section
-/// padding, at most 8 bytes a section, is ignored).
+/// texel `K - k` fewer components' coefficients (one each for RGB components, three for scalar
+/// ones); the analytic part alone also drops the means (section padding, at most 8 bytes a
+/// section, is ignored).
 pub fn spmm_bytes_at(spmm: &Spmm, file_bytes: u64, level: Level) -> u64 {
     let bp = spmm.basis_precision();
-    let vec_bytes = spmm.n_clusters() as u64
-        * (spmm.values_per_texel() as u64 * bp.bytes() as u64 + bp.scale_bytes() as u64);
-    let per_component =
-        vec_bytes + spmm.texel_count() as u64 * spmm.texel_precision().bytes() as u64;
+    let clusters = spmm.n_clusters() as u64;
+    let mean_bytes =
+        clusters * (spmm.values_per_texel() as u64 * bp.bytes() as u64 + bp.scale_bytes() as u64);
+    let coefficients = spmm.residual_layout().coefficients_per_texel(1) as u64;
+    let per_component = clusters
+        * (spmm.component_len() as u64 * bp.bytes() as u64 + bp.scale_bytes() as u64)
+        + spmm.texel_count() as u64 * coefficients * spmm.texel_precision().bytes() as u64;
     let k = spmm.components() as u64;
     match level {
         Some(j) => file_bytes.saturating_sub(k.saturating_sub(j as u64) * per_component),
-        None => file_bytes.saturating_sub(k * per_component + vec_bytes),
+        None => file_bytes.saturating_sub(k * per_component + mean_bytes),
     }
 }
 
@@ -879,6 +883,30 @@ mod tests {
             let estimate = spmm_bytes_at(&small, full, Some(k));
             // Within the section padding (at most 7 bytes in each of 3 sections).
             assert!(estimate.abs_diff(less) <= 21, "K {k}: {estimate} vs {less}");
+        }
+        // Scalar components: 2 x (6 + 4) + 12 x 3 x 2 = 92 bytes per component, against the
+        // real files with fewer components.
+        let mut scalar = parts.clone();
+        scalar.residual_layout = crate::model::ResidualLayout::Scalar;
+        for c in &mut scalar.clusters {
+            c.components.truncate(4 * 6);
+        }
+        scalar.coefficients = (0..12 * 12).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
+        let scalar = Spmm::from_parts(scalar).unwrap();
+        assert_eq!(spmm_bytes_at(&scalar, 10_000, Some(1)), 10_000 - 3 * 92);
+        assert_eq!(spmm_bytes_at(&scalar, 10_000, None), 10_000 - 4 * 92 - 44);
+        for k in [0, 1, 3] {
+            let mut p = scalar.clone().into_parts();
+            p.components = k;
+            for c in &mut p.clusters {
+                c.components.truncate(k * 6);
+            }
+            p.coefficients =
+                p.coefficients.chunks_exact(12).flat_map(|a| a[..3 * k].to_vec()).collect();
+            let fewer = Spmm::from_parts(p).unwrap();
+            let estimate = spmm_bytes_at(&scalar, scalar.payload_bytes(), Some(k));
+            let less = fewer.payload_bytes();
+            assert!(estimate.abs_diff(less) <= 21, "scalar K {k}: {estimate} vs {less}");
         }
     }
 
