@@ -55,7 +55,7 @@
 //! [`MAT_RESIDUAL_SCALAR`]) is always packed with an 8-bit basis (its stored snorm8 codes, or
 //! its f16 or f32 basis quantised on the square curve under `stored`). A pair holds the mean's 3
 //! codes, then one code per component: `3 + K` bytes, padded to a multiple of 4 words
-//! ([`scalar_pair_words`]: one 16-byte load up to K = 13). A texel's coefficients are its `3 K`
+//! ([`scalar_pair_words`]: one 16-byte load up to K = 13, two up to K = 29). A texel's coefficients are its `3 K`
 //! values `c_{k,ch} s_k` (component-major, channel-minor), then the mean's scale, padded to a
 //! multiple of 4 words ([`scalar_coeff_stride`]) so that the taps read them 16 bytes at a time.
 
@@ -168,9 +168,9 @@ pub const fn scalar_coeff_stride(k: usize) -> usize {
     (3 * k + 1).next_multiple_of(4)
 }
 
-/// Components the scalar taps read in one 16-byte load per pair (`spmm.wgsl`); a model with
-/// more takes the general path.
-pub const SCALAR_FAST_COMPONENTS: u32 = 13;
+/// Components the scalar taps read in at most two 16-byte loads per pair (`spmm.wgsl`: one
+/// load up to K = 13); a model with more takes the general path.
+pub const SCALAR_FAST_COMPONENTS: u32 = 29;
 
 /// Storage bindings the heap can be split across (`heap.wgsl`).
 pub const HEAP_BINDINGS: usize = 8;

@@ -614,28 +614,31 @@ pub mod costs {
     /// exactly 0 is skipped; inside a triangle none is).
     pub const TAPS: u32 = 9;
     /// `spmm_residual_scalar` per tap (K <= [`SCALAR_FAST_COMPONENTS`]) besides its groups:
-    /// the tap's weight and its one 16-byte load.
+    /// the tap's weight and the 16-byte load of the mean's codes and components 0 to 12.
     pub const SCALAR_PER_TAP: OpCount = OpCount::new(1, 4);
+    /// The second 16-byte load of a tap (components 13 to 28), where the limit passes 13.
+    pub const SCALAR_SECOND_LOAD: OpCount = OpCount::new(0, 4);
     /// `spmm_residual_scalar` per tap and group of 4 codes it sums (`codes8x4`, `b += w * v`):
-    /// the mean's 3 codes and component 0, then components 1 to 4, 5 to 8, 9 to 12, each group
-    /// only where the component limit reaches it.
+    /// the mean's 3 codes and component 0, then components 1 to 4, 5 to 8, ..., 25 to 28,
+    /// each group only where the component limit reaches it.
     pub const SCALAR_PER_GROUP: OpCount = OpCount::new(12, 0);
     /// Groups of codes a scalar tap can sum.
-    pub const SCALAR_GROUPS: u32 = 4;
+    pub const SCALAR_GROUPS: u32 = 8;
     /// `spmm_residual_scalar` after its taps besides the components: the mean's scale times
     /// its code sums, the curve's scale at the end.
     pub const SCALAR_COMBINE: OpCount = OpCount::new(6, 0);
-    /// `spmm_residual_scalar` after its taps per component it can weigh (all
-    /// [`SCALAR_FAST_COMPONENTS`], those past the limit selected away): RGB coefficient times
-    /// the code sum, `s +=`.
-    pub const SCALAR_PER_COMPONENT: OpCount = OpCount::new(6, 0);
-    /// `spmm_residual_scalar` per 16-byte load of the texel's coefficient words (four words;
-    /// as many as the component limit needs, at most [`SCALAR_COEFF_LOADS`]).
+    /// `spmm_residual_scalar` after its taps per group of 4 components it weighs
+    /// (`scalar_group`, called where the limit reaches the group; its components past the
+    /// limit are selected away): 4 RGB coefficients times their code sums, and `s +=`.
+    pub const SCALAR_PER_COEFF_GROUP: OpCount = OpCount::new(24, 0);
+    /// Groups of components the scalar path can weigh.
+    pub const SCALAR_COEFF_GROUPS: u32 = 8;
+    /// `scalar_group` per 16-byte load of the texel's coefficient words (four words; as many
+    /// as the component limit needs, at most 3 a group).
     pub const SCALAR_COEFF_LOAD: OpCount = OpCount::new(0, 4);
-    /// Coefficient loads the scalar path can make: ceil((3 x 13 + 1) / 4).
-    pub const SCALAR_COEFF_LOADS: u32 = 10;
-    /// Components the scalar taps read in one load (`SCALAR_FAST_COMPONENTS` in `spmm.wgsl`).
-    pub const SCALAR_FAST_COMPONENTS: u32 = 13;
+    /// Components the scalar taps read in at most two loads (`SCALAR_FAST_COMPONENTS` in
+    /// `spmm.wgsl`).
+    pub const SCALAR_FAST_COMPONENTS: u32 = 29;
     /// `spmm_residual_scalar` past [`SCALAR_FAST_COMPONENTS`], per tap besides its
     /// components: the weight, the mean's 3 codes (`hsnorm8`) times its scale, `s += w * r`.
     pub const SCALAR_HEAP_PER_TAP: OpCount = OpCount::new(13, 3);
@@ -898,8 +901,9 @@ fn rgb_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
 }
 
 /// Flops, heap words and words per tap of `spmm_residual_scalar` with `k` components: up to
-/// [`costs::SCALAR_FAST_COMPONENTS`] one load a tap, the groups of codes and the coefficient
-/// loads the component limit reaches (the guards of `spmm.wgsl`), else byte by byte.
+/// [`costs::SCALAR_FAST_COMPONENTS`] one or two loads a tap, the groups of codes, the groups
+/// of components and the coefficient loads the component limit reaches (the guards of
+/// `spmm.wgsl`), else byte by byte.
 fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
     use costs::*;
     let f = |c: OpCount| c.flops as f64;
@@ -910,16 +914,14 @@ fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
         let tap_w = w(t) + k * w(c);
         return (taps * (f(t) + k * f(c)), taps * tap_w, tap_w);
     }
-    let reached = |after: &[f64]| after.iter().filter(|&&t| k > t).count() as f64;
-    let groups = reached(&[0.0, 1.0, 5.0, 9.0]);
-    let loads = reached(&[0.0, 1.0, 2.0, 4.0, 5.0, 6.0, 8.0, 9.0, 10.0, 12.0]);
-    let tap_f = f(SCALAR_PER_TAP) + groups * f(SCALAR_PER_GROUP);
-    let combine = f(SCALAR_COMBINE) + SCALAR_FAST_COMPONENTS as f64 * f(SCALAR_PER_COMPONENT);
-    (
-        combine + taps * tap_f,
-        loads * w(SCALAR_COEFF_LOAD) + taps * w(SCALAR_PER_TAP),
-        w(SCALAR_PER_TAP),
-    )
+    let reached = |after: &mut dyn Iterator<Item = u32>| after.filter(|&t| k > t as f64).count();
+    let code_groups = reached(&mut (0..SCALAR_GROUPS).map(|g| if g == 0 { 0 } else { 4 * g - 3 }));
+    let coeff_groups = reached(&mut (0..SCALAR_COEFF_GROUPS).map(|g| 4 * g)) as f64;
+    let loads = reached(&mut (0..SCALAR_COEFF_GROUPS).flat_map(|g| [4 * g, 4 * g + 1, 4 * g + 2]));
+    let tap_w = w(SCALAR_PER_TAP) + if k > 13.0 { w(SCALAR_SECOND_LOAD) } else { 0.0 };
+    let tap_f = f(SCALAR_PER_TAP) + code_groups as f64 * f(SCALAR_PER_GROUP);
+    let combine = f(SCALAR_COMBINE) + coeff_groups * f(SCALAR_PER_COEFF_GROUP);
+    (combine + taps * tap_f, loads as f64 * w(SCALAR_COEFF_LOAD) + taps * tap_w, tap_w)
 }
 
 #[cfg(test)]
@@ -1296,18 +1298,26 @@ mod tests {
         assert_eq!(sub(sc[1], sc[2]), SCALAR_HEAP_PER_TAP, "scalar heap tap");
         assert_eq!((sc[0], sc[3]), (sc[1], sc[4]), "view loops add nothing");
         let groups = OpCount::new(SCALAR_GROUPS * SCALAR_PER_GROUP.flops, 0);
-        assert_eq!(sc[4], sum(&[SCALAR_PER_TAP, groups]), "scalar fast tap");
+        assert_eq!(sc[4], sum(&[SCALAR_PER_TAP, SCALAR_SECOND_LOAD, groups]), "scalar fast tap");
         assert_eq!(c.total("codes8x4").flops * 3, SCALAR_PER_GROUP.flops, "group: 4 + 8 flops");
-        let components = OpCount::new(SCALAR_FAST_COMPONENTS * SCALAR_PER_COMPONENT.flops, 0);
-        let loads = OpCount::new(0, SCALAR_COEFF_LOADS * SCALAR_COEFF_LOAD.words);
+        // scalar_group and the caller's `s +=`.
+        let group = c.total("scalar_group");
+        assert_eq!(group.flops + 3, SCALAR_PER_COEFF_GROUP.flops, "scalar_group flops");
+        assert_eq!(group.words, 3 * SCALAR_COEFF_LOAD.words, "scalar_group loads");
+        let groups = OpCount::new(
+            SCALAR_COEFF_GROUPS * SCALAR_PER_COEFF_GROUP.flops,
+            SCALAR_COEFF_GROUPS * group.words,
+        );
         assert_eq!(
             sub(c.total("spmm_residual_scalar"), sum(&[sc[0], sc[3]])),
-            sum(&[SCALAR_COMBINE, components, loads]),
+            sum(&[SCALAR_COMBINE, groups]),
             "spmm_residual_scalar outside its taps"
         );
         assert_eq!(konst_wgsl("SCALAR_FAST_COMPONENTS"), SCALAR_FAST_COMPONENTS);
         assert_eq!(SCALAR_FAST_COMPONENTS, crate::layout::SCALAR_FAST_COMPONENTS);
-        assert_eq!(SCALAR_COEFF_LOADS as usize * 4, crate::layout::scalar_coeff_stride(13));
+        // The last group's loads end at the coefficient stride of the largest fast model.
+        let last = crate::layout::scalar_coeff_stride(SCALAR_FAST_COMPONENTS as usize);
+        assert_eq!(12 * (SCALAR_COEFF_GROUPS as usize - 1) + 4, last);
 
         // The per-hit limits are the shader's.
         let konst = |name: &str| -> u32 {
@@ -1362,14 +1372,23 @@ mod tests {
         // lookup 2 + 2 x 17 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
         assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 36.0));
-        // Twelve scalar components: per tap one load and all four groups of codes (1 + 48
-        // flops); after the taps the combination (6 + 13 x 6 flops) and nine 16-byte loads of
-        // the 36 coefficient words.
+        // Twelve scalar components: per tap one load and four groups of codes (1 + 48 flops);
+        // after the taps the combination (6 + 3 groups of components x 24 flops) and nine
+        // 16-byte loads of the 36 coefficient words.
         let s12 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 12) };
         let c12 = SpmmEvalCost::of(&s12, None);
-        assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 84.0 + 9.0 * 49.0);
+        assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 78.0 + 9.0 * 49.0);
         assert_eq!(c12.bytes, 4.0 * (16.0 + 19.0 + 36.0 + 9.0 * 4.0));
         assert_eq!(c12.tap_bytes, 16.0);
+        // Eighteen: two loads and six groups of codes a tap (1 + 72 flops), five groups of
+        // components (6 + 120 flops) and 14 coefficient loads (the 54 words and the mean's
+        // scale, in 56).
+        let s18 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 18) };
+        let c18 = SpmmEvalCost::of(&s18, None);
+        assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 126.0 + 9.0 * 73.0);
+        assert_eq!(c18.bytes, 4.0 * (16.0 + 19.0 + 9.0 * 8.0 + 56.0));
+        assert_eq!(c18.tap_bytes, 32.0);
+        assert_eq!(crate::layout::scalar_coeff_stride(18), 56);
         // Four components: 15 halves in two loads (16 halves, 32 flops) per tap instead of one
         // (16 flops), and a coefficient per hit; the limit clamps to K.
         let s4 = stats(mix, 4);

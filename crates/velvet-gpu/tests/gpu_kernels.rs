@@ -191,16 +191,19 @@ fn spmm_eval_of_a_model_stored_with_an_8bit_basis_matches_the_model() {
 #[test]
 fn spmm_eval_of_scalar_components_matches_the_cpu_specification() {
     // The mean alone (K = 0), one 16-byte load per tap at every count of the fast path's
-    // groups (K = 1, 5, 9, 12, 13), and the byte-by-byte path past 13 components; stored as
-    // snorm8 on either curve, or as f16 and quantised at upload.
+    // groups (K = 1, 5, 9, 12, 13), two loads (K = 14, 18 and 29, the most the fast path
+    // takes), and the byte-by-byte path past 29 components; stored as snorm8 on either curve,
+    // or as f16 and quantised at upload; coefficients in f16 or as 8-bit codes.
     let o = ContextOptions::default();
     let sq16 = (BasisPrecision::Snorm8Sq, TexelPrecision::F16);
+    let sq8 = (BasisPrecision::Snorm8Sq, TexelPrecision::Q8);
     let s8 = (BasisPrecision::Snorm8, TexelPrecision::F32);
     let scalar = ResidualLayout::Scalar;
-    for k in [0, 1, 5, 9, 12, 13] {
+    for k in [0, 1, 5, 9, 12, 13, 14, 29] {
         check_spmm_in(scalar, &o, sq16, GpuBasis::Stored, k, 4, false);
     }
-    check_spmm_in(scalar, &o, sq16, GpuBasis::Stored, 16, 7, false);
+    check_spmm_in(scalar, &o, sq8, GpuBasis::Stored, 18, 4, false);
+    check_spmm_in(scalar, &o, sq8, GpuBasis::Stored, 30, 7, false);
     check_spmm_in(scalar, &o, s8, GpuBasis::Stored, 12, 4, false);
     check_spmm_in(scalar, &o, F16, GpuBasis::Stored, 12, 4, false);
     check_spmm_in(scalar, &o, F32, GpuBasis::Snorm8, 6, 4, false);

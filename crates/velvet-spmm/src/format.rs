@@ -1,4 +1,4 @@
-//! The `.spmm` file format (version 3; versions 1 and 2 are read too), byte-exact description in
+//! The `.spmm` file format (version 4; versions 1 to 3 are read too), byte-exact description in
 //! `docs/FORMATS.md`.
 //!
 //! Little-endian. An 80-byte header (magic, version, the precisions of the residual bases and
@@ -7,8 +7,10 @@
 //! sections each starting at a multiple of 8 bytes (zero padding): metadata JSON, view angles,
 //! light angles, dictionary sizes, dictionary lobes, residual basis scales (snorm8 only),
 //! residual bases (f32, f16 or snorm8 codes), cluster ids, lobe counts, lobe indices, lobe
-//! weights and residual coefficients (f32 or f16); then a CRC-32 of every byte before it.
-//! Version 2 is version 3 restricted to the RGB residual layout (header byte 14 zero). Version
+//! weights and residual coefficients (f32, f16, or per texel an exponent byte and 8-bit codes);
+//! then a CRC-32 of every byte before it. Version 3 is version 4 without the 8-bit coefficients
+//! (per-texel precision tag 2). Version 2 is version 3 restricted to the RGB residual layout
+//! (header byte 14 zero). Version
 //! 1 is version 2 restricted to f32 or f16 bases and f32 per-texel data, its flags word (bit 0:
 //! f16 bases) read as the two precision tags.
 //!
@@ -28,14 +30,15 @@ use velvet_btf::sampling::MAX_DIRECTIONS;
 use crate::error::{Result, SpmmError};
 use crate::model::{
     BasisPrecision, MAX_CLUSTERS, MAX_COMPONENTS, MAX_DICTIONARY_LOBES, MAX_TEXEL_LOBES,
-    MAX_TEXELS, ResidualLayout, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision,
+    MAX_TEXELS, ResidualLayout, Spmm, SpmmCluster, SpmmMeta, SpmmParts, TexelPrecision, q8_decode,
+    q8_encode,
 };
 use crate::snorm8;
 
 /// The first 8 bytes of every `.spmm` file.
 pub const MAGIC: &[u8; 8] = b"VSPMM\r\n\x1a";
 /// The format version this module writes (it reads [`OLDEST_VERSION`] to this one).
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 /// The oldest format version this module reads.
 pub const OLDEST_VERSION: u32 = 1;
 /// Bytes of the fixed header.
@@ -91,6 +94,7 @@ pub fn texel_tag(p: TexelPrecision) -> u8 {
     match p {
         TexelPrecision::F32 => 0,
         TexelPrecision::F16 => 1,
+        TexelPrecision::Q8 => 2,
     }
 }
 
@@ -99,6 +103,7 @@ pub fn texel_from_tag(tag: u8) -> Option<TexelPrecision> {
     match tag {
         0 => Some(TexelPrecision::F32),
         1 => Some(TexelPrecision::F16),
+        2 => Some(TexelPrecision::Q8),
         _ => None,
     }
 }
@@ -213,7 +218,9 @@ impl Layout {
         let lobe_counts = section(Some(texels))?;
         let lobe_indices = section(texel_lobes.checked_mul(2))?;
         let lobe_weights = section(texel_lobes.checked_mul(3 * tb))?;
-        let coefficients = section(texels.checked_mul(per_texel)?.checked_mul(tb))?;
+        let coefficients = section(
+            texels.checked_mul(texel_precision.coefficient_bytes(per_texel as usize) as u64),
+        )?;
         let crc = at;
         let file_bytes = crc.checked_add(4)?;
         Some(Layout {
@@ -312,11 +319,14 @@ fn put_f32(b: &mut Vec<u8>, x: f32) {
     b.extend_from_slice(&x.to_le_bytes());
 }
 
-/// `x` as stored at texel precision `p` (f32, or the f16 it holds exactly).
+/// A lobe weight or (f32 and f16) coefficient `x` as stored at texel precision `p` (f32, or the
+/// f16 it holds exactly).
 fn put_texel(b: &mut Vec<u8>, p: TexelPrecision, x: f32) {
     match p {
         TexelPrecision::F32 => put_f32(b, x),
-        TexelPrecision::F16 => b.extend_from_slice(&f16::from_f32(x).to_le_bytes()),
+        TexelPrecision::F16 | TexelPrecision::Q8 => {
+            b.extend_from_slice(&f16::from_f32(x).to_le_bytes())
+        }
     }
 }
 
@@ -423,7 +433,17 @@ pub fn to_bytes(spmm: &Spmm) -> Result<Vec<u8>> {
     let tp = l.texel_precision;
     spmm.lobe_weights().iter().flatten().for_each(|&x| put_texel(&mut b, tp, x));
     pad_to(&mut b, l.coefficients);
-    spmm.all_coefficients().iter().for_each(|&x| put_texel(&mut b, tp, x));
+    if tp == TexelPrecision::Q8 {
+        // The model holds the decoded values: encoding them gives back the codes.
+        let mut codes = Vec::new();
+        for row in spmm.all_coefficients().chunks(l.coefficients_per_texel().max(1) as usize) {
+            let e = q8_encode(row, &mut codes);
+            b.push(e as i8 as u8);
+            b.extend(codes.iter().map(|&q| q as u8));
+        }
+    } else {
+        spmm.all_coefficients().iter().for_each(|&x| put_texel(&mut b, tp, x));
+    }
     pad_to(&mut b, l.crc);
     let crc = crc32fast::hash(&b);
     put_u32(&mut b, crc);
@@ -497,7 +517,7 @@ impl Cursor<'_> {
     fn finite_texel(&self, at: u64, p: TexelPrecision, what: impl Fn() -> String) -> Result<f32> {
         let x = match p {
             TexelPrecision::F32 => self.f32(at),
-            TexelPrecision::F16 => f16::from_bits(self.u16(at)).to_f32(),
+            TexelPrecision::F16 | TexelPrecision::Q8 => f16::from_bits(self.u16(at)).to_f32(),
         };
         if x.is_finite() {
             Ok(x)
@@ -552,8 +572,10 @@ fn parse_header(path: &Path, h: &[u8], len: u64) -> Result<Layout> {
             )
         })?;
         let t = c.slice(13, 1)[0];
-        let tp = texel_from_tag(t).ok_or_else(|| {
-            c.err(13, format!("unknown per-texel precision tag {t} (expected 0 f32 or 1 f16)"))
+        let tp = texel_from_tag(t).filter(|&p| version >= 4 || p != TexelPrecision::Q8);
+        let tp = tp.ok_or_else(|| {
+            let known = if version >= 4 { "0 f32, 1 f16 or 2 q8" } else { "0 f32 or 1 f16" };
+            c.err(13, format!("unknown per-texel precision tag {t} (version {version}: {known})"))
         })?;
         let r = c.slice(14, 1)[0];
         if version == 2 && r != 0 {
@@ -907,13 +929,43 @@ fn from_bytes_checked(path: &Path, bytes: &[u8], l: Layout) -> Result<Spmm> {
     }
     c.zeros(l.lobe_indices + 2 * l.texel_lobes, l.lobe_weights)?;
     c.zeros(l.lobe_weights + 3 * tb * l.texel_lobes, l.coefficients)?;
-    let n_coef = texels * l.coefficients_per_texel() as usize;
+    let per_texel = l.coefficients_per_texel() as usize;
+    let n_coef = texels * per_texel;
     let mut coefficients = Vec::with_capacity(n_coef);
-    for i in 0..n_coef as u64 {
-        let o = l.coefficients + tb * i;
-        coefficients.push(c.finite_texel(o, tp, || format!("residual coefficient {i}"))?);
+    if tp == TexelPrecision::Q8 {
+        let record = tp.coefficient_bytes(per_texel) as u64;
+        for t in 0..if per_texel == 0 { 0 } else { texels as u64 } {
+            let o = l.coefficients + record * t;
+            let e = c.slice(o, 1)[0] as i8 as i32;
+            let codes = c.slice(o + 1, per_texel);
+            if let Some(j) = codes.iter().position(|&q| q == 0x80) {
+                return Err(c.err(
+                    o + 1 + j as u64,
+                    format!("texel {t}: residual coefficient code -128 (codes are -127 to 127)"),
+                ));
+            }
+            let largest = codes.iter().map(|&q| (q as i8).unsigned_abs()).max().unwrap_or(0);
+            // The exponent is the smallest that reaches the row: the largest code is 64 or more
+            // unless the exponent is the lowest.
+            if !(-126..=122).contains(&e) || (e > -126 && largest < 64) {
+                return Err(c.err(
+                    o,
+                    format!(
+                        "texel {t}: coefficient exponent {e} (expected -126 to 122, and above \
+                         -126 only with a code of magnitude 64 or more; largest {largest})"
+                    ),
+                ));
+            }
+            coefficients.extend(codes.iter().map(|&q| q8_decode(q as i8, e)));
+        }
+        c.zeros(l.coefficients + record * texels as u64, l.crc)?;
+    } else {
+        for i in 0..n_coef as u64 {
+            let o = l.coefficients + tb * i;
+            coefficients.push(c.finite_texel(o, tp, || format!("residual coefficient {i}"))?);
+        }
+        c.zeros(l.coefficients + tb * n_coef as u64, l.crc)?;
     }
-    c.zeros(l.coefficients + tb * n_coef as u64, l.crc)?;
 
     let mut clusters = Vec::with_capacity(l.n_clusters as usize);
     let mut start = 0;
@@ -962,7 +1014,7 @@ mod tests {
         Spmm::from_parts(p).unwrap()
     }
 
-    const ALL_PRECISIONS: [(BasisPrecision, TexelPrecision); 8] = [
+    const ALL_PRECISIONS: [(BasisPrecision, TexelPrecision); 10] = [
         (BasisPrecision::F16, TexelPrecision::F32),
         (BasisPrecision::F32, TexelPrecision::F32),
         (BasisPrecision::Snorm8, TexelPrecision::F32),
@@ -971,6 +1023,8 @@ mod tests {
         (BasisPrecision::F32, TexelPrecision::F16),
         (BasisPrecision::Snorm8, TexelPrecision::F16),
         (BasisPrecision::Snorm8Sq, TexelPrecision::F16),
+        (BasisPrecision::Snorm8Sq, TexelPrecision::Q8),
+        (BasisPrecision::F32, TexelPrecision::Q8),
     ];
 
     /// Recompute the header and file checksums after a deliberate corruption.
@@ -1058,19 +1112,19 @@ mod tests {
         let (off, msg) = format_error(from_bytes("x", &x));
         assert_eq!(off, 0);
         assert!(msg.contains("not an .spmm file"), "{msg}");
-        for version in [0u8, 4, 200] {
+        for version in [0u8, 5, 200] {
             let mut x = b.clone();
             x[8] = version;
             fix_crcs(&mut x);
             let (off, msg) = format_error(from_bytes("x", &x));
             assert_eq!(off, 8, "{msg}");
-            assert!(msg.contains("reads 1 to 3"), "{msg}");
+            assert!(msg.contains("reads 1 to 4"), "{msg}");
         }
         // Unknown basis, texel precision and layout tags, non-zero reserved bytes.
         for (at, value, expect, what) in [
             (12, 4u8, 12, "basis precision tag 4"),
             (12, 255, 12, "basis precision tag 255"),
-            (13, 2, 13, "per-texel precision tag 2"),
+            (13, 3, 13, "per-texel precision tag 3"),
             (14, 2, 14, "residual layout tag 2"),
             (15, 0x80, 15, "reserved"),
         ] {
@@ -1082,7 +1136,7 @@ mod tests {
             assert!(msg.contains(what), "{msg}");
         }
         // A tag that changes the layout: the counts then need another length.
-        for (at, value) in [(12, 2u8), (12, 0), (13, 1), (14, 1)] {
+        for (at, value) in [(12, 2u8), (12, 0), (13, 1), (13, 2), (14, 1)] {
             let mut x = b.clone();
             x[at] = value;
             fix_crcs(&mut x);
@@ -1103,6 +1157,18 @@ mod tests {
         let (off, msg) = format_error(from_bytes("x", &x));
         assert_eq!(off, 14, "{msg}");
         assert!(msg.contains("version 2"), "{msg}");
+        // Version 3 is version 4 without 8-bit coefficients.
+        let mut x = b.clone();
+        x[8] = 3;
+        fix_crcs(&mut x);
+        assert_eq!(from_bytes("x", &x).unwrap(), model(BasisPrecision::F16));
+        let q8 = model_with(BasisPrecision::F16, TexelPrecision::Q8);
+        let mut x = to_bytes(&q8).unwrap();
+        x[8] = 3;
+        fix_crcs(&mut x);
+        let (off, msg) = format_error(from_bytes("x", &x));
+        assert_eq!(off, 13, "{msg}");
+        assert!(msg.contains("per-texel precision tag 2 (version 3"), "{msg}");
         let mut x = b;
         x[30] ^= 1; // header checksum catches an unfixed header change
         assert_eq!(format_error(from_bytes("x", &x)).0, 72);
@@ -1155,6 +1221,7 @@ mod tests {
             (BasisPrecision::F16, TexelPrecision::F32),
             (BasisPrecision::Snorm8, TexelPrecision::F16),
             (BasisPrecision::Snorm8Sq, TexelPrecision::F16),
+            (BasisPrecision::Snorm8Sq, TexelPrecision::Q8),
         ] {
             let b = to_bytes(&model_with(precision, texel)).unwrap();
             let l = layout_of(&b);
@@ -1380,6 +1447,50 @@ mod tests {
             assert_eq!(off, at, "{msg}");
         }
         assert_eq!(l.coefficients - l.lobe_weights, pad8(6 * l.texel_lobes).unwrap());
+    }
+
+    #[test]
+    fn bad_8_bit_coefficients_are_reported_at_their_offset() {
+        let m = model_with(BasisPrecision::Snorm8Sq, TexelPrecision::Q8);
+        let b = to_bytes(&m).unwrap();
+        let l = layout_of(&b);
+        let record = 2 + 1; // 2 RGB components: an exponent byte and 2 codes a texel
+        assert_eq!(l.crc - l.coefficients, pad8(15 * record).unwrap());
+        // Texel 3's record.
+        let at = l.coefficients as usize + 3 * record as usize;
+        let e = b[at] as i8;
+        let codes = [b[at + 1] as i8, b[at + 2] as i8];
+        assert!(e > -126 && e < 122, "{e}");
+        assert!(codes.iter().any(|q| q.unsigned_abs() >= 64), "{codes:?}");
+        // The decoded values are those of the codes.
+        let back = from_bytes("x", &b).unwrap();
+        for j in 0..2 {
+            assert_eq!(back.coefficients(3)[j], codes[j] as f32 * (e as f32).exp2());
+        }
+        let halved = |x: &mut Vec<u8>| {
+            // The same values with one more in the exponent, where the codes are even: not the
+            // smallest exponent, so not the stored form.
+            x[at] = (e + 1) as u8;
+            x[at + 1] = (codes[0] / 2) as u8;
+            x[at + 2] = (codes[1] / 2) as u8;
+        };
+        let cases: [(usize, Option<u8>, &str); 4] = [
+            (at + 1, Some(0x80), "code -128"),
+            (at, Some(123), "exponent 123"),
+            (at, Some((-127i8) as u8), "exponent -127"),
+            (at, None, "largest"),
+        ];
+        for (off, value, what) in cases {
+            let mut x = b.clone();
+            match value {
+                Some(v) => x[off] = v,
+                None => halved(&mut x),
+            }
+            fix_crcs(&mut x);
+            let (o, msg) = format_error(from_bytes("x", &x));
+            assert_eq!(o, off as u64, "{what}: {msg}");
+            assert!(msg.contains(what) && msg.contains("texel 3"), "{what}: {msg}");
+        }
     }
 
     #[test]

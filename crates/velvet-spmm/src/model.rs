@@ -184,40 +184,141 @@ pub enum TexelPrecision {
     /// IEEE binary16: half the bytes; the values held in memory are exactly representable in
     /// f16 (rounded to nearest even when the model is built), so a file round trip is exact.
     F16,
+    /// Lobe weights in f16; each texel's residual coefficients as 8-bit codes `q` in -127..=127
+    /// times one power-of-two scale `2^e` per texel ([`q8_exponent`]), so `A` coefficients take
+    /// `A + 1` bytes instead of `2 A`. The values held in memory are `q 2^e` exactly.
+    Q8,
+}
+
+/// The smallest exponent of the 8-bit coefficient codes that `2^e * 127` reaches (the largest
+/// magnitude of a texel's finite coefficients), at least -126 (2^e stays a normal f32):
+/// -126 for a row of zeros, at most 122 (finite values are below 2^128).
+pub fn q8_exponent(max_abs: f32) -> i32 {
+    let reach = |e: i32| 127.0 * (e as f64).exp2() >= max_abs as f64;
+    if reach(-126) {
+        return -126;
+    }
+    let mut e = ((max_abs as f64 / 127.0).log2().ceil() as i32).clamp(-126, 127);
+    while e > -126 && reach(e - 1) {
+        e -= 1;
+    }
+    while !reach(e) {
+        e += 1;
+    }
+    e
+}
+
+/// `2^e` as an f32, for `e` in -126..=127.
+fn pow2(e: i32) -> f32 {
+    f32::from_bits(((e + 127) as u32) << 23)
+}
+
+/// The 8-bit codes and the exponent of a row of finite coefficients: `q_i = round(a_i / 2^e)`
+/// with `e = q8_exponent(max |a_i|)`, so |q_i| <= 127.
+pub fn q8_encode(row: &[f32], codes: &mut Vec<i8>) -> i32 {
+    let e = q8_exponent(row.iter().fold(0f32, |m, &x| m.max(x.abs())));
+    let inv = pow2(-e);
+    codes.clear();
+    codes.extend(row.iter().map(|&x| (x * inv).round().clamp(-127.0, 127.0) as i8));
+    e
+}
+
+/// The coefficient `q 2^e` of a code.
+#[inline]
+pub fn q8_decode(q: i8, e: i32) -> f32 {
+    q as f32 * pow2(e)
 }
 
 impl TexelPrecision {
-    /// Bytes per stored value.
+    /// Bytes per stored lobe weight value (and per coefficient for f32 and f16).
     pub fn bytes(self) -> usize {
         match self {
             TexelPrecision::F32 => 4,
-            TexelPrecision::F16 => 2,
+            TexelPrecision::F16 | TexelPrecision::Q8 => 2,
         }
     }
 
-    /// Lower-case name (`f32`, `f16`).
+    /// Bytes of one texel's `n` residual coefficients: `n` values, plus the exponent byte for
+    /// [`TexelPrecision::Q8`] (none when `n` is 0).
+    pub fn coefficient_bytes(self, n: usize) -> usize {
+        match self {
+            TexelPrecision::Q8 => {
+                if n == 0 {
+                    0
+                } else {
+                    n + 1
+                }
+            }
+            p => n * p.bytes(),
+        }
+    }
+
+    /// Lower-case name (`f32`, `f16`, `q8`).
     pub fn name(self) -> &'static str {
         match self {
             TexelPrecision::F32 => "f32",
             TexelPrecision::F16 => "f16",
+            TexelPrecision::Q8 => "q8",
         }
     }
 
-    /// The largest finite value (`f32::MAX`, or 65504 for f16).
+    /// What is stored, in words: `f16 lobe weights and residual coefficients`, or for q8 `f16
+    /// lobe weights, 8-bit residual coefficients (a power-of-two scale per texel)`.
+    pub fn describe(self) -> &'static str {
+        match self {
+            TexelPrecision::F32 => "f32 lobe weights and residual coefficients",
+            TexelPrecision::F16 => "f16 lobe weights and residual coefficients",
+            TexelPrecision::Q8 => {
+                "f16 lobe weights, 8-bit residual coefficients (a power-of-two scale per texel)"
+            }
+        }
+    }
+
+    /// The largest finite lobe weight (`f32::MAX`, or 65504 for f16 and q8).
     pub fn max(self) -> f32 {
         match self {
             TexelPrecision::F32 => f32::MAX,
-            TexelPrecision::F16 => f16::MAX.to_f32(),
+            TexelPrecision::F16 | TexelPrecision::Q8 => f16::MAX.to_f32(),
         }
     }
 
-    /// Round `x` to this precision (identity for f32; values beyond the f16 range become
-    /// infinite, which validation rejects).
+    /// The largest finite residual coefficient (65504 for f16, `f32::MAX` otherwise).
+    pub fn coefficient_max(self) -> f32 {
+        match self {
+            TexelPrecision::F16 => f16::MAX.to_f32(),
+            TexelPrecision::F32 | TexelPrecision::Q8 => f32::MAX,
+        }
+    }
+
+    /// Round a lobe weight `x` to this precision (identity for f32; values beyond the f16
+    /// range become infinite, which validation rejects).
     #[inline]
     pub fn round(self, x: f32) -> f32 {
         match self {
             TexelPrecision::F32 => x,
-            TexelPrecision::F16 => f16::from_f32(x).to_f32(),
+            TexelPrecision::F16 | TexelPrecision::Q8 => f16::from_f32(x).to_f32(),
+        }
+    }
+
+    /// Round one texel's residual coefficients to this precision: per value for f32 and f16,
+    /// to the 8-bit codes of the row for q8 (rows with non-finite values are left alone, for
+    /// validation to report). Rounding a rounded row changes nothing.
+    pub fn round_coefficients(self, row: &mut [f32]) {
+        match self {
+            TexelPrecision::Q8 => {
+                if row.iter().all(|x| x.is_finite()) {
+                    let mut codes = Vec::with_capacity(row.len());
+                    let e = q8_encode(row, &mut codes);
+                    for (x, &q) in row.iter_mut().zip(&codes) {
+                        *x = q8_decode(q, e);
+                    }
+                }
+            }
+            p => {
+                for x in row {
+                    *x = p.round(*x);
+                }
+            }
         }
     }
 }
@@ -225,14 +326,15 @@ impl TexelPrecision {
 impl std::str::FromStr for TexelPrecision {
     type Err = SpmmError;
 
-    /// `f32` or `f16`.
+    /// `f32`, `f16` or `q8`.
     fn from_str(s: &str) -> Result<TexelPrecision> {
         match s {
             "f32" => Ok(TexelPrecision::F32),
             "f16" => Ok(TexelPrecision::F16),
-            other => {
-                Err(SpmmError::invalid(format!("texel precision `{other}`: expected f16 or f32")))
-            }
+            "q8" => Ok(TexelPrecision::Q8),
+            other => Err(SpmmError::invalid(format!(
+                "texel precision `{other}`: expected f16, f32 or q8"
+            ))),
         }
     }
 }
@@ -606,9 +708,10 @@ impl Spmm {
                 texel_precision.name()
             )));
         }
-        if let Some(i) = coefficients.iter().position(|x| x.abs() > max) {
+        let cmax = texel_precision.coefficient_max();
+        if let Some(i) = coefficients.iter().position(|x| x.abs() > cmax) {
             return Err(SpmmError::invalid(format!(
-                "residual coefficient {i} = {} is outside the {} range (at most {max} in \
+                "residual coefficient {i} = {} is outside the {} range (at most {cmax} in \
                  magnitude)",
                 coefficients[i],
                 texel_precision.name()
@@ -617,8 +720,8 @@ impl Spmm {
         for w in lobe_weights.iter_mut().flatten() {
             *w = texel_precision.round(*w);
         }
-        for a in coefficients.iter_mut() {
-            *a = texel_precision.round(*a);
+        for row in coefficients.chunks_mut(per_texel.max(1)) {
+            texel_precision.round_coefficients(row);
         }
         let n_clusters = dictionary_offsets.len() - 1;
         let spmm = Spmm {
@@ -744,12 +847,20 @@ impl Spmm {
                 tp.name()
             )));
         }
-        if let Some(i) = self.coefficients.iter().position(|&x| unrepresentable(x)) {
-            return Err(SpmmError::invalid(format!(
-                "residual coefficient {i} = {} is not representable in {}",
-                self.coefficients[i],
-                tp.name()
-            )));
+        let per_texel = self.coefficients_per_texel().max(1);
+        let mut rounded = Vec::with_capacity(per_texel);
+        for (t, row) in self.coefficients.chunks(per_texel).enumerate() {
+            rounded.clear();
+            rounded.extend_from_slice(row);
+            tp.round_coefficients(&mut rounded);
+            if let Some(j) = (0..row.len()).find(|&j| row[j].is_finite() && rounded[j] != row[j]) {
+                let i = t * per_texel + j;
+                return Err(SpmmError::invalid(format!(
+                    "residual coefficient {i} = {} is not representable in {}",
+                    self.coefficients[i],
+                    tp.name()
+                )));
+            }
         }
         for t in 0..texels {
             let c = self.cluster_ids[t] as usize;
@@ -1509,6 +1620,92 @@ mod tests {
             // Below the horizon the model is 0.
             assert_eq!(m.eval(&interp, 0, Vec3::new(0.0, 0.6, -0.8), Vec3::Z, Some(3)), [0.0; 3]);
         }
+    }
+
+    #[test]
+    fn q8_exponent_is_the_smallest_that_reaches_the_row() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(8);
+        let reach = |e: i32, m: f32| 127.0 * 2f64.powi(e) >= m as f64;
+        let mut cases = vec![0.0, f32::MIN_POSITIVE, 1e-38, 127.0, 127.0001, 63.5, 1.0, f32::MAX];
+        cases.extend((0..2000).map(|_| 2f32.powf(rng.random_range(-140.0..127.0))));
+        for m in cases {
+            let e = q8_exponent(m);
+            assert!((-126..=122).contains(&e), "{m}: {e}");
+            assert!(reach(e, m), "{m}: {e}");
+            assert!(e == -126 || !reach(e - 1, m), "{m}: {e}");
+        }
+        assert_eq!((q8_exponent(127.0), q8_exponent(127.5), q8_exponent(0.0)), (0, 1, -126));
+    }
+
+    #[test]
+    fn q8_coefficients_round_to_their_codes_once() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
+        let q8 = TexelPrecision::Q8;
+        for trial in 0..500 {
+            let n = rng.random_range(1..40);
+            let scale = 2f32.powf(rng.random_range(-135.0..100.0));
+            let mut row: Vec<f32> =
+                (0..n).map(|_| rng.random_range(-1.0f32..1.0) * scale).collect();
+            if trial % 50 == 0 {
+                row.iter_mut().for_each(|x| *x = 0.0);
+            }
+            let m = row.iter().fold(0f32, |a, x| a.max(x.abs()));
+            let e = q8_exponent(m);
+            let mut r = row.clone();
+            q8.round_coefficients(&mut r);
+            for (a, b) in row.iter().zip(&r) {
+                // Within half a step of the codes' scale, and the largest code reaches 64.
+                assert!((a - b).abs() as f64 <= 0.5 * 2f64.powi(e), "{a} -> {b} (e {e})");
+                assert_eq!(b / 2f32.powi(e), (b / 2f32.powi(e)).round());
+            }
+            if e > -126 {
+                assert!(r.iter().any(|x| (x / 2f32.powi(e)).abs() >= 64.0), "{row:?} -> {r:?}");
+            }
+            let mut again = r.clone();
+            q8.round_coefficients(&mut again);
+            assert_eq!(
+                again.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                r.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                "{row:?}"
+            );
+        }
+        // Rows with a non-finite value are left for validation to report.
+        let mut bad = vec![1.0, f32::NAN];
+        q8.round_coefficients(&mut bad);
+        assert_eq!(bad[0], 1.0);
+        assert_eq!(q8.coefficient_bytes(6), 7);
+        assert_eq!(q8.coefficient_bytes(0), 0);
+        assert_eq!("q8".parse::<TexelPrecision>().unwrap(), q8);
+    }
+
+    #[test]
+    fn q8_models_hold_their_codes() {
+        let mut parts = model().into_parts();
+        parts.texel_precision = TexelPrecision::Q8;
+        let before = parts.coefficients.clone();
+        let k = parts.components;
+        let mut m = Spmm::from_parts(parts).unwrap();
+        for t in 0..m.texel_count() {
+            let row = m.coefficients(t);
+            let e =
+                q8_exponent(before[t * k..(t + 1) * k].iter().fold(0f32, |a, x| a.max(x.abs())));
+            for (a, b) in before[t * k..(t + 1) * k].iter().zip(row) {
+                assert!((a - b).abs() <= 0.5 * 2f32.powi(e), "{a} {b}");
+            }
+        }
+        // Lobe weights are f16.
+        for w in m.lobe_weights().iter().flatten() {
+            assert_eq!(half::f16::from_f32(*w).to_f32(), *w);
+        }
+        m.validate().unwrap();
+        // A value between two codes is not representable.
+        let row = m.coefficients_mut(2);
+        let j = (0..row.len()).max_by(|&a, &b| row[a].abs().total_cmp(&row[b].abs())).unwrap();
+        row[j] *= 1.0 + 1.0 / 300.0;
+        let e = m.validate().unwrap_err().to_string();
+        assert!(e.contains("not representable in q8"), "{e}");
     }
 
     #[test]

@@ -178,7 +178,17 @@ fn fit_with_an_8bit_basis_and_f16_texel_data() {
     let q = std::fs::read(d.join("q.spmm")).unwrap();
     assert_eq!((q[12], a[12]), (3, 2), "basis precision tags");
     let e = fails(&["fit", "l.vbtf", "--texel-precision", "u8", "-o", "x.spmm"], d);
-    assert!(e.contains("--texel-precision") && e.contains("expected f16 or f32"), "{e}");
+    assert!(e.contains("--texel-precision") && e.contains("expected f16, f32 or q8"), "{e}");
+    // 8-bit coefficients (the default): another per-texel tag, 3 K + 1 bytes of coefficients
+    // a texel instead of 6 K.
+    let mut q8 = fit;
+    (q8[9], q8[11]) = ("q8", "c8.spmm");
+    ok(&q8, d);
+    let info = ok(&["info", "c8.spmm"], d);
+    assert!(info.contains("f16 lobe weights, 8-bit residual coefficients"), "{info}");
+    let c8 = std::fs::read(d.join("c8.spmm")).unwrap();
+    assert_eq!((c8[13], a[13]), (2, 1), "per-texel precision tags");
+    assert!(c8.len() < a.len(), "q8 {} vs f16 {} bytes", c8.len(), a.len());
     // RGB components: the other layout tag, K coefficients per texel instead of 3 K.
     let mut rgb_fit = fit.to_vec();
     rgb_fit[11] = "r.spmm";

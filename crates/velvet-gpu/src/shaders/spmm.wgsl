@@ -352,37 +352,42 @@ fn scalar_pair_words(m: Material) -> u32 {
     return (((3u + m.components + 3u) / 4u) + 3u) & ~3u;
 }
 
-// Components the scalar taps read in one 16-byte load (`layout::SCALAR_FAST_COMPONENTS`).
-const SCALAR_FAST_COMPONENTS: u32 = 13u;
+// Components the scalar taps read in at most two 16-byte loads a pair
+// (`layout::SCALAR_FAST_COMPONENTS`).
+const SCALAR_FAST_COMPONENTS: u32 = 29u;
 
-// Coefficient `j` (RGB) of the scalar layout from the three 16-byte groups of coefficient
-// words that hold it (component-major, channel-minor: word 3 j + channel; the groups of
-// components 4 i to 4 i + 3 are words 12 i to 12 i + 11). Written out so that everything stays
-// in registers.
-fn scalar_coeff(q0: vec4f, q1: vec4f, q2: vec4f, j: u32) -> vec3f {
-    switch (j % 4u) {
-        case 0u: {
-            return q0.xyz;
-        }
-        case 1u: {
-            return vec3f(q0.w, q1.x, q1.y);
-        }
-        case 2u: {
-            return vec3f(q1.z, q1.w, q2.x);
-        }
-        default: {
-            return q2.yzw;
-        }
+// Components 4 g to 4 g + 3 (those below `kk`) of the scalar layout, weighted by the texel's
+// RGB coefficients: `sums` holds the 4 components' code sums over the taps. The coefficient
+// words are component-major, channel-minor (word 3 j + channel), so the group's are the 12
+// words from 12 g, read 16 bytes at a time as far as `kk` needs them; a word past `kk` may
+// hold the next component's coefficient, so those components are selected away.
+fn scalar_group(coeff_base: u32, g: u32, kk: u32, sums: vec4f) -> vec3f {
+    let j0 = 4u * g;
+    let base = coeff_base + 12u * g;
+    let qa = hf4(base);
+    var qb = vec4f(0.0);
+    var qc = vec4f(0.0);
+    if (kk > j0 + 1u) {
+        qb = hf4(base + 4u);
     }
+    if (kk > j0 + 2u) {
+        qc = hf4(base + 8u);
+    }
+    var s = qa.xyz * sums.x;
+    s += select(vec3f(0.0), vec3f(qa.w, qb.x, qb.y) * sums.y, kk > j0 + 1u);
+    s += select(vec3f(0.0), vec3f(qb.z, qb.w, qc.x) * sums.z, kk > j0 + 2u);
+    s += select(vec3f(0.0), qc.yzw * sums.w, kk > j0 + 3u);
+    return s;
 }
 
 // The scalar-layout residual interpolated with the 9 taps, first `k_limit` components
 // (clamped to K). Linear in the taps: each component's code is summed over the taps with the
-// taps' weights first (one 16-byte load a tap: the mean's 3 codes and up to 13 components, in
-// `b0` = (mean, component 0), `b1`..`b3` = components 1 to 12), then weighted by the texel's
-// RGB coefficients (which carry their components' scales) and the mean by its scale; the
-// curve's 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read
-// byte by byte (`hsnorm8`).
+// taps' weights first (a pair's first 16 bytes hold the mean's 3 codes and components 0 to 12,
+// in `b0` = (mean, component 0) and `b1`..`b3` = components 1 to 12; its second 16 bytes,
+// read only from K = 14, components 13 to 28 in `b4`..`b7`), then weighted by the texel's RGB
+// coefficients (which carry their components' scales) and the mean by its scale; the curve's
+// 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read byte by
+// byte (`hsnorm8`).
 fn spmm_residual_scalar(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f {
     let kk = min(k_limit, m.components);
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
@@ -421,6 +426,10 @@ fn spmm_residual_scalar(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -
     var b1 = vec4f(0.0);
     var b2 = vec4f(0.0);
     var b3 = vec4f(0.0);
+    var b4 = vec4f(0.0);
+    var b5 = vec4f(0.0);
+    var b6 = vec4f(0.0);
+    var b7 = vec4f(0.0);
     for (var va = 0u; va < 3u; va++) {
         for (var lb = 0u; lb < 3u; lb++) {
             let w = h.vw.w[va] * lw.w[lb];
@@ -439,65 +448,47 @@ fn spmm_residual_scalar(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -
             if (kk > 9u) {
                 b3 += w * codes8x4(q.w, square);
             }
+            if (kk > 13u) {
+                let r = hw4(pair_base + 4u);
+                b4 += w * codes8x4(r.x, square);
+                if (kk > 17u) {
+                    b5 += w * codes8x4(r.y, square);
+                }
+                if (kk > 21u) {
+                    b6 += w * codes8x4(r.z, square);
+                }
+                if (kk > 25u) {
+                    b7 += w * codes8x4(r.w, square);
+                }
+            }
         }
     }
     let code_scale = select(1.0 / 127.0, 1.0 / 16129.0, square);
-    // The coefficient words, 16 bytes at a time, as far as kk needs them.
-    var q0 = vec4f(0.0);
-    var q1 = vec4f(0.0);
-    var q2 = vec4f(0.0);
-    var q3 = vec4f(0.0);
-    var q4 = vec4f(0.0);
-    var q5 = vec4f(0.0);
-    var q6 = vec4f(0.0);
-    var q7 = vec4f(0.0);
-    var q8 = vec4f(0.0);
-    var q9 = vec4f(0.0);
+    var s = h.mean * b0.xyz;
     if (kk > 0u) {
-        q0 = hf4(coeff_base);
-    }
-    if (kk > 1u) {
-        q1 = hf4(coeff_base + 4u);
-    }
-    if (kk > 2u) {
-        q2 = hf4(coeff_base + 8u);
+        s += scalar_group(coeff_base, 0u, kk, vec4f(b0.w, b1.xyz));
     }
     if (kk > 4u) {
-        q3 = hf4(coeff_base + 12u);
-    }
-    if (kk > 5u) {
-        q4 = hf4(coeff_base + 16u);
-    }
-    if (kk > 6u) {
-        q5 = hf4(coeff_base + 20u);
+        s += scalar_group(coeff_base, 1u, kk, vec4f(b1.w, b2.xyz));
     }
     if (kk > 8u) {
-        q6 = hf4(coeff_base + 24u);
-    }
-    if (kk > 9u) {
-        q7 = hf4(coeff_base + 28u);
-    }
-    if (kk > 10u) {
-        q8 = hf4(coeff_base + 32u);
+        s += scalar_group(coeff_base, 2u, kk, vec4f(b2.w, b3.xyz));
     }
     if (kk > 12u) {
-        q9 = hf4(coeff_base + 36u);
+        s += scalar_group(coeff_base, 3u, kk, vec4f(b3.w, b4.xyz));
     }
-    // Components from kk on are left out (a loaded word may hold the next one's coefficient).
-    var s = h.mean * b0.xyz;
-    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 0u) * b0.w, kk > 0u);
-    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 1u) * b1.x, kk > 1u);
-    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 2u) * b1.y, kk > 2u);
-    s += select(vec3f(0.0), scalar_coeff(q0, q1, q2, 3u) * b1.z, kk > 3u);
-    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 4u) * b1.w, kk > 4u);
-    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 5u) * b2.x, kk > 5u);
-    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 6u) * b2.y, kk > 6u);
-    s += select(vec3f(0.0), scalar_coeff(q3, q4, q5, 7u) * b2.z, kk > 7u);
-    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 8u) * b2.w, kk > 8u);
-    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 9u) * b3.x, kk > 9u);
-    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 10u) * b3.y, kk > 10u);
-    s += select(vec3f(0.0), scalar_coeff(q6, q7, q8, 11u) * b3.z, kk > 11u);
-    s += select(vec3f(0.0), scalar_coeff(q9, q9, q9, 12u) * b3.w, kk > 12u);
+    if (kk > 16u) {
+        s += scalar_group(coeff_base, 4u, kk, vec4f(b4.w, b5.xyz));
+    }
+    if (kk > 20u) {
+        s += scalar_group(coeff_base, 5u, kk, vec4f(b5.w, b6.xyz));
+    }
+    if (kk > 24u) {
+        s += scalar_group(coeff_base, 6u, kk, vec4f(b6.w, b7.xyz));
+    }
+    if (kk > 28u) {
+        s += scalar_group(coeff_base, 7u, kk, vec4f(b7.w, 0.0, 0.0, 0.0));
+    }
     return s * code_scale;
 }
 

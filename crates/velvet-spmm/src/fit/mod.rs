@@ -102,7 +102,7 @@ pub const LUMINANCE: [f32; 3] = [0.2126, 0.7152, 0.0722];
 /// The fitter's revision: raised whenever the same BTF and [`FitOptions`] give another model
 /// (a fix or an improvement of a stage), so caches keyed on the settings can tell a model of
 /// an older fitter from a current one.
-pub const REVISION: u32 = 3;
+pub const REVISION: u32 = 4;
 
 /// Fitting settings. The defaults aim at about 1:100 compression of an 81 x 81 direction BTF
 /// at 256 x 256 texels with a PSNR of 38 dB or more on the generated materials.
@@ -118,11 +118,11 @@ pub struct FitOptions {
     pub max_lobes: usize,
     /// Most lobes BLasso selects for one representative. Default 6.
     pub representative_lobes: usize,
-    /// Residual principal components kept per cluster. Default 13 scalar components (at 256 x
-    /// 256 texels, 48 clusters, an 8-bit basis and f16 texel data, an 81 x 81 direction BTF's
-    /// file stays within 1:100 of the 8-bit table, and the GPU reads a (view, light) pair of
-    /// the mean and 13 components in one 16-byte load); with RGB components 8 fit the same
-    /// budget.
+    /// Residual principal components kept per cluster. Default 18 scalar components (at 256 x
+    /// 256 texels, 48 clusters, an 8-bit basis and 8-bit coefficients, an 81 x 81 direction
+    /// BTF's file stays within 1:100 of the 8-bit table; the GPU reads a (view, light) pair of
+    /// the mean and up to 13 components in one 16-byte load, up to 29 in two); with f16
+    /// coefficients 13 fit the same budget, with RGB components 8.
     pub components: usize,
     /// Storage of the residual bases. Default snorm8sq (one byte per value on the square curve
     /// and an f32 scale per vector: the error of a value `x` is up to about
@@ -131,8 +131,12 @@ pub struct FitOptions {
     /// (the linear curve, up to `s / 254` everywhere) takes the same bytes, f16 (about 5e-4
     /// relative) twice, f32 four times.
     pub basis_precision: BasisPrecision,
-    /// Storage of the per-texel lobe weights and residual coefficients. Default f16 (2^-11
-    /// relative rounding, far below the fit error); f32 takes twice the bytes.
+    /// Storage of the per-texel lobe weights and residual coefficients. Default q8: f16 lobe
+    /// weights (2^-11 relative rounding, far below the fit error) and each texel's
+    /// coefficients as 8-bit codes times a power-of-two scale (an error of at most half a step,
+    /// 1/128 to 1/254 of the texel's largest coefficient, which adds about 1e-3 of the fit's
+    /// squared error), `3 K + 1` bytes a texel instead of `6 K`; f16 keeps the coefficients in
+    /// f16 too, f32 takes twice the bytes of f16.
     pub texel_precision: TexelPrecision,
     /// Layout of the stored residual components: `rgb` (one RGB vector and one coefficient per
     /// texel each) or `scalar` (one scalar vector shared by the channels and three coefficients
@@ -216,9 +220,9 @@ impl Default for FitOptions {
             representatives: 4,
             max_lobes: 4,
             representative_lobes: 6,
-            components: 13,
+            components: 18,
             basis_precision: BasisPrecision::Snorm8Sq,
-            texel_precision: TexelPrecision::F16,
+            texel_precision: TexelPrecision::Q8,
             residual_layout: ResidualLayout::Scalar,
             seed: 1,
             feature_dims: 24,
@@ -968,7 +972,10 @@ pub fn fit(btf: &Btf, opts: &FitOptions, progress: &dyn FitProgress) -> Result<S
                     *x = bv - av;
                 }
                 let ea = linalg::dot_f32(e, e);
-                let coef: Vec<f32> = bases[c].coefficients(e).iter().map(|&x| clamp(x)).collect();
+                let cmax = tp.coefficient_max();
+                let mut coef: Vec<f32> =
+                    bases[c].coefficients(e).iter().map(|&x| x.clamp(-cmax, cmax)).collect();
+                tp.round_coefficients(&mut coef);
                 let ef = bases[c].error(b, a, &coef, scratch);
                 let bmax = b.iter().fold(0f32, |a, &x| a.max(x));
                 progress.advance(1);

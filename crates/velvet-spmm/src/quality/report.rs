@@ -589,12 +589,13 @@ fn markdown(
     );
     let _ = writeln!(
         m,
-        "SPMM: {} clusters, {} residual components, residual bases in {}, lobe weights and \
-         coefficients in {}, file {} bytes.  ",
+        "SPMM: {} clusters, {} {} residual components, residual bases in {}, {}, file {} \
+         bytes.  ",
         spmm.n_clusters(),
         spmm.components(),
+        spmm.residual_layout().name(),
         spmm.basis_precision().name(),
-        spmm.texel_precision().name(),
+        spmm.texel_precision().describe(),
         s.compression.file_bytes
     );
     let _ = writeln!(

@@ -32,8 +32,9 @@ pub struct Args {
     /// `snorm8`: the same bytes on a linear curve).
     #[arg(long, value_name = "f16|f32|u8sq|u8")]
     pub basis: Option<String>,
-    /// Storage of the per-texel lobe weights and residual coefficients: f32 or f16.
-    #[arg(long, value_name = "f16|f32")]
+    /// Storage of the per-texel lobe weights and residual coefficients: q8 (f16 weights, and
+    /// each texel's coefficients as 8-bit codes with one power-of-two scale), f16 or f32.
+    #[arg(long, value_name = "q8|f16|f32")]
     pub texel_precision: Option<String>,
     /// Layout of the residual components: rgb (an RGB vector and one coefficient per texel
     /// each) or scalar (a vector shared by the three channels and three coefficients per texel

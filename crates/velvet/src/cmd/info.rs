@@ -218,10 +218,7 @@ fn info_spmm(a: &ResolvedArgs) -> Result<()> {
         spmm.residual_layout().name(),
         spmm.basis_precision().name()
     );
-    println!(
-        "texel data: {} lobe weights and residual coefficients",
-        spmm.texel_precision().name()
-    );
+    println!("texel data: {}", spmm.texel_precision().describe());
     println!("payload:    {}", fmt_bytes(spmm.payload_bytes()));
     println!("ratio:      1:{ratio:.0} against the 8-bit BTF ({})", fmt_bytes(raw8));
     if !m.source.is_empty() {
