@@ -414,6 +414,11 @@ pub struct HeldOutErrors {
     pub spmm: Vec<LevelError>,
     /// 9-tap interpolation of the raw table ([`Btf::interpolate`]).
     pub table: LevelError,
+    /// 9-tap interpolation of the SPMM's own values (all components) at the captured pairs,
+    /// the lobes included: the SPMM as a compressed table. Against [`HeldOutErrors::spmm`] it
+    /// shows what evaluating the lobes at the exact directions gains or loses between the
+    /// captured ones; against [`HeldOutErrors::table`], what the compression costs there.
+    pub reconstruction: LevelError,
     /// How well the truth reproduces the stored table at captured directions.
     pub truth_check: TruthCheck,
 }
@@ -445,7 +450,9 @@ pub fn held_out_errors(
         .collect();
     progress.stage("held-out", samples as u64);
     let nlev = levels.len();
-    // Per sample: errors of every level, then of the table.
+    let all = Some(spmm.components());
+    // Per sample: errors of every level, then of the table, then of the interpolated
+    // reconstruction.
     let errs: Vec<Vec<[f32; 3]>> = picks
         .par_iter()
         .map(|&(t, wi, wo)| {
@@ -457,11 +464,19 @@ pub fn held_out_errors(
             }
             let got = btf.interpolate(interp, t, wi, wo);
             out.push([0, 1, 2].map(|c| got[c] - want[c]));
+            let mut rec = [0f32; 3];
+            for (v, l, w) in interp.taps(wi, wo) {
+                if w != 0.0 {
+                    let x = spmm.eval_captured(t, v as usize, l as usize, all);
+                    (0..3).for_each(|c| rec[c] += w * x[c]);
+                }
+            }
+            out.push([0, 1, 2].map(|c| rec[c] - want[c]));
             progress.advance(1);
             out
         })
         .collect();
-    let mut accs = vec![ErrorAcc::default(); nlev + 1];
+    let mut accs = vec![ErrorAcc::default(); nlev + 2];
     for e in &errs {
         for (acc, v) in accs.iter_mut().zip(e) {
             for &x in v {
@@ -476,6 +491,7 @@ pub fn held_out_errors(
         max_theta_view_deg: (tv as f64).to_degrees(),
         spmm: levels.iter().zip(&accs).map(|(&l, a)| LevelError::new(l, a, false)).collect(),
         table: LevelError::new(None, &accs[nlev], false),
+        reconstruction: LevelError::new(all, &accs[nlev + 1], false),
         truth_check,
     })
 }
@@ -624,8 +640,11 @@ pub(crate) mod tests {
         assert_eq!(full.components, Some(3));
         assert!((full.rmse - 0.02).abs() < 1e-6, "{}", full.rmse);
         // The table holds the SPMM's captured values: its interpolation misses the offset
-        // and the analytic part's variation between captured directions.
+        // and the analytic part's variation between captured directions, and so does the
+        // interpolated reconstruction, which is the same table.
         assert!(h.table.rmse.is_finite() && h.table.rmse > 0.0);
+        assert!((h.reconstruction.rmse - h.table.rmse).abs() < 1e-6 * (1.0 + h.table.rmse));
+        assert_eq!(h.reconstruction.components, Some(3));
         assert!(!h.truth_check.ok, "the offset truth disagrees with the stored table");
         assert!((h.max_theta_light_deg - 75.0).abs() < 1e-3);
         // Deterministic for a seed.

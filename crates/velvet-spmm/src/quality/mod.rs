@@ -119,6 +119,8 @@ pub struct HeldOutSummary {
     /// 9-tap interpolation of the raw table.
     pub table_psnr_db: f64,
     pub table_rmse: f64,
+    /// 9-tap interpolation of the SPMM's values at the captured pairs (lobes included).
+    pub reconstruction_psnr_db: f64,
 }
 
 /// The headline numbers of a report, for the command line and benchmarks. PSNRs are in dB

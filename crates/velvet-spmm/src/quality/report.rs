@@ -366,6 +366,7 @@ pub(crate) fn run(
                 spmm_analytic_psnr_db: h.spmm[0].psnr_db,
                 table_psnr_db: h.table.psnr_db,
                 table_rmse: h.table.rmse,
+                reconstruction_psnr_db: h.reconstruction.psnr_db,
             }
         }),
         held_out_unavailable: held_out_unavailable.clone(),
@@ -736,8 +737,19 @@ fn markdown(
             );
             let _ = writeln!(
                 m,
+                "| SPMM at the captured pairs, 9-tap interpolation | {} | {} | {} |",
+                sci(h.reconstruction.rmse),
+                db(h.reconstruction.psnr_db),
+                sci(h.reconstruction.max_abs)
+            );
+            let _ = writeln!(
+                m,
                 "\nThe SPMM evaluates its lobes at the exact directions and interpolates its \
-                 residual with the same 9 taps ({} projection, `{}` outside the hull).",
+                 residual with the same 9 taps ({} projection, `{}` outside the hull). The last \
+                 row interpolates the SPMM's own values (lobes and all components) at the \
+                 captured pairs like the table: the difference to the SPMM row is what the \
+                 lobes' shape between the captured directions gains (or costs), the difference \
+                 to the table row what the compression costs there.",
                 opts.projection.name(),
                 opts.outside.name()
             );

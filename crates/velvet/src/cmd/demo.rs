@@ -138,8 +138,9 @@ pub fn summary_text(s: &ReportSummary) -> String {
     match (&s.held_out, &s.held_out_unavailable) {
         (Some(h), _) => {
             out += &format!(
-                "held-out directions ({} samples): SPMM {:.2} dB, 9-tap table interpolation {:.2} dB\n",
-                h.samples, h.spmm_psnr_db, h.table_psnr_db
+                "held-out directions ({} samples): SPMM {:.2} dB, 9-tap table interpolation \
+                 {:.2} dB, SPMM's captured values interpolated {:.2} dB\n",
+                h.samples, h.spmm_psnr_db, h.table_psnr_db, h.reconstruction_psnr_db
             )
         }
         (None, Some(why)) => out += &format!("held-out directions: {why}\n"),
