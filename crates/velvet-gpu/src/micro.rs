@@ -627,10 +627,12 @@ pub mod costs {
     /// `spmm_residual_scalar` after its taps besides the components: the mean's scale times
     /// its code sums, the curve's scale at the end.
     pub const SCALAR_COMBINE: OpCount = OpCount::new(6, 0);
-    /// `spmm_residual_scalar` after its taps per group of 4 components it weighs
-    /// (`scalar_group`, called where the limit reaches the group; its components past the
-    /// limit are selected away): 4 RGB coefficients times their code sums, and `s +=`.
-    pub const SCALAR_PER_COEFF_GROUP: OpCount = OpCount::new(24, 0);
+    /// `scalar_group` per group of 4 components the limit reaches (it returns at once for the
+    /// others; components past the limit are selected away): 4 RGB coefficients times their
+    /// code sums.
+    pub const SCALAR_PER_COEFF_GROUP: OpCount = OpCount::new(21, 0);
+    /// `spmm_residual_scalar`'s `s +=` of every group's result, reached or not.
+    pub const SCALAR_GROUP_ADD: OpCount = OpCount::new(3, 0);
     /// Groups of components the scalar path can weigh.
     pub const SCALAR_COEFF_GROUPS: u32 = 8;
     /// `scalar_group` per 16-byte load of the texel's coefficient words (four words; as many
@@ -920,7 +922,9 @@ fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
     let loads = reached(&mut (0..SCALAR_COEFF_GROUPS).flat_map(|g| [4 * g, 4 * g + 1, 4 * g + 2]));
     let tap_w = w(SCALAR_PER_TAP) + if k > 13.0 { w(SCALAR_SECOND_LOAD) } else { 0.0 };
     let tap_f = f(SCALAR_PER_TAP) + code_groups as f64 * f(SCALAR_PER_GROUP);
-    let combine = f(SCALAR_COMBINE) + coeff_groups * f(SCALAR_PER_COEFF_GROUP);
+    let combine = f(SCALAR_COMBINE)
+        + coeff_groups * f(SCALAR_PER_COEFF_GROUP)
+        + SCALAR_COEFF_GROUPS as f64 * f(SCALAR_GROUP_ADD);
     (combine + taps * tap_f, loads as f64 * w(SCALAR_COEFF_LOAD) + taps * tap_w, tap_w)
 }
 
@@ -1300,12 +1304,11 @@ mod tests {
         let groups = OpCount::new(SCALAR_GROUPS * SCALAR_PER_GROUP.flops, 0);
         assert_eq!(sc[4], sum(&[SCALAR_PER_TAP, SCALAR_SECOND_LOAD, groups]), "scalar fast tap");
         assert_eq!(c.total("codes8x4").flops * 3, SCALAR_PER_GROUP.flops, "group: 4 + 8 flops");
-        // scalar_group and the caller's `s +=`.
         let group = c.total("scalar_group");
-        assert_eq!(group.flops + 3, SCALAR_PER_COEFF_GROUP.flops, "scalar_group flops");
+        assert_eq!(group.flops, SCALAR_PER_COEFF_GROUP.flops, "scalar_group flops");
         assert_eq!(group.words, 3 * SCALAR_COEFF_LOAD.words, "scalar_group loads");
         let groups = OpCount::new(
-            SCALAR_COEFF_GROUPS * SCALAR_PER_COEFF_GROUP.flops,
+            SCALAR_COEFF_GROUPS * (SCALAR_PER_COEFF_GROUP.flops + SCALAR_GROUP_ADD.flops),
             SCALAR_COEFF_GROUPS * group.words,
         );
         assert_eq!(
@@ -1373,19 +1376,19 @@ mod tests {
         assert_eq!(c.hit_flops, 14.0 + 24.0);
         assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 36.0));
         // Twelve scalar components: per tap one load and four groups of codes (1 + 48 flops);
-        // after the taps the combination (6 + 3 groups of components x 24 flops) and nine
-        // 16-byte loads of the 36 coefficient words.
+        // after the taps the combination (6 + 3 groups of components x 21 flops + 8 adds of
+        // 3) and nine 16-byte loads of the 36 coefficient words.
         let s12 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 12) };
         let c12 = SpmmEvalCost::of(&s12, None);
-        assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 78.0 + 9.0 * 49.0);
+        assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 93.0 + 9.0 * 49.0);
         assert_eq!(c12.bytes, 4.0 * (16.0 + 19.0 + 36.0 + 9.0 * 4.0));
         assert_eq!(c12.tap_bytes, 16.0);
         // Eighteen: two loads and six groups of codes a tap (1 + 72 flops), five groups of
-        // components (6 + 120 flops) and 14 coefficient loads (the 54 words and the mean's
-        // scale, in 56).
+        // components (6 + 105 + 24 flops) and 14 coefficient loads (the 54 words and the
+        // mean's scale, in 56).
         let s18 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 18) };
         let c18 = SpmmEvalCost::of(&s18, None);
-        assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 126.0 + 9.0 * 73.0);
+        assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 135.0 + 9.0 * 73.0);
         assert_eq!(c18.bytes, 4.0 * (16.0 + 19.0 + 9.0 * 8.0 + 56.0));
         assert_eq!(c18.tap_bytes, 32.0);
         assert_eq!(crate::layout::scalar_coeff_stride(18), 56);

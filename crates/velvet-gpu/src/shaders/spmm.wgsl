@@ -356,13 +356,16 @@ fn scalar_pair_words(m: Material) -> u32 {
 // (`layout::SCALAR_FAST_COMPONENTS`).
 const SCALAR_FAST_COMPONENTS: u32 = 29u;
 
-// Components 4 g to 4 g + 3 (those below `kk`) of the scalar layout, weighted by the texel's
-// RGB coefficients: `sums` holds the 4 components' code sums over the taps. The coefficient
+// Components 4 g to 4 g + 3 (those below `kk`; none, and no load, where `kk <= 4 g`) of the
+// scalar layout, weighted by the texel's RGB coefficients: `sums` holds the 4 components' code sums over the taps. The coefficient
 // words are component-major, channel-minor (word 3 j + channel), so the group's are the 12
 // words from 12 g, read 16 bytes at a time as far as `kk` needs them; a word past `kk` may
 // hold the next component's coefficient, so those components are selected away.
 fn scalar_group(coeff_base: u32, g: u32, kk: u32, sums: vec4f) -> vec3f {
     let j0 = 4u * g;
+    if (kk <= j0) {
+        return vec3f(0.0);
+    }
     let base = coeff_base + 12u * g;
     let qa = hf4(base);
     var qb = vec4f(0.0);
@@ -465,30 +468,14 @@ fn spmm_residual_scalar(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -
     }
     let code_scale = select(1.0 / 127.0, 1.0 / 16129.0, square);
     var s = h.mean * b0.xyz;
-    if (kk > 0u) {
-        s += scalar_group(coeff_base, 0u, kk, vec4f(b0.w, b1.xyz));
-    }
-    if (kk > 4u) {
-        s += scalar_group(coeff_base, 1u, kk, vec4f(b1.w, b2.xyz));
-    }
-    if (kk > 8u) {
-        s += scalar_group(coeff_base, 2u, kk, vec4f(b2.w, b3.xyz));
-    }
-    if (kk > 12u) {
-        s += scalar_group(coeff_base, 3u, kk, vec4f(b3.w, b4.xyz));
-    }
-    if (kk > 16u) {
-        s += scalar_group(coeff_base, 4u, kk, vec4f(b4.w, b5.xyz));
-    }
-    if (kk > 20u) {
-        s += scalar_group(coeff_base, 5u, kk, vec4f(b5.w, b6.xyz));
-    }
-    if (kk > 24u) {
-        s += scalar_group(coeff_base, 6u, kk, vec4f(b6.w, b7.xyz));
-    }
-    if (kk > 28u) {
-        s += scalar_group(coeff_base, 7u, kk, vec4f(b7.w, 0.0, 0.0, 0.0));
-    }
+    s += scalar_group(coeff_base, 0u, kk, vec4f(b0.w, b1.xyz));
+    s += scalar_group(coeff_base, 1u, kk, vec4f(b1.w, b2.xyz));
+    s += scalar_group(coeff_base, 2u, kk, vec4f(b2.w, b3.xyz));
+    s += scalar_group(coeff_base, 3u, kk, vec4f(b3.w, b4.xyz));
+    s += scalar_group(coeff_base, 4u, kk, vec4f(b4.w, b5.xyz));
+    s += scalar_group(coeff_base, 5u, kk, vec4f(b5.w, b6.xyz));
+    s += scalar_group(coeff_base, 6u, kk, vec4f(b6.w, b7.xyz));
+    s += scalar_group(coeff_base, 7u, kk, vec4f(b7.w, 0.0, 0.0, 0.0));
     return s * code_scale;
 }
 
