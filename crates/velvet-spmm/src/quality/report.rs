@@ -66,23 +66,25 @@ pub fn default_pairs(views: &Sampling, lights: &Sampling) -> Vec<(usize, usize)>
 
 /// Bytes of the same `.spmm` file holding fewer residual components: with `k` components
 /// every cluster stores `K - k` fewer basis vectors (with their scales, for snorm8) and every
-/// texel `K - k` fewer components' coefficients (one each for RGB components, three for scalar
-/// ones); the analytic part alone also drops the means (section padding, at most 8 bytes a
-/// section, is ignored).
+/// texel the coefficients of `k` components only (one each for RGB components, three for
+/// scalar ones, at [`crate::model::TexelPrecision::coefficient_bytes`]); the analytic part alone
+/// also drops the means (section padding, at most 8 bytes a section, is ignored).
 pub fn spmm_bytes_at(spmm: &Spmm, file_bytes: u64, level: Level) -> u64 {
     let bp = spmm.basis_precision();
     let clusters = spmm.n_clusters() as u64;
     let mean_bytes =
         clusters * (spmm.values_per_texel() as u64 * bp.bytes() as u64 + bp.scale_bytes() as u64);
-    let coefficients = spmm.residual_layout().coefficients_per_texel(1) as u64;
-    let per_component = clusters
-        * (spmm.component_len() as u64 * bp.bytes() as u64 + bp.scale_bytes() as u64)
-        + spmm.texel_count() as u64 * coefficients * spmm.texel_precision().bytes() as u64;
-    let k = spmm.components() as u64;
-    match level {
-        Some(j) => file_bytes.saturating_sub(k.saturating_sub(j as u64) * per_component),
-        None => file_bytes.saturating_sub(k * per_component + mean_bytes),
-    }
+    let vector_bytes =
+        clusters * (spmm.component_len() as u64 * bp.bytes() as u64 + bp.scale_bytes() as u64);
+    let k = spmm.components();
+    let j = level.unwrap_or(0).min(k);
+    let texel_bytes = |n: usize| {
+        let a = spmm.residual_layout().coefficients_per_texel(n);
+        spmm.texel_count() as u64 * spmm.texel_precision().coefficient_bytes(a) as u64
+    };
+    let dropped = (k - j) as u64 * vector_bytes + texel_bytes(k) - texel_bytes(j);
+    let means = if level.is_none() { mean_bytes } else { 0 };
+    file_bytes.saturating_sub(dropped + means)
 }
 
 fn level_name(l: Level) -> String {
@@ -920,6 +922,27 @@ mod tests {
             let estimate = spmm_bytes_at(&scalar, scalar.payload_bytes(), Some(k));
             let less = fewer.payload_bytes();
             assert!(estimate.abs_diff(less) <= 21, "scalar K {k}: {estimate} vs {less}");
+        }
+        // 8-bit coefficients: 2 x (6 + 4) + 12 x 3 = 56 bytes per component, and each texel's
+        // exponent byte goes with its last component; against the real files.
+        let mut q8 = scalar.clone().into_parts();
+        q8.texel_precision = crate::model::TexelPrecision::Q8;
+        let q8 = Spmm::from_parts(q8).unwrap();
+        assert_eq!(spmm_bytes_at(&q8, 10_000, Some(1)), 10_000 - 3 * 56);
+        assert_eq!(spmm_bytes_at(&q8, 10_000, Some(0)), 10_000 - 4 * 56 - 12);
+        assert_eq!(spmm_bytes_at(&q8, 10_000, None), 10_000 - 4 * 56 - 12 - 44);
+        for k in [0, 1, 3] {
+            let mut p = q8.clone().into_parts();
+            p.components = k;
+            for c in &mut p.clusters {
+                c.components.truncate(k * 6);
+            }
+            p.coefficients =
+                p.coefficients.chunks_exact(12).flat_map(|a| a[..3 * k].to_vec()).collect();
+            let fewer = Spmm::from_parts(p).unwrap();
+            let estimate = spmm_bytes_at(&q8, q8.payload_bytes(), Some(k));
+            let less = fewer.payload_bytes();
+            assert!(estimate.abs_diff(less) <= 21, "q8 K {k}: {estimate} vs {less}");
         }
     }
 
