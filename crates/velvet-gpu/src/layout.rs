@@ -55,9 +55,10 @@
 //! [`MAT_RESIDUAL_SCALAR`]) is always packed with an 8-bit basis (its stored snorm8 codes, or
 //! its f16 or f32 basis quantised on the square curve under `stored`). A pair holds the mean's 3
 //! codes, then one code per component: `3 + K` bytes, padded to a multiple of 4 words
-//! ([`scalar_pair_words`]: one 16-byte load up to K = 13, two up to K = 29). A texel's coefficients are its `3 K`
-//! values `c_{k,ch} s_k` (component-major, channel-minor), then the mean's scale, padded to a
-//! multiple of 4 words ([`scalar_coeff_stride`]) so that the taps read them 16 bytes at a time.
+//! ([`scalar_pair_words`]: one 16-byte load up to K = 13, two up to K = 29). A texel's
+//! coefficients are its `3 K` values `c_{k,ch} s_k` (component-major, channel-minor), then the
+//! mean's scale, padded to a multiple of 4 words ([`scalar_coeff_stride`]) so that the taps
+//! read them 16 bytes at a time.
 
 use bytemuck::{Pod, Zeroable};
 use velvet_spmm::snorm8::Curve;

@@ -213,13 +213,20 @@ fn pow2(e: i32) -> f32 {
     f32::from_bits(((e + 127) as u32) << 23)
 }
 
+/// The exponent of a row of finite coefficients and the code of a value `x` of it:
+/// `e = q8_exponent(max |a_i|)`, `code(x) = round(x / 2^e)`, so |code| <= 127.
+fn q8_row(row: &[f32]) -> (i32, impl Fn(f32) -> i8 + use<>) {
+    let e = q8_exponent(row.iter().fold(0f32, |m, &x| m.max(x.abs())));
+    let inv = pow2(-e);
+    (e, move |x: f32| (x * inv).round().clamp(-127.0, 127.0) as i8)
+}
+
 /// The 8-bit codes and the exponent of a row of finite coefficients: `q_i = round(a_i / 2^e)`
 /// with `e = q8_exponent(max |a_i|)`, so |q_i| <= 127.
 pub fn q8_encode(row: &[f32], codes: &mut Vec<i8>) -> i32 {
-    let e = q8_exponent(row.iter().fold(0f32, |m, &x| m.max(x.abs())));
-    let inv = pow2(-e);
+    let (e, code) = q8_row(row);
     codes.clear();
-    codes.extend(row.iter().map(|&x| (x * inv).round().clamp(-127.0, 127.0) as i8));
+    codes.extend(row.iter().map(|&x| code(x)));
     e
 }
 
@@ -242,13 +249,7 @@ impl TexelPrecision {
     /// [`TexelPrecision::Q8`] (none when `n` is 0).
     pub fn coefficient_bytes(self, n: usize) -> usize {
         match self {
-            TexelPrecision::Q8 => {
-                if n == 0 {
-                    0
-                } else {
-                    n + 1
-                }
-            }
+            TexelPrecision::Q8 => n + usize::from(n > 0),
             p => n * p.bytes(),
         }
     }
@@ -307,10 +308,9 @@ impl TexelPrecision {
         match self {
             TexelPrecision::Q8 => {
                 if row.iter().all(|x| x.is_finite()) {
-                    let mut codes = Vec::with_capacity(row.len());
-                    let e = q8_encode(row, &mut codes);
-                    for (x, &q) in row.iter_mut().zip(&codes) {
-                        *x = q8_decode(q, e);
+                    let (e, code) = q8_row(row);
+                    for x in row.iter_mut() {
+                        *x = q8_decode(code(*x), e);
                     }
                 }
             }

@@ -357,10 +357,11 @@ fn scalar_pair_words(m: Material) -> u32 {
 const SCALAR_FAST_COMPONENTS: u32 = 29u;
 
 // Components 4 g to 4 g + 3 (those below `kk`; none, and no load, where `kk <= 4 g`) of the
-// scalar layout, weighted by the texel's RGB coefficients: `sums` holds the 4 components' code sums over the taps. The coefficient
-// words are component-major, channel-minor (word 3 j + channel), so the group's are the 12
-// words from 12 g, read 16 bytes at a time as far as `kk` needs them; a word past `kk` may
-// hold the next component's coefficient, so those components are selected away.
+// scalar layout, weighted by the texel's RGB coefficients: `sums` holds the 4 components' code
+// sums over the taps. The coefficient words are component-major, channel-minor (word 3 j +
+// channel), so the group's are the 12 words from 12 g, read 16 bytes at a time as far as `kk`
+// needs them; a word past `kk` may hold the next component's coefficient, so those components
+// are selected away.
 fn scalar_group(coeff_base: u32, g: u32, kk: u32, sums: vec4f) -> vec3f {
     let j0 = 4u * g;
     if (kk <= j0) {
