@@ -910,19 +910,24 @@ mod tests {
         let scalar = Spmm::from_parts(scalar).unwrap();
         assert_eq!(spmm_bytes_at(&scalar, 10_000, Some(1)), 10_000 - 3 * 92);
         assert_eq!(spmm_bytes_at(&scalar, 10_000, None), 10_000 - 4 * 92 - 44);
-        for k in [0, 1, 3] {
-            let mut p = scalar.clone().into_parts();
-            p.components = k;
-            for c in &mut p.clusters {
-                c.components.truncate(k * 6);
+        // The estimate against the real file of the same scalar model with k of its 4
+        // components (6 values each, 12 coefficients a texel).
+        let against_real_files = |full: &Spmm, what: &str| {
+            for k in [0, 1, 3] {
+                let mut p = full.clone().into_parts();
+                p.components = k;
+                for c in &mut p.clusters {
+                    c.components.truncate(k * 6);
+                }
+                p.coefficients =
+                    p.coefficients.chunks_exact(12).flat_map(|a| a[..3 * k].to_vec()).collect();
+                let fewer = Spmm::from_parts(p).unwrap();
+                let estimate = spmm_bytes_at(full, full.payload_bytes(), Some(k));
+                let less = fewer.payload_bytes();
+                assert!(estimate.abs_diff(less) <= 21, "{what} K {k}: {estimate} vs {less}");
             }
-            p.coefficients =
-                p.coefficients.chunks_exact(12).flat_map(|a| a[..3 * k].to_vec()).collect();
-            let fewer = Spmm::from_parts(p).unwrap();
-            let estimate = spmm_bytes_at(&scalar, scalar.payload_bytes(), Some(k));
-            let less = fewer.payload_bytes();
-            assert!(estimate.abs_diff(less) <= 21, "scalar K {k}: {estimate} vs {less}");
-        }
+        };
+        against_real_files(&scalar, "scalar");
         // 8-bit coefficients: 2 x (6 + 4) + 12 x 3 = 56 bytes per component, and each texel's
         // exponent byte goes with its last component; against the real files.
         let mut q8 = scalar.clone().into_parts();
@@ -931,19 +936,7 @@ mod tests {
         assert_eq!(spmm_bytes_at(&q8, 10_000, Some(1)), 10_000 - 3 * 56);
         assert_eq!(spmm_bytes_at(&q8, 10_000, Some(0)), 10_000 - 4 * 56 - 12);
         assert_eq!(spmm_bytes_at(&q8, 10_000, None), 10_000 - 4 * 56 - 12 - 44);
-        for k in [0, 1, 3] {
-            let mut p = q8.clone().into_parts();
-            p.components = k;
-            for c in &mut p.clusters {
-                c.components.truncate(k * 6);
-            }
-            p.coefficients =
-                p.coefficients.chunks_exact(12).flat_map(|a| a[..3 * k].to_vec()).collect();
-            let fewer = Spmm::from_parts(p).unwrap();
-            let estimate = spmm_bytes_at(&q8, q8.payload_bytes(), Some(k));
-            let less = fewer.payload_bytes();
-            assert!(estimate.abs_diff(less) <= 21, "q8 K {k}: {estimate} vs {less}");
-        }
+        against_real_files(&q8, "q8");
     }
 
     #[test]
