@@ -98,6 +98,38 @@ impl GpuEvaluator {
     /// # Errors
     /// On a device failure.
     pub fn eval(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
+        self.dispatch(queries, false)
+    }
+
+    /// As [`GpuEvaluator::eval`], with queries 2 i and 2 i + 1 evaluated together the way the
+    /// frame kernel shades two lights at one hit (`spmm_eval_pair`): each pair must share its
+    /// texel, view direction and component limit. A pair with a direction below the horizon,
+    /// or a material that is not an SPMM, is evaluated one query at a time.
+    ///
+    /// # Errors
+    /// An odd number of queries, a pair that differs in anything but its light direction, or a
+    /// device failure.
+    pub fn eval_pairs(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
+        if queries.len() % 2 != 0 {
+            return Err(GpuError::Invalid(format!(
+                "{} queries: pairs need an even number",
+                queries.len()
+            )));
+        }
+        if let Some(i) = queries.chunks_exact(2).position(|p| {
+            (p[0].texel, p[0].wo, p[0].components) != (p[1].texel, p[1].wo, p[1].components)
+        }) {
+            return Err(GpuError::Invalid(format!(
+                "queries {} and {}: a pair must share its texel, view direction and component \
+                 limit",
+                2 * i,
+                2 * i + 1
+            )));
+        }
+        self.dispatch(queries, true)
+    }
+
+    fn dispatch(&self, queries: &[EvalQuery], pairs: bool) -> Result<(Vec<[f32; 3]>, f64)> {
         if queries.is_empty() {
             return Ok((Vec::new(), 0.0));
         }
@@ -123,7 +155,7 @@ impl GpuEvaluator {
         });
         let count = d.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("velvet eval count"),
-            contents: bytemuck::cast_slice(&[n, 0, 0, 0]),
+            contents: bytemuck::cast_slice(&[n, u32::from(pairs), 0, 0]),
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let group = d.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -144,7 +176,8 @@ impl GpuEvaluator {
             pass.set_pipeline(&self.pipeline);
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &group, &[]);
-            pass.dispatch_workgroups(n.div_ceil(64), 1, 1);
+            let invocations = if pairs { n / 2 } else { n };
+            pass.dispatch_workgroups(invocations.div_ceil(64).max(1), 1, 1);
         }
         let start = Instant::now();
         self.queue.submit([enc.finish()]);

@@ -109,18 +109,25 @@ fn check_spmm_in(
         let ev = GpuEvaluator::with_basis(&ctx, &material, basis).unwrap();
         assert_eq!(ev.heap().split().slices > 1, expect_split, "{:?}", ev.heap().split());
         let q = queries(11, model.texel_count() as u32, k as u32, 4000);
-        let (gpu, _) = ev.eval(&q).unwrap();
+        // The same light directions two at a time at one hit (texel, view, limit), as the
+        // frame kernel shades its lights.
+        let paired: Vec<EvalQuery> =
+            q.chunks_exact(2).flat_map(|p| [p[0], EvalQuery { wi: p[1].wi, ..p[0] }]).collect();
+        let (single, _) = ev.eval(&q).unwrap();
+        let (pairs, _) = ev.eval_pairs(&paired).unwrap();
         let (mut worst, mut worst_stored) = (0.0f32, 0.0f32);
-        for (q, g) in q.iter().zip(&gpu) {
-            let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
-            let (texel, res) =
-                (q.texel as usize, if residual { Some(limit.unwrap_or(k)) } else { None });
-            let cpu = reference.eval(&interp, texel, q.wi, q.wo, res);
-            let e = rel_err(*g, cpu);
-            assert!(e <= 1e-4, "query {q:?}: GPU {g:?} vs CPU {cpu:?} (relative error {e:e})");
-            worst = worst.max(e);
-            worst_stored =
-                worst_stored.max(rel_err(*g, model.eval(&interp, texel, q.wi, q.wo, res)));
+        for (how, q, gpu) in [("alone", &q, &single), ("in pairs", &paired, &pairs)] {
+            for (q, g) in q.iter().zip(gpu) {
+                let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
+                let (texel, res) =
+                    (q.texel as usize, if residual { Some(limit.unwrap_or(k)) } else { None });
+                let cpu = reference.eval(&interp, texel, q.wi, q.wo, res);
+                let e = rel_err(*g, cpu);
+                assert!(e <= 1e-4, "query {q:?} {how}: GPU {g:?} vs CPU {cpu:?} (error {e:e})");
+                worst = worst.max(e);
+                worst_stored =
+                    worst_stored.max(rel_err(*g, model.eval(&interp, texel, q.wi, q.wo, res)));
+            }
         }
         // The 8-bit basis is measurably not the stored one: the tolerance tells them apart
         // (with components; the random means alone are too small to show it).
