@@ -110,7 +110,7 @@ impl GpuEvaluator {
     /// An odd number of queries, a pair that differs in anything but its light direction, or a
     /// device failure.
     pub fn eval_pairs(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
-        if queries.len() % 2 != 0 {
+        if !queries.len().is_multiple_of(2) {
             return Err(GpuError::Invalid(format!(
                 "{} queries: pairs need an even number",
                 queries.len()
