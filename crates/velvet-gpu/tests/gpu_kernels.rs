@@ -234,6 +234,27 @@ fn spmm_eval_with_the_heap_split_across_bindings() {
 }
 
 #[test]
+fn pairs_that_are_not_pairs_are_refused() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = Sampling::ubo2003();
+    let model =
+        random_spmm_layout(5, 4, s.clone(), s, 2, 2, BasisPrecision::F16, ResidualLayout::Rgb);
+    let ev = GpuEvaluator::new(&ctx, &spmm_material(model, true)).unwrap();
+    let q = queries(3, 16, 2, 4);
+    let e = ev.eval_pairs(&q[..3]).unwrap_err().to_string();
+    assert!(e.contains("3 queries"), "{e}");
+    let e = ev.eval_pairs(&q).unwrap_err().to_string();
+    assert!(e.contains("queries 0 and 1"), "{e}");
+    let pair = [q[0], EvalQuery { wi: q[1].wi, ..q[0] }];
+    let (got, _) = ev.eval_pairs(&pair).unwrap();
+    let (alone, _) = ev.eval(&pair).unwrap();
+    assert_eq!(got.len(), 2);
+    for (g, a) in got.iter().zip(&alone) {
+        assert!(rel_err(*g, *a) <= 1e-6, "{g:?} in a pair, {a:?} alone");
+    }
+}
+
+#[test]
 fn btf_eval_matches_cpu_interpolation() {
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = Sampling::ubo2003();
