@@ -11,8 +11,10 @@
 // Per pixel and frame: a jittered primary ray; at each hit the light-independent shading work
 // (surface frame, texel, view-side interpolation weights) once, then one shadow ray per point
 // light and one ambient-occlusion ray (cosine-distributed, stratified over frames by a
-// per-pixel rotated R2 sequence); the directions that reach the hit are shaded two at a time
-// (`shade_eval_pair`: an SPMM reads what depends on the texel and the view once for both).
+// per-pixel rotated R2 sequence); with PAIR_LIGHTS the directions are taken two at a time
+// (lights 0 and 1, 2 and 3, ..., the AO direction last) and those of a pair that reach the hit
+// are shaded together (`shade_eval_pair`: an SPMM reads what depends on the texel and the view
+// once for both), else one at a time.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 
@@ -46,6 +48,8 @@ struct FrameUniform {
 }
 
 override COUNT_RAYS: bool = false;
+// Shade the incoming directions two at a time (`renderer::PAIR_LIGHTS_FROM`).
+override PAIR_LIGHTS: bool = true;
 
 struct RayCounters {
     primary: atomic<u32>,
@@ -262,22 +266,22 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         // Shading work only where something consumes it (no lights and no AO: none).
         if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
             let sh = make_shade(mat, n, t, b, uv, uv_scale, wo_world);
-            // Incoming directions: the point lights, then the AO ray's (index light_count).
-            // Those that reach the hit are gathered two at a time and shaded together.
+            // Incoming directions: the point lights, then the AO ray's (index light_count), in
+            // fixed groups of one or two (so that the pixels of a warp trace the same lights'
+            // shadow rays together); those of a group that reach the hit are shaded together.
             let dirs = frame.light_count + select(0u, 1u, ao_on);
-            var next = 0u;
-            loop {
+            let group = select(1u, 2u, PAIR_LIGHTS);
+            for (var first = 0u; first < dirs; first += group) {
                 var got = 0u;
                 var wa = vec3f(0.0);
                 var wb = vec3f(0.0);
                 var ea = vec3f(0.0);
                 var eb = vec3f(0.0);
-                loop {
-                    if (got == 2u || next >= dirs) {
+                for (var k = 0u; k < group; k++) {
+                    let i = first + k;
+                    if (i >= dirs) {
                         break;
                     }
-                    let i = next;
-                    next += 1u;
                     var wi: vec3f;
                     var e: vec3f;
                     if (i < frame.light_count) {
@@ -332,9 +336,9 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                     got += 1u;
                 }
                 if (got == 0u) {
-                    break;
+                    continue;
                 }
-                let f = shade_eval_pair(sh, wa, wb, got == 2u);
+                let f = shade_eval_pair(sh, wa, wb, PAIR_LIGHTS && got == 2u);
                 radiance = radiance + ea * f.a + eb * f.b;
             }
         }
