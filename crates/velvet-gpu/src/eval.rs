@@ -35,6 +35,10 @@ pub struct GpuEvaluator {
     device: wgpu::Device,
     queue: wgpu::Queue,
     pipeline: wgpu::ComputePipeline,
+    /// The pair kernel (`PAIR_LIGHTS`), built on first use.
+    pair_pipeline: std::sync::OnceLock<wgpu::ComputePipeline>,
+    hl: wgpu::BindGroupLayout,
+    spec: Specialization,
     heap_group: wgpu::BindGroup,
     query_layout: wgpu::BindGroupLayout,
     heap: Heap,
@@ -68,19 +72,23 @@ impl GpuEvaluator {
             label: Some("velvet eval queries"),
             entries: &[storage_entry(0, true), storage_entry(1, false), uniform_entry(2, false)],
         });
+        let spec = Specialization::of(&packed.materials, heap.split());
         let pipeline = compute_pipeline(
             device,
             "spmm_eval",
             &shaders::eval_module(),
             "spmm_eval_main",
             &[&hl, &query_layout],
-            Some(Specialization::of(&packed.materials, heap.split())),
+            Some(Specialization { pair_lights: Some(false), ..spec }),
         );
         let heap_group = heap_bind_group(device, &hl, &heap, &materials);
         Ok(GpuEvaluator {
             device: device.clone(),
             queue: ctx.queue.clone(),
             pipeline,
+            pair_pipeline: std::sync::OnceLock::new(),
+            hl,
+            spec,
             heap_group,
             query_layout,
             heap,
@@ -155,7 +163,7 @@ impl GpuEvaluator {
         });
         let count = d.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("velvet eval count"),
-            contents: bytemuck::cast_slice(&[n, u32::from(pairs), 0, 0]),
+            contents: bytemuck::cast_slice(&[n, 0, 0, 0]),
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let group = d.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -173,7 +181,21 @@ impl GpuEvaluator {
                 label: Some("spmm_eval"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&self.pipeline);
+            let pipeline = if pairs {
+                self.pair_pipeline.get_or_init(|| {
+                    compute_pipeline(
+                        d,
+                        "spmm_eval_pairs",
+                        &shaders::eval_module(),
+                        "spmm_eval_main",
+                        &[&self.hl, &self.query_layout],
+                        Some(Specialization { pair_lights: Some(true), ..self.spec }),
+                    )
+                })
+            } else {
+                &self.pipeline
+            };
+            pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &group, &[]);
             let invocations = if pairs { n / 2 } else { n };

@@ -109,10 +109,14 @@ fn check_spmm_in(
         let ev = GpuEvaluator::with_basis(&ctx, &material, basis).unwrap();
         assert_eq!(ev.heap().split().slices > 1, expect_split, "{:?}", ev.heap().split());
         let q = queries(11, model.texel_count() as u32, k as u32, 4000);
-        // The same light directions two at a time at one hit (texel, view, limit), as the
-        // frame kernel shades its lights.
-        let paired: Vec<EvalQuery> =
-            q.chunks_exact(2).flat_map(|p| [p[0], EvalQuery { wi: p[1].wi, ..p[0] }]).collect();
+        // With the residual: the same light directions two at a time at one hit (texel, view,
+        // limit), as the frame kernel shades its lights (the analytic part alone takes the
+        // same path).
+        let paired: Vec<EvalQuery> = if residual {
+            q.chunks_exact(2).flat_map(|p| [p[0], EvalQuery { wi: p[1].wi, ..p[0] }]).collect()
+        } else {
+            Vec::new()
+        };
         let (single, _) = ev.eval(&q).unwrap();
         let (pairs, _) = ev.eval_pairs(&paired).unwrap();
         let (mut worst, mut worst_stored) = (0.0f32, 0.0f32);

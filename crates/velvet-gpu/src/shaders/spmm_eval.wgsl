@@ -4,9 +4,11 @@
 // Bindings: group 0 as heap.wgsl; group 1:
 //   0 queries: array<EvalQuery>, read (Rust mirror: layout::GpuEvalQuery)
 //   1 results: array<vec4f>, read-write (rgb; w unused)
-//   2 count: uniform vec4<u32> (x = number of queries; y = 1: in pairs, invocation i
-//     evaluating queries 2 i and 2 i + 1 at once through `spmm_eval_pair`, with the texel,
-//     view direction and component limit of query 2 i)
+//   2 count: uniform vec4<u32> (x = number of queries)
+//
+// Pipeline constant PAIR_LIGHTS: in pairs, invocation i evaluating queries 2 i and 2 i + 1 at
+// once through `spmm_eval_pair`, with the texel, view direction and component limit of query
+// 2 i (a separate pipeline, so that the single kernel keeps its registers).
 
 struct EvalQuery {
     wi: vec4f,   // light direction, texel frame; w = bits of the texel index
@@ -30,10 +32,12 @@ fn eval_one(m: Material, q: EvalQuery) -> vec3f {
     return vec3f(0.0);
 }
 
+override PAIR_LIGHTS: bool = false;
+
 @compute @workgroup_size(64)
 fn spmm_eval_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let m = materials[0];
-    if (query_count.y == 0u) {
+    if (!PAIR_LIGHTS) {
         if (gid.x < query_count.x) {
             results[gid.x] = vec4f(eval_one(m, queries[gid.x]), 0.0);
         }
