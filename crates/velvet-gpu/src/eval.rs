@@ -35,6 +35,10 @@ pub struct GpuEvaluator {
     device: wgpu::Device,
     queue: wgpu::Queue,
     pipeline: wgpu::ComputePipeline,
+    /// The pair kernel (`PAIR_LIGHTS`), built on first use.
+    pair_pipeline: std::sync::OnceLock<wgpu::ComputePipeline>,
+    hl: wgpu::BindGroupLayout,
+    spec: Specialization,
     heap_group: wgpu::BindGroup,
     query_layout: wgpu::BindGroupLayout,
     heap: Heap,
@@ -68,19 +72,23 @@ impl GpuEvaluator {
             label: Some("velvet eval queries"),
             entries: &[storage_entry(0, true), storage_entry(1, false), uniform_entry(2, false)],
         });
+        let spec = Specialization::of(&packed.materials, heap.split());
         let pipeline = compute_pipeline(
             device,
             "spmm_eval",
             &shaders::eval_module(),
             "spmm_eval_main",
             &[&hl, &query_layout],
-            Some(Specialization::of(&packed.materials, heap.split())),
+            Some(Specialization { pair_lights: Some(false), ..spec }),
         );
         let heap_group = heap_bind_group(device, &hl, &heap, &materials);
         Ok(GpuEvaluator {
             device: device.clone(),
             queue: ctx.queue.clone(),
             pipeline,
+            pair_pipeline: std::sync::OnceLock::new(),
+            hl,
+            spec,
             heap_group,
             query_layout,
             heap,
@@ -98,6 +106,38 @@ impl GpuEvaluator {
     /// # Errors
     /// On a device failure.
     pub fn eval(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
+        self.dispatch(queries, false)
+    }
+
+    /// As [`GpuEvaluator::eval`], with queries 2 i and 2 i + 1 evaluated together the way the
+    /// frame kernel shades two lights at one hit (`spmm_eval_pair`): each pair must share its
+    /// texel, view direction and component limit. A pair with a direction below the horizon,
+    /// or a material that is not an SPMM, is evaluated one query at a time.
+    ///
+    /// # Errors
+    /// An odd number of queries, a pair that differs in anything but its light direction, or a
+    /// device failure.
+    pub fn eval_pairs(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
+        if !queries.len().is_multiple_of(2) {
+            return Err(GpuError::Invalid(format!(
+                "{} queries: pairs need an even number",
+                queries.len()
+            )));
+        }
+        if let Some(i) = queries.chunks_exact(2).position(|p| {
+            (p[0].texel, p[0].wo, p[0].components) != (p[1].texel, p[1].wo, p[1].components)
+        }) {
+            return Err(GpuError::Invalid(format!(
+                "queries {} and {}: a pair must share its texel, view direction and component \
+                 limit",
+                2 * i,
+                2 * i + 1
+            )));
+        }
+        self.dispatch(queries, true)
+    }
+
+    fn dispatch(&self, queries: &[EvalQuery], pairs: bool) -> Result<(Vec<[f32; 3]>, f64)> {
         if queries.is_empty() {
             return Ok((Vec::new(), 0.0));
         }
@@ -141,10 +181,25 @@ impl GpuEvaluator {
                 label: Some("spmm_eval"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&self.pipeline);
+            let pipeline = if pairs {
+                self.pair_pipeline.get_or_init(|| {
+                    compute_pipeline(
+                        d,
+                        "spmm_eval_pairs",
+                        &shaders::eval_module(),
+                        "spmm_eval_main",
+                        &[&self.hl, &self.query_layout],
+                        Some(Specialization { pair_lights: Some(true), ..self.spec }),
+                    )
+                })
+            } else {
+                &self.pipeline
+            };
+            pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &group, &[]);
-            pass.dispatch_workgroups(n.div_ceil(64), 1, 1);
+            let invocations = if pairs { n / 2 } else { n };
+            pass.dispatch_workgroups(invocations.div_ceil(64).max(1), 1, 1);
         }
         let start = Instant::now();
         self.queue.submit([enc.finish()]);

@@ -91,12 +91,21 @@ pub struct Specialization {
     pub basis_formats: u32,
     /// `WIDE_COMPONENTS`: some SPMM with RGB components has more than [`SHARED_COEFFS`].
     pub wide_components: bool,
+    /// `PAIR_LIGHTS` of the frame kernel (`frame.wgsl`; `None` for the other kernels): shade
+    /// the incoming directions two at a time.
+    pub pair_lights: Option<bool>,
 }
 
 impl Specialization {
     /// Just the paths `materials` take.
     pub fn of(materials: &[GpuMaterial], split: HeapSplit) -> Specialization {
-        let mut s = Specialization { split, kinds: 0, basis_formats: 0, wide_components: false };
+        let mut s = Specialization {
+            split,
+            kinds: 0,
+            basis_formats: 0,
+            wide_components: false,
+            pair_lights: None,
+        };
         for m in materials {
             s.kinds |= 1 << m.kind.min(31);
             if m.kind == MaterialKindId::Spmm as u32 {
@@ -112,13 +121,17 @@ impl Specialization {
     }
 
     fn constants(&self) -> Vec<(&'static str, f64)> {
-        vec![
+        let mut c = vec![
             ("HEAP_SHIFT", self.split.shift as f64),
             ("HEAP_SLICES", self.split.slices as f64),
             ("MATERIAL_KINDS", self.kinds as f64),
             ("BASIS_FORMATS", self.basis_formats as f64),
             ("WIDE_COMPONENTS", if self.wide_components { 1.0 } else { 0.0 }),
-        ]
+        ];
+        if let Some(pair) = self.pair_lights {
+            c.push(("PAIR_LIGHTS", if pair { 1.0 } else { 0.0 }));
+        }
+        c
     }
 }
 

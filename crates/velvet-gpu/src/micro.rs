@@ -500,14 +500,18 @@ impl OpCount {
 
 /// Hand counts of the blocks of the SPMM evaluation (rules: [`OpCount`]). A block's count
 /// leaves out the calls it makes to the functions [`SpmmEvalCost`] composes itself: `lobe_f`,
-/// `lobe_eval`, `basis_rgb`, `tap_f16`, `tap_f32`, `tap_snorm8`, `load_table`, `dir_weights`,
-/// `dir_weights_t`, `spmm_analytic` and `spmm_residual`.
+/// `lobe_eval_pair`, `basis_rgb`, `tap_f16`, `tap_f32`, `tap_snorm8`, `load_table`,
+/// `dir_weights`, `dir_weights_t`, `spmm_analytic_pair`, `spmm_residual`, `scalar_sums`,
+/// `scalar_bytewise` and `spmm_residual_scalar_pair`.
 ///
 /// The evaluation is split as in `spmm.wgsl`: `spmm_hit` reads once per hit what every light
 /// needs (texel, up to [`SHARED_LOBES`] lobe records and weights, up to [`SHARED_COEFFS`]
 /// residual coefficients, the light table's header, the view direction's weights);
-/// `spmm_eval_hit` is the per-light part. Texels with more lobes, or models with more
-/// components, read the rest from the heap per light (the `_HEAP` blocks).
+/// `spmm_eval_pair` is the per-light part, for one light direction or two at once. Texels with
+/// more lobes, or models with more components, read the rest from the heap per light (the
+/// `_HEAP` blocks). The blocks count one direction; the `_SECOND` blocks what a second
+/// direction evaluated with it adds (the lobe records, the view direction in each lobe's
+/// frame and the scalar coefficient words come from the first).
 pub mod costs {
     use super::OpCount;
 
@@ -529,17 +533,23 @@ pub mod costs {
         OpCount::new(10, 0),
         OpCount::new(36, 0),
     ];
-    /// `lobe_eval` without `lobe_f`: the 16-word record in four 16-byte loads (model,
-    /// constants, frame), two directions rotated into the lobe frame (6 dots) and the cosine
-    /// factor.
+    /// `lobe_eval_pair` for one direction without `lobe_f`: the 16-word record in four 16-byte
+    /// loads (model, constants, frame), two directions rotated into the lobe frame (6 dots)
+    /// and the cosine factor.
     pub const LOBE_EVAL: OpCount = OpCount::new(31, 16);
-    /// `spmm_analytic` per lobe of a texel with at most [`SHARED_LOBES`] lobes: `out += w * p`
-    /// with the weight from the hit.
+    /// What a second light direction adds to `lobe_eval_pair`: its rotation (3 dots) and its
+    /// cosine factor.
+    pub const LOBE_EVAL_SECOND: OpCount = OpCount::new(16, 0);
+    /// `spmm_analytic_pair` per lobe of a texel with at most [`SHARED_LOBES`] lobes, one
+    /// direction: `out.a += w * p.x` with the weight from the hit.
     pub const ANALYTIC_PER_LOBE: OpCount = OpCount::new(6, 0);
-    /// `spmm_analytic` per lobe of a texel with more lobes: index (u16), RGB weight, `out +=`.
+    /// `spmm_analytic_pair` per lobe of a texel with more lobes, one direction: index (u16),
+    /// RGB weight, `out.a +=`.
     pub const ANALYTIC_PER_LOBE_HEAP: OpCount = OpCount::new(6, 4);
-    /// `spmm_analytic` outside its loops: the cluster's first dictionary lobe (texels with more
-    /// than [`SHARED_LOBES`] lobes only).
+    /// What a second direction adds per lobe, on either path: `out.b += w * p.y`.
+    pub const ANALYTIC_PER_LOBE_SECOND: OpCount = OpCount::new(6, 0);
+    /// `spmm_analytic_pair` outside its loops: the cluster's first dictionary lobe (texels
+    /// with more than [`SHARED_LOBES`] lobes only).
     pub const ANALYTIC_HEAP_SETUP: OpCount = OpCount::new(0, 1);
     /// `load_table`: the 10 words of a direction table's 12-word header the lookup uses.
     pub const LOAD_TABLE: OpCount = OpCount::new(0, 10);
@@ -599,7 +609,7 @@ pub mod costs {
     pub const TAP_SNORM8_WORDS: u32 = 7;
     /// `tap_f32` per vector: one 16-byte load, `s += a * v`.
     pub const TAP_F32_PER_VECTOR: OpCount = OpCount::new(6, 4);
-    /// `spmm_eval_hit` itself: analytic + residual.
+    /// `spmm_eval_pair` itself, per direction: analytic + residual (`pair_add`).
     pub const EVAL: OpCount = OpCount::new(3, 0);
     /// `spmm_hit` outside its loops: the texel's cluster and lobe count, the cluster's first
     /// dictionary lobe.
@@ -613,36 +623,37 @@ pub mod costs {
     /// (view, light) taps of the residual: 3 view weights x 3 light weights (a tap of weight
     /// exactly 0 is skipped; inside a triangle none is).
     pub const TAPS: u32 = 9;
-    /// `spmm_residual_scalar` per tap (K <= [`SCALAR_FAST_COMPONENTS`]) besides its groups:
-    /// the tap's weight and the 16-byte load of the mean's codes and components 0 to 12.
+    /// `scalar_sums` per tap (K <= [`SCALAR_FAST_COMPONENTS`]) besides its groups: the tap's
+    /// weight and the 16-byte load of the mean's codes and components 0 to 12.
     pub const SCALAR_PER_TAP: OpCount = OpCount::new(1, 4);
     /// The second 16-byte load of a tap (components 13 to 28), where the limit passes 13.
     pub const SCALAR_SECOND_LOAD: OpCount = OpCount::new(0, 4);
-    /// `spmm_residual_scalar` per tap and group of 4 codes it sums (`codes8x4`, `b += w * v`):
+    /// `scalar_sums` per tap and group of 4 codes it sums (`codes8x4`, `b += w * v`):
     /// the mean's 3 codes and component 0, then components 1 to 4, 5 to 8, ..., 25 to 28,
     /// each group only where the component limit reaches it.
     pub const SCALAR_PER_GROUP: OpCount = OpCount::new(12, 0);
     /// Groups of codes a scalar tap can sum.
     pub const SCALAR_GROUPS: u32 = 8;
-    /// `spmm_residual_scalar` after its taps besides the components: the mean's scale times
-    /// its code sums, the curve's scale at the end.
+    /// `spmm_residual_scalar_pair` per direction after its taps besides the components: the
+    /// mean's scale times its code sums, the curve's scale at the end.
     pub const SCALAR_COMBINE: OpCount = OpCount::new(6, 0);
-    /// `scalar_group` per group of 4 components the limit reaches (it returns at once for the
-    /// others; components past the limit are selected away): 4 RGB coefficients times their
-    /// code sums.
+    /// `group_rgb`, per direction and group of 4 components the limit reaches
+    /// (`scalar_group_pair` returns at once for the others; components past the limit are
+    /// selected away): 4 RGB coefficients times their code sums.
     pub const SCALAR_PER_COEFF_GROUP: OpCount = OpCount::new(21, 0);
-    /// `spmm_residual_scalar`'s `s +=` of every group's result, reached or not.
+    /// `spmm_residual_scalar_pair`'s `pair_add` of every group's result, reached or not, per
+    /// direction.
     pub const SCALAR_GROUP_ADD: OpCount = OpCount::new(3, 0);
     /// Groups of components the scalar path can weigh.
     pub const SCALAR_COEFF_GROUPS: u32 = 8;
-    /// `scalar_group` per 16-byte load of the texel's coefficient words (four words; as many
-    /// as the component limit needs, at most 3 a group).
+    /// `group_words` per 16-byte load of the texel's coefficient words (four words; as many as
+    /// the component limit needs, at most 3 a group), once for both directions.
     pub const SCALAR_COEFF_LOAD: OpCount = OpCount::new(0, 4);
     /// Components the scalar taps read in at most two loads (`SCALAR_FAST_COMPONENTS` in
     /// `spmm.wgsl`).
     pub const SCALAR_FAST_COMPONENTS: u32 = 29;
-    /// `spmm_residual_scalar` past [`SCALAR_FAST_COMPONENTS`], per tap besides its
-    /// components: the weight, the mean's 3 codes (`hsnorm8`) times its scale, `s += w * r`.
+    /// `scalar_bytewise` (past [`SCALAR_FAST_COMPONENTS`]), per tap besides its components:
+    /// the weight, the mean's 3 codes (`hsnorm8`) times its scale, `s += w * r`.
     pub const SCALAR_HEAP_PER_TAP: OpCount = OpCount::new(13, 3);
     /// The same per tap and component: the RGB coefficient (3 words) times the code.
     pub const SCALAR_HEAP_PER_COMPONENT: OpCount = OpCount::new(7, 4);
@@ -777,8 +788,9 @@ impl SpmmStats {
     }
 }
 
-/// Flops and bytes of one SPMM evaluation (`spmm_eval_hit` with the residual on), and of the
-/// light-independent work per hit (`spmm_hit`) that every evaluation at that hit shares.
+/// Flops and bytes of one SPMM evaluation (`spmm_eval_hit` with the residual on), of a second
+/// one evaluated with it (`spmm_eval_pair`, as the frame shades its lights two at a time), and
+/// of the light-independent work per hit (`spmm_hit`) that every evaluation at that hit shares.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SpmmEvalCost {
     /// Flops per evaluation.
@@ -791,6 +803,11 @@ pub struct SpmmEvalCost {
     /// Of `bytes`, what one of the [`costs::TAPS`] residual taps reads (basis, and with more
     /// than [`costs::SHARED_COEFFS`] components the coefficients).
     pub tap_bytes: f64,
+    /// Flops a second light direction adds to an evaluation (`spmm_eval_pair` with `two`).
+    pub second_flops: f64,
+    /// Heap bytes it adds: its light lookup and residual taps (the lobe records and the scalar
+    /// coefficient words come from the first).
+    pub second_bytes: f64,
     /// Flops per hit: the view-side `dir_weights`.
     pub hit_flops: f64,
     /// Heap bytes per hit: texel, kept lobes and coefficients, both tables' headers, the
@@ -806,14 +823,18 @@ impl SpmmEvalCost {
         let k = components.map_or(stats.components, |c| c.min(stats.components)) as f64;
         let f = |c: OpCount| c.flops as f64;
         let w = |c: OpCount| c.words as f64;
-        // Analytic part: per lobe the lobe itself plus the loop of its path.
+        // Analytic part: per lobe the lobe itself plus the loop of its path; a second direction
+        // its own rotation, lobe function and sum, no words.
         let (mut analytic_flops, mut analytic_words) =
             (0.0, w(ANALYTIC_HEAP_SETUP) * stats.heap_texels);
+        let mut second_analytic_flops = 0.0;
         for m in 0..7 {
             let (all, heap) = (stats.lobe_mix[m], stats.heap_lobe_mix[m]);
             let lobe = f(LOBE_EVAL) + f(LOBE_F[m]);
             analytic_flops +=
                 all * lobe + (all - heap) * f(ANALYTIC_PER_LOBE) + heap * f(ANALYTIC_PER_LOBE_HEAP);
+            second_analytic_flops +=
+                all * (f(LOBE_EVAL_SECOND) + f(LOBE_F[m]) + f(ANALYTIC_PER_LOBE_SECOND));
             analytic_words += all * w(LOBE_EVAL)
                 + (all - heap) * w(ANALYTIC_PER_LOBE)
                 + heap * w(ANALYTIC_PER_LOBE_HEAP);
@@ -825,8 +846,14 @@ impl SpmmEvalCost {
             )
         };
         let (light_flops, light_words) = dir(stats.light_candidates);
-        let (residual_flops, residual_words, tap_words) =
-            if stats.scalar { scalar_residual_cost(stats, k) } else { rgb_residual_cost(stats, k) };
+        // The second direction reads everything of the residual again but the scalar
+        // coefficient words.
+        let (residual_flops, residual_words, tap_words, shared_words) = if stats.scalar {
+            scalar_residual_cost(stats, k)
+        } else {
+            let (flops, words, tap) = rgb_residual_cost(stats, k);
+            (flops, words, tap, 0.0)
+        };
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs =
             if stats.scalar { 0.0 } else { stats.components.min(SHARED_COEFFS) as f64 };
@@ -842,6 +869,8 @@ impl SpmmEvalCost {
             bytes: 4.0 * (w(EVAL) + analytic_words + light_words + residual_words),
             table_bytes: 4.0 * (stats.lobes_per_texel * w(LOBE_EVAL) + light_words),
             tap_bytes: 4.0 * tap_words,
+            second_flops: f(EVAL) + second_analytic_flops + light_flops + residual_flops,
+            second_bytes: 4.0 * (w(EVAL) + light_words + residual_words - shared_words),
             hit_flops: view_flops,
             hit_bytes: 4.0 * hit_words,
         }
@@ -902,11 +931,12 @@ fn rgb_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
     )
 }
 
-/// Flops, heap words and words per tap of `spmm_residual_scalar` with `k` components: up to
-/// [`costs::SCALAR_FAST_COMPONENTS`] one or two loads a tap, the groups of codes, the groups
-/// of components and the coefficient loads the component limit reaches (the guards of
-/// `spmm.wgsl`), else byte by byte.
-fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
+/// Flops, heap words, words per tap and words a second direction shares of
+/// `spmm_residual_scalar_pair` with `k` components: up to [`costs::SCALAR_FAST_COMPONENTS`] one
+/// or two loads a tap, the groups of codes, the groups of components and the coefficient loads
+/// the component limit reaches (the guards of `spmm.wgsl`; the loads shared), else byte by
+/// byte (nothing shared).
+fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64, f64) {
     use costs::*;
     let f = |c: OpCount| c.flops as f64;
     let w = |c: OpCount| c.words as f64;
@@ -914,7 +944,7 @@ fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
     if stats.components > SCALAR_FAST_COMPONENTS {
         let (t, c) = (SCALAR_HEAP_PER_TAP, SCALAR_HEAP_PER_COMPONENT);
         let tap_w = w(t) + k * w(c);
-        return (taps * (f(t) + k * f(c)), taps * tap_w, tap_w);
+        return (taps * (f(t) + k * f(c)), taps * tap_w, tap_w, 0.0);
     }
     let reached = |after: &mut dyn Iterator<Item = u32>| after.filter(|&t| k > t as f64).count();
     let code_groups = reached(&mut (0..SCALAR_GROUPS).map(|g| if g == 0 { 0 } else { 4 * g - 3 }));
@@ -925,7 +955,8 @@ fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
     let combine = f(SCALAR_COMBINE)
         + coeff_groups * f(SCALAR_PER_COEFF_GROUP)
         + SCALAR_COEFF_GROUPS as f64 * f(SCALAR_GROUP_ADD);
-    (combine + taps * tap_f, loads as f64 * w(SCALAR_COEFF_LOAD) + taps * tap_w, tap_w)
+    let coeff_w = loads as f64 * w(SCALAR_COEFF_LOAD);
+    (combine + taps * tap_f, coeff_w + taps * tap_w, tap_w, coeff_w)
 }
 
 #[cfg(test)]
@@ -1210,7 +1241,7 @@ mod tests {
         let (module, info) = parse(&src);
         let excluded = [
             "lobe_f",
-            "lobe_eval",
+            "lobe_eval_pair",
             "basis_rgb",
             "tap_f16",
             "tap_f32",
@@ -1218,9 +1249,11 @@ mod tests {
             "load_table",
             "dir_weights",
             "dir_weights_t",
-            "spmm_analytic",
+            "spmm_analytic_pair",
             "spmm_residual",
-            "spmm_residual_scalar",
+            "scalar_sums",
+            "scalar_bytewise",
+            "spmm_residual_scalar_pair",
         ];
         let c = Counter { module: &module, info: &info, excluded: &excluded };
         for (name, want) in [("half_vec", 13), ("schlick", 7), ("fast_exp", 2), ("fast_pow", 3)] {
@@ -1228,7 +1261,8 @@ mod tests {
         }
         // lobe_f: one case per model id, in order, the last being `default`.
         assert_eq!(c.switch_cases("lobe_f"), LOBE_F.to_vec(), "lobe_f cases");
-        assert_eq!(c.total("lobe_eval"), LOBE_EVAL);
+        assert_eq!(c.total("lobe_eval_pair"), sum(&[LOBE_EVAL, LOBE_EVAL_SECOND]), "lobe pair");
+        assert_eq!(sum(&[c.total("lobe_dir"), c.total("lobe_at")]), LOBE_EVAL_SECOND);
         assert_eq!(c.total("load_table"), LOAD_TABLE);
 
         let hit = c.loops("spmm_hit");
@@ -1240,11 +1274,12 @@ mod tests {
             "spmm_hit outside its loops"
         );
 
-        let analytic = c.loops("spmm_analytic");
-        assert_eq!(analytic.len(), 2, "spmm_analytic: kept-lobe and heap loops");
-        assert_eq!(analytic[0], ANALYTIC_PER_LOBE, "spmm_analytic kept-lobe loop");
-        assert_eq!(analytic[1], ANALYTIC_PER_LOBE_HEAP, "spmm_analytic heap loop");
-        assert_eq!(sub(c.total("spmm_analytic"), sum(&analytic)), ANALYTIC_HEAP_SETUP);
+        let analytic = c.loops("spmm_analytic_pair");
+        assert_eq!(analytic.len(), 2, "spmm_analytic_pair: kept-lobe and heap loops");
+        let second = ANALYTIC_PER_LOBE_SECOND;
+        assert_eq!(analytic[0], sum(&[ANALYTIC_PER_LOBE, second]), "kept-lobe loop");
+        assert_eq!(analytic[1], sum(&[ANALYTIC_PER_LOBE_HEAP, second]), "heap loop");
+        assert_eq!(sub(c.total("spmm_analytic_pair"), sum(&analytic)), ANALYTIC_HEAP_SETUP);
 
         let dir = c.loops("dir_weights_t");
         assert_eq!(dir.len(), 1);
@@ -1292,29 +1327,37 @@ mod tests {
         );
         assert_eq!(sub(res[0], res[1]), OpCount::default(), "view loop adds nothing");
         assert_eq!(sub(c.total("spmm_residual"), res[0]), RESIDUAL_SETUP);
-        assert_eq!(c.total("spmm_eval_hit"), EVAL);
+        assert_eq!(c.total("spmm_eval_pair"), sum(&[EVAL, EVAL]), "spmm_eval_pair");
+        assert_eq!(c.total("spmm_eval_hit"), sum(&[EVAL, EVAL]), "spmm_eval_hit adds nothing");
 
-        // The scalar layout: byte-by-byte path (view, light, component loops), then the fast
-        // path (view, light loops), then the combination with the coefficient loads.
-        let sc = c.loops("spmm_residual_scalar");
-        assert_eq!(sc.len(), 5, "spmm_residual_scalar loops");
+        // The scalar layout: the byte-by-byte path (view, light, component loops), the fast
+        // path's taps (view, light loops), then the combination with the coefficient loads,
+        // read once for both directions.
+        let sc = c.loops("scalar_bytewise");
+        assert_eq!(sc.len(), 3, "scalar_bytewise loops");
         assert_eq!(sc[2], SCALAR_HEAP_PER_COMPONENT, "scalar heap component loop");
         assert_eq!(sub(sc[1], sc[2]), SCALAR_HEAP_PER_TAP, "scalar heap tap");
-        assert_eq!((sc[0], sc[3]), (sc[1], sc[4]), "view loops add nothing");
+        assert_eq!((sc[0], c.total("scalar_bytewise")), (sc[1], sc[1]), "nothing outside taps");
+        let fast = c.loops("scalar_sums");
+        assert_eq!(fast.len(), 2, "scalar_sums loops");
+        assert_eq!((fast[0], c.total("scalar_sums")), (fast[1], fast[1]), "only the taps");
         let groups = OpCount::new(SCALAR_GROUPS * SCALAR_PER_GROUP.flops, 0);
-        assert_eq!(sc[4], sum(&[SCALAR_PER_TAP, SCALAR_SECOND_LOAD, groups]), "scalar fast tap");
+        assert_eq!(fast[1], sum(&[SCALAR_PER_TAP, SCALAR_SECOND_LOAD, groups]), "scalar tap");
         assert_eq!(c.total("codes8x4").flops * 3, SCALAR_PER_GROUP.flops, "group: 4 + 8 flops");
-        let group = c.total("scalar_group");
-        assert_eq!(group.flops, SCALAR_PER_COEFF_GROUP.flops, "scalar_group flops");
-        assert_eq!(group.words, 3 * SCALAR_COEFF_LOAD.words, "scalar_group loads");
+        assert_eq!(c.total("group_rgb"), SCALAR_PER_COEFF_GROUP, "group_rgb");
+        let words = c.total("group_words");
+        assert_eq!(words, OpCount::new(0, 3 * SCALAR_COEFF_LOAD.words), "group_words loads");
+        let rgb2 = sum(&[SCALAR_PER_COEFF_GROUP, SCALAR_PER_COEFF_GROUP]);
+        assert_eq!(c.total("scalar_group_pair"), sum(&[words, rgb2]), "scalar_group_pair");
+        let per_group = sum(&[rgb2, words, SCALAR_GROUP_ADD, SCALAR_GROUP_ADD]);
         let groups = OpCount::new(
-            SCALAR_COEFF_GROUPS * (SCALAR_PER_COEFF_GROUP.flops + SCALAR_GROUP_ADD.flops),
-            SCALAR_COEFF_GROUPS * group.words,
+            SCALAR_COEFF_GROUPS * per_group.flops,
+            SCALAR_COEFF_GROUPS * per_group.words,
         );
         assert_eq!(
-            sub(c.total("spmm_residual_scalar"), sum(&[sc[0], sc[3]])),
-            sum(&[SCALAR_COMBINE, groups]),
-            "spmm_residual_scalar outside its taps"
+            c.total("spmm_residual_scalar_pair"),
+            sum(&[SCALAR_COMBINE, SCALAR_COMBINE, groups]),
+            "spmm_residual_scalar_pair outside its taps"
         );
         assert_eq!(konst_wgsl("SCALAR_FAST_COMPONENTS"), SCALAR_FAST_COMPONENTS);
         assert_eq!(SCALAR_FAST_COMPONENTS, crate::layout::SCALAR_FAST_COMPONENTS);
@@ -1375,6 +1418,10 @@ mod tests {
         // lookup 2 + 2 x 17 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
         assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 36.0));
+        // A second direction with it: the lobe's rotation of wi, its cosine and sum (16 + 6),
+        // its own light lookup and residual; no lobe record.
+        assert_eq!(c.second_flops, 3.0 + 22.0 + 26.0 + 9.0 + 9.0 * 23.0);
+        assert_eq!(c.second_bytes, 4.0 * (19.0 + 36.0));
         // Twelve scalar components: per tap one load and four groups of codes (1 + 48 flops);
         // after the taps the combination (6 + 3 groups of components x 21 flops + 8 adds of
         // 3) and nine 16-byte loads of the 36 coefficient words.
@@ -1391,6 +1438,9 @@ mod tests {
         assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 135.0 + 9.0 * 73.0);
         assert_eq!(c18.bytes, 4.0 * (16.0 + 19.0 + 9.0 * 8.0 + 56.0));
         assert_eq!(c18.tap_bytes, 32.0);
+        // Its second direction reads the taps, not the coefficient words.
+        assert_eq!(c18.second_flops, 3.0 + 22.0 + 26.0 + 135.0 + 9.0 * 73.0);
+        assert_eq!(c18.second_bytes, 4.0 * (19.0 + 9.0 * 8.0));
         assert_eq!(crate::layout::scalar_coeff_stride(18), 56);
         // Four components: 15 halves in two loads (16 halves, 32 flops) per tap instead of one
         // (16 flops), and a coefficient per hit; the limit clamps to K.

@@ -22,7 +22,7 @@ use crate::gpu_util::{
     Specialization, compute_pipeline, heap_bind_group, heap_layout, map_read, read_buffer,
     storage_buffer, storage_entry, uniform_entry,
 };
-use crate::heap::Heap;
+use crate::heap::{Heap, HeapSplit};
 use crate::layout::{
     ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial, GpuRayCounters,
     GpuTonemap,
@@ -41,6 +41,24 @@ const SLOT: u64 = 256;
 
 /// The output texture's format.
 pub const OUTPUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+
+/// Point lights from which the frame kernel shades the incoming directions two at a time
+/// (`PAIR_LIGHTS`): a pair reads each lobe record and the scalar coefficient words once, but
+/// holds two lights' residual sums, which costs a single light more than it saves (H100,
+/// BENCHMARKS.md).
+pub const PAIR_LIGHTS_FROM: usize = 4;
+
+/// The frame kernel's pipeline constants for `materials` and `lights` point lights.
+fn frame_specialization(
+    materials: &[GpuMaterial],
+    split: HeapSplit,
+    lights: usize,
+) -> Specialization {
+    Specialization {
+        pair_lights: Some(lights >= PAIR_LIGHTS_FROM),
+        ..Specialization::of(materials, split)
+    }
+}
 
 /// Renderer options that are not scene settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -202,7 +220,7 @@ impl Renderer {
             &shaders::frame_module(),
             "trace_frame",
             &[&heap_layout, &scene_layout, &accum_layout],
-            Some(Specialization::of(&packed.materials, heap.split())),
+            Some(frame_specialization(&packed.materials, heap.split(), lights.len())),
         );
         let tonemap_pipeline = compute_pipeline(
             d,
@@ -497,7 +515,11 @@ impl Renderer {
 
     /// Replaces the lights; restarts.
     pub fn set_lights(&mut self, lights: &[PointLight]) {
+        let before = self.specialization();
         self.lights = lights.to_vec();
+        if self.specialization() != before {
+            self.rebuild_frame_pipeline();
+        }
         self.lights_buf = Self::make_lights(&self.device, lights);
         self.scene_group = Self::make_scene_group(
             &self.device,
@@ -548,9 +570,22 @@ impl Renderer {
         Ok(())
     }
 
-    /// The pipeline constants the frame kernel is compiled with for the current materials.
+    /// The pipeline constants the frame kernel is compiled with for the current materials and
+    /// number of lights.
     pub fn specialization(&self) -> Specialization {
-        Specialization::of(&self.packed.materials, self.heap.split())
+        frame_specialization(&self.packed.materials, self.heap.split(), self.lights.len())
+    }
+
+    fn rebuild_frame_pipeline(&mut self) {
+        self.frame_pipeline = compute_pipeline(
+            &self.device,
+            "trace_frame",
+            &shaders::frame_module(),
+            "trace_frame",
+            &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
+            Some(self.specialization()),
+        );
+        self.count_pipeline = None;
     }
 
     /// Changes the tone-mapping operator (no restart: it is applied after accumulation).
@@ -565,18 +600,9 @@ impl Renderer {
     pub fn set_materials(&mut self, materials: &[ResolvedMaterial]) -> Result<()> {
         let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
-        let spec = Specialization::of(&packed.materials, heap.split());
-        if spec != self.specialization() {
-            self.frame_pipeline = compute_pipeline(
-                &self.device,
-                "trace_frame",
-                &shaders::frame_module(),
-                "trace_frame",
-                &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
-                Some(spec),
-            );
-            self.count_pipeline = None;
-        }
+        let before = self.specialization();
+        let rebuild =
+            frame_specialization(&packed.materials, heap.split(), self.lights.len()) != before;
         self.materials_buf = storage_buffer(
             &self.device,
             "velvet materials",
@@ -587,6 +613,9 @@ impl Renderer {
         self.heap = heap;
         self.packed = packed;
         self.resolved = materials.to_vec();
+        if rebuild {
+            self.rebuild_frame_pipeline();
+        }
         self.restart();
         Ok(())
     }

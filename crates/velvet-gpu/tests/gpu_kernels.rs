@@ -109,18 +109,29 @@ fn check_spmm_in(
         let ev = GpuEvaluator::with_basis(&ctx, &material, basis).unwrap();
         assert_eq!(ev.heap().split().slices > 1, expect_split, "{:?}", ev.heap().split());
         let q = queries(11, model.texel_count() as u32, k as u32, 4000);
-        let (gpu, _) = ev.eval(&q).unwrap();
+        // With the residual: the same light directions two at a time at one hit (texel, view,
+        // limit), as the frame kernel shades its lights (the analytic part alone takes the
+        // same path).
+        let paired: Vec<EvalQuery> = if residual {
+            q.chunks_exact(2).flat_map(|p| [p[0], EvalQuery { wi: p[1].wi, ..p[0] }]).collect()
+        } else {
+            Vec::new()
+        };
+        let (single, _) = ev.eval(&q).unwrap();
+        let (pairs, _) = ev.eval_pairs(&paired).unwrap();
         let (mut worst, mut worst_stored) = (0.0f32, 0.0f32);
-        for (q, g) in q.iter().zip(&gpu) {
-            let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
-            let (texel, res) =
-                (q.texel as usize, if residual { Some(limit.unwrap_or(k)) } else { None });
-            let cpu = reference.eval(&interp, texel, q.wi, q.wo, res);
-            let e = rel_err(*g, cpu);
-            assert!(e <= 1e-4, "query {q:?}: GPU {g:?} vs CPU {cpu:?} (relative error {e:e})");
-            worst = worst.max(e);
-            worst_stored =
-                worst_stored.max(rel_err(*g, model.eval(&interp, texel, q.wi, q.wo, res)));
+        for (how, q, gpu) in [("alone", &q, &single), ("in pairs", &paired, &pairs)] {
+            for (q, g) in q.iter().zip(gpu) {
+                let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
+                let (texel, res) =
+                    (q.texel as usize, if residual { Some(limit.unwrap_or(k)) } else { None });
+                let cpu = reference.eval(&interp, texel, q.wi, q.wo, res);
+                let e = rel_err(*g, cpu);
+                assert!(e <= 1e-4, "query {q:?} {how}: GPU {g:?} vs CPU {cpu:?} (error {e:e})");
+                worst = worst.max(e);
+                worst_stored =
+                    worst_stored.max(rel_err(*g, model.eval(&interp, texel, q.wi, q.wo, res)));
+            }
         }
         // The 8-bit basis is measurably not the stored one: the tolerance tells them apart
         // (with components; the random means alone are too small to show it).
@@ -224,6 +235,27 @@ fn spmm_eval_with_the_heap_split_across_bindings() {
         4,
         true,
     );
+}
+
+#[test]
+fn pairs_that_are_not_pairs_are_refused() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = Sampling::ubo2003();
+    let model =
+        random_spmm_layout(5, 4, s.clone(), s, 2, 2, BasisPrecision::F16, ResidualLayout::Rgb);
+    let ev = GpuEvaluator::new(&ctx, &spmm_material(model, true)).unwrap();
+    let q = queries(3, 16, 2, 4);
+    let e = ev.eval_pairs(&q[..3]).unwrap_err().to_string();
+    assert!(e.contains("3 queries"), "{e}");
+    let e = ev.eval_pairs(&q).unwrap_err().to_string();
+    assert!(e.contains("queries 0 and 1"), "{e}");
+    let pair = [q[0], EvalQuery { wi: q[1].wi, ..q[0] }];
+    let (got, _) = ev.eval_pairs(&pair).unwrap();
+    let (alone, _) = ev.eval(&pair).unwrap();
+    assert_eq!(got.len(), 2);
+    for (g, a) in got.iter().zip(&alone) {
+        assert!(rel_err(*g, *a) <= 1e-6, "{g:?} in a pair, {a:?} alone");
+    }
 }
 
 #[test]

@@ -455,12 +455,38 @@ fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
     assert_eq!(d, 0.0, "the edit changed slot 0 only (max difference {d:e})");
 }
 
+/// Lights are shaded two at a time (an SPMM reads what depends on the texel and the view once
+/// for both): five lights (two pairs and one alone) render as the sum of each light alone, for
+/// RGB and for scalar residual components.
 #[test]
 fn lights_add_up() {
-    use velvet_spmm::model::BasisPrecision;
+    use velvet_spmm::model::{BasisPrecision, ResidualLayout, TexelPrecision};
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = velvet_btf::Sampling::ubo2003();
-    let model = Arc::new(common::random_spmm(8, 8, s.clone(), s, 3, 3, BasisPrecision::F16));
+    let rgb = common::random_spmm(8, 8, s.clone(), s.clone(), 3, 3, BasisPrecision::F16);
+    let mut parts = common::random_spmm_layout(
+        9,
+        8,
+        s.clone(),
+        s,
+        18,
+        6,
+        BasisPrecision::Snorm8Sq,
+        ResidualLayout::Scalar,
+    )
+    .into_parts();
+    parts.texel_precision = TexelPrecision::Q8;
+    let scalar = velvet_spmm::model::Spmm::from_parts(parts).unwrap();
+    for (name, model) in [("rgb", rgb), ("scalar", scalar)] {
+        lights_add_up_for(&ctx, name, Arc::new(model));
+    }
+}
+
+fn lights_add_up_for(
+    ctx: &velvet_gpu::GpuContext,
+    name: &str,
+    model: Arc<velvet_spmm::model::Spmm>,
+) {
     let mut scene = BuiltinScene::Plane { tilt_deg: 25.0 }.scene(settings(40, 1)).unwrap();
     scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
     let g = SceneGeometry::build(&scene).unwrap();
@@ -476,15 +502,21 @@ fn lights_add_up() {
         intensity: 0.2,
     };
     // Two lights a millimetre apart (the same light-side triangle nearly everywhere), then one
-    // far away, then one next to the first again.
+    // far away, then one next to the first again, then one low over the plane's far side
+    // (below the horizon of part of it).
     let lights = [
         light(0.02, 0.01, Vec3::new(1.0, 0.5, 0.25)),
         light(0.021, 0.01, Vec3::new(0.25, 1.0, 0.5)),
         light(-0.1, -0.08, Vec3::new(0.5, 0.25, 1.0)),
         light(0.02, 0.011, Vec3::ONE),
+        PointLight {
+            position: Vec3::new(0.3, 0.02, 0.0),
+            color: Vec3::new(1.0, 0.8, 0.6),
+            intensity: 0.1,
+        },
     ];
     let mut r = scene_renderer(
-        &ctx,
+        ctx,
         &g,
         &m,
         &scene,
@@ -505,8 +537,10 @@ fn lights_add_up() {
         }
     }
     let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
-    assert!(peak > 0.01, "the plane is lit (peak {peak})");
+    assert!(peak > 0.01, "{name}: the plane is lit (peak {peak})");
     let d = max_diff(&all, &sum);
-    eprintln!("four lights against the sum of each alone: max difference {d:e} (peak {peak})");
-    assert!(d <= 1e-5 * peak, "{d:e} from the sum of single-light renders (peak {peak})");
+    eprintln!(
+        "{name}: five lights against the sum of each alone: max difference {d:e} (peak {peak})"
+    );
+    assert!(d <= 1e-5 * peak, "{name}: {d:e} from the sum of single-light renders (peak {peak})");
 }

@@ -9,11 +9,14 @@
 //              only by the pipeline built with COUNT_RAYS = true (the benchmark's counting pass)
 //
 // Per pixel and frame: a jittered primary ray; at each hit the light-independent shading work
-// (surface frame, texel, view-side interpolation weights) once, then one shadow ray and one
-// material evaluation per point light, one ambient-occlusion ray (cosine-distributed, stratified
-// over frames by a per-pixel rotated R2 sequence), and an ideal specular reflection ray while
-// the material has a mirror reflectance and the depth allows. Frame 0 overwrites the
-// accumulation; later frames add to it.
+// (surface frame, texel, view-side interpolation weights) once, then one shadow ray per point
+// light and one ambient-occlusion ray (cosine-distributed, stratified over frames by a
+// per-pixel rotated R2 sequence); with PAIR_LIGHTS the directions are taken two at a time
+// (lights 0 and 1, 2 and 3, ..., the AO direction last) and those of a pair that reach the hit
+// are shaded together (`shade_eval_pair`: an SPMM reads what depends on the texel and the view
+// once for both), else one at a time.
+// Then an ideal specular reflection ray while the material has a mirror reflectance and the
+// depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 
 struct Light {
     position: vec4f,   // metres; w unused
@@ -45,6 +48,8 @@ struct FrameUniform {
 }
 
 override COUNT_RAYS: bool = false;
+// Shade the incoming directions two at a time (`renderer::PAIR_LIGHTS_FROM`).
+override PAIR_LIGHTS: bool = true;
 
 struct RayCounters {
     primary: atomic<u32>,
@@ -133,9 +138,9 @@ fn ggx_brdf(m: Material, wi: vec3f, wo: vec3f) -> vec3f {
     return m.albedo.xyz * FRAC_1_PI + f * (d * g1i * g1o / (4.0 * wi.z * wo.z));
 }
 
-// "Reflectance times cosine" of the hit for light direction `wi_world` (unit).
-fn shade_eval(sh: Shade, wi_world: vec3f) -> vec3f {
-    let wi = vec3f(dot(wi_world, sh.x), dot(wi_world, sh.y), dot(wi_world, sh.n));
+// "Reflectance times cosine" of a hit that is not an SPMM, light direction `wi` in the
+// material frame.
+fn shade_eval_dir(sh: Shade, wi: vec3f) -> vec3f {
     if (wi.z <= 0.0 || sh.wo.z <= 0.0) {
         return vec3f(0.0);
     }
@@ -150,12 +155,6 @@ fn shade_eval(sh: Shade, wi_world: vec3f) -> vec3f {
             }
             return vec3f(0.0);
         }
-        case 3u: {
-            if ((MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u) {
-                return spmm_eval_hit(sh.m, sh.spmm, wi, sh.wo, frame.components);
-            }
-            return vec3f(0.0);
-        }
         case 4u: {
             if ((MATERIAL_KINDS & (1u << KIND_BTF)) != 0u) {
                 return btf_eval(sh.m, sh.texel, sh.vw, sh.lt, wi);
@@ -166,6 +165,33 @@ fn shade_eval(sh: Shade, wi_world: vec3f) -> vec3f {
             return vec3f(0.0);
         }
     }
+}
+
+// "Reflectance times cosine" of the hit for light directions `wia_world` and, where `two`,
+// `wib_world` (unit; `b` = 0 otherwise). An SPMM evaluates both at once (`spmm_eval_pair`);
+// a direction below the surface gives 0.
+fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool) -> SpmmPair {
+    let wia = vec3f(dot(wia_world, sh.x), dot(wia_world, sh.y), dot(wia_world, sh.n));
+    let wib = vec3f(dot(wib_world, sh.x), dot(wib_world, sh.y), dot(wib_world, sh.n));
+    if ((MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u && sh.m.kind == KIND_SPMM) {
+        let a_up = wia.z > 0.0 && sh.wo.z > 0.0;
+        let b_up = two && wib.z > 0.0 && sh.wo.z > 0.0;
+        if (!a_up && !b_up) {
+            return SpmmPair(vec3f(0.0), vec3f(0.0));
+        }
+        // One direction below: the other alone, in `a`, then where it belongs.
+        let r = spmm_eval_pair(sh.m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
+            frame.components, a_up && b_up);
+        if (a_up) {
+            return r;
+        }
+        return SpmmPair(vec3f(0.0), r.a);
+    }
+    var out = SpmmPair(shade_eval_dir(sh, wia), vec3f(0.0));
+    if (two) {
+        out.b = shade_eval_dir(sh, wib);
+    }
+    return out;
 }
 
 @compute @workgroup_size(8, 8)
@@ -240,45 +266,80 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         // Shading work only where something consumes it (no lights and no AO: none).
         if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
             let sh = make_shade(mat, n, t, b, uv, uv_scale, wo_world);
-            for (var li = 0u; li < frame.light_count; li++) {
-                let lt = lights[li];
-                let to_light = lt.position.xyz - offset;
-                let d2 = dot(to_light, to_light);
-                let d = sqrt(d2);
-                let wi = to_light / d;
-                if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
-                    continue;
-                }
-                let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true, frame.node_count);
-                n_shadow += 1u;
-                if (shadow.triangle != NO_HIT) {
-                    continue;
-                }
-                n_evals += 1u;
-                radiance = radiance + throughput * lt.intensity.xyz * shade_eval(sh, wi) / d2;
-            }
-            let amb = frame.ambient.xyz;
-            if (ao_on) {
-                // Cosine-distributed direction about n (Malley's method).
-                let r = sqrt(ao_u.x);
-                let phi = 2.0 * PI * ao_u.y;
-                let local = vec3f(r * cos(phi), r * sin(phi), sqrt(max(0.0, 1.0 - ao_u.x)));
-                let ao_dir = normalize(local.x * t + local.y * b + local.z * n);
-                if (dot(ao_dir, ng) > 0.0) {
-                    let occl = traverse(Ray(offset, ao_dir, 0.0, frame.ambient.w), true, frame.node_count);
-                    n_ao += 1u;
-                    if (occl.triangle == NO_HIT) {
+            // Incoming directions: the point lights, then the AO ray's (index light_count), in
+            // fixed groups of one or two (so that the pixels of a warp trace the same lights'
+            // shadow rays together); those of a group that reach the hit are shaded together.
+            let dirs = frame.light_count + select(0u, 1u, ao_on);
+            let group = select(1u, 2u, PAIR_LIGHTS);
+            for (var first = 0u; first < dirs; first += group) {
+                var got = 0u;
+                var wa = vec3f(0.0);
+                var wb = vec3f(0.0);
+                var ea = vec3f(0.0);
+                var eb = vec3f(0.0);
+                for (var k = 0u; k < group; k++) {
+                    let i = first + k;
+                    if (i >= dirs) {
+                        break;
+                    }
+                    var wi: vec3f;
+                    var e: vec3f;
+                    if (i < frame.light_count) {
+                        let lt = lights[i];
+                        let to_light = lt.position.xyz - offset;
+                        let d2 = dot(to_light, to_light);
+                        let d = sqrt(d2);
+                        wi = to_light / d;
+                        if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
+                            continue;
+                        }
+                        let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true,
+                            frame.node_count);
+                        n_shadow += 1u;
+                        if (shadow.triangle != NO_HIT) {
+                            continue;
+                        }
+                        e = throughput * lt.intensity.xyz / d2;
+                    } else {
+                        // Cosine-distributed direction about n (Malley's method).
+                        let r = sqrt(ao_u.x);
+                        let phi = 2.0 * PI * ao_u.y;
+                        let local = vec3f(r * cos(phi), r * sin(phi), sqrt(max(0.0, 1.0 - ao_u.x)));
+                        wi = normalize(local.x * t + local.y * b + local.z * n);
+                        if (dot(wi, ng) <= 0.0) {
+                            continue;
+                        }
+                        let occl = traverse(Ray(offset, wi, 0.0, frame.ambient.w), true,
+                            frame.node_count);
+                        n_ao += 1u;
+                        if (occl.triangle != NO_HIT) {
+                            continue;
+                        }
                         // Estimator of the ambient integral with pdf cos / pi: pi B / cos (for a
                         // Lambertian surface exactly its albedo; elsewhere the cosine is kept
                         // above 0.05 against the variance of grazing samples).
-                        var f = sh.m.albedo.xyz;
-                        if (sh.m.kind != KIND_LAMBERT) {
-                            f = shade_eval(sh, ao_dir) * (PI / max(local.z, 0.05));
-                            n_evals += 1u;
+                        let amb = throughput * frame.ambient.xyz;
+                        if (sh.m.kind == KIND_LAMBERT) {
+                            radiance = radiance + amb * sh.m.albedo.xyz;
+                            continue;
                         }
-                        radiance = radiance + throughput * amb * f;
+                        e = amb * (PI / max(local.z, 0.05));
                     }
+                    n_evals += 1u;
+                    if (got == 0u) {
+                        wa = wi;
+                        ea = e;
+                    } else {
+                        wb = wi;
+                        eb = e;
+                    }
+                    got += 1u;
                 }
+                if (got == 0u) {
+                    continue;
+                }
+                let f = shade_eval_pair(sh, wa, wb, PAIR_LIGHTS && got == 2u);
+                radiance = radiance + ea * f.a + eb * f.b;
             }
         }
         if (mat.kind == KIND_SPMM) {

@@ -105,22 +105,47 @@ fn lobe_f(model: u32, c0: f32, c1: f32, c2: f32, c3: f32, c4: f32, wi: vec3f, wo
     }
 }
 
-// The rotated lobe p(wi, wo) = f(R wi, R wo) max(0, n . wi) of the dictionary lobe at heap
-// word `rec` (a multiple of 4: four 16-byte loads); wi, wo in the texel frame.
-fn lobe_eval(rec: u32, wi: vec3f, wo: vec3f) -> f32 {
+// A dictionary lobe record as the evaluation reads it: model, constants, frame axes.
+struct LobeRec {
+    model: u32,
+    c: vec3f,    // constants 0 to 2
+    c34: vec2f,  // constants 3 and 4
+    fx: vec3f,
+    fy: vec3f,
+    fz: vec3f,   // the lobe normal
+}
+
+// The record at heap word `rec` (a multiple of 4: four 16-byte loads).
+fn lobe_load(rec: u32) -> LobeRec {
     let q0 = hw4(rec);
     let q1 = hf4(rec + 4u);
     let q2 = hf4(rec + 8u);
     let q3 = hf4(rec + 12u);
-    let fx = vec3f(q1.z, q1.w, q2.x);
-    let fy = q2.yzw;
-    let fz = q3.xyz;
-    let li = vec3f(dot(fx, wi), dot(fy, wi), dot(fz, wi));
-    let lo = vec3f(dot(fx, wo), dot(fy, wo), dot(fz, wo));
+    return LobeRec(q0.x, bitcast<vec3f>(q0.yzw), q1.xy, vec3f(q1.z, q1.w, q2.x), q2.yzw, q3.xyz);
+}
+
+// A texel-frame direction in the lobe's frame.
+fn lobe_dir(r: LobeRec, d: vec3f) -> vec3f {
+    return vec3f(dot(r.fx, d), dot(r.fy, d), dot(r.fz, d));
+}
+
+// f(li, lo) max(0, li.z) for directions already in the lobe's frame.
+fn lobe_at(r: LobeRec, li: vec3f, lo: vec3f) -> f32 {
     if (li.z <= 0.0 || lo.z <= 0.0) {
         return 0.0;
     }
-    let c = bitcast<vec3f>(q0.yzw);
-    let f = lobe_f(q0.x, c.x, c.y, c.z, q1.x, q1.y, li, lo);
-    return f * li.z;
+    return lobe_f(r.model, r.c.x, r.c.y, r.c.z, r.c34.x, r.c34.y, li, lo) * li.z;
+}
+
+// The rotated lobe p(wi, wo) = f(R wi, R wo) max(0, n . wi) of the dictionary lobe at heap
+// word `rec` at two light directions and one view direction (x: `wia`, y: `wib`, 0 unless
+// `two`), all in the texel frame: the record is read and `wo` rotated once for both.
+fn lobe_eval_pair(rec: u32, wia: vec3f, wib: vec3f, wo: vec3f, two: bool) -> vec2f {
+    let r = lobe_load(rec);
+    let lo = lobe_dir(r, wo);
+    var p = vec2f(lobe_at(r, lobe_dir(r, wia), lo), 0.0);
+    if (two) {
+        p.y = lobe_at(r, lobe_dir(r, wib), lo);
+    }
+    return p;
 }

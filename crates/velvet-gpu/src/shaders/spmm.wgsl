@@ -7,8 +7,10 @@
 // Light-independent work is split from the per-light work: `spmm_hit` reads once per hit what
 // every light needs (the texel's cluster and lobes with their weights, its residual
 // coefficients, the light table's header, the view direction's three interpolation weights);
-// `spmm_eval_hit` is the per-light part. The frame kernel, the AO ray and the test kernel all
-// go through these two functions.
+// `spmm_eval_pair` is the per-light part, for two light directions at a time: what depends on
+// the texel and the view only (each lobe's record and the view direction in its frame, the
+// scalar layout's coefficient words) is read once for both. `spmm_eval_hit` is one direction
+// alone. The frame kernel (its lights and AO ray) and the test kernel go through these.
 
 // Residual components: all of them.
 const ALL_COMPONENTS: u32 = 0xffffffffu;
@@ -66,7 +68,7 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
         }
     }
     let coeff_base = m.coeffs + t * coeff_stride(m);
-    // Scalar components read their coefficients per light (`spmm_residual_scalar`).
+    // Scalar components read their coefficients per light pair (`spmm_residual_scalar_pair`).
     let rgb = (m.flags & MAT_RESIDUAL_SCALAR) == 0u;
     for (var c = 0u; c < SHARED_COEFFS; c++) {
         if (rgb && c < m.components) {
@@ -82,13 +84,26 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
     return h;
 }
 
-// The analytic part: sum over the texel's lobes of weight * p(wi, wo), in stored order.
-fn spmm_analytic(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f) -> vec3f {
-    var out = vec3f(0.0);
+// Two light directions' results at one hit (`b` is zero where only `a` is evaluated).
+struct SpmmPair {
+    a: vec3f,
+    b: vec3f,
+}
+
+fn pair_add(x: SpmmPair, y: SpmmPair) -> SpmmPair {
+    return SpmmPair(x.a + y.a, x.b + y.b);
+}
+
+// The analytic part at `wia` and, where `two`, `wib`: sum over the texel's lobes of weight *
+// p(wi, wo), in stored order.
+fn spmm_analytic_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, two: bool) -> SpmmPair {
+    var out = SpmmPair(vec3f(0.0), vec3f(0.0));
     if (h.tx.count <= SHARED_LOBES) {
         for (var j = 0u; j < SHARED_LOBES; j++) {
             if (j < h.tx.count) {
-                out = out + h.w[j] * lobe_eval(h.rec[j], wi, wo);
+                let p = lobe_eval_pair(h.rec[j], wia, wib, wo, two);
+                out.a += h.w[j] * p.x;
+                out.b += h.w[j] * p.y;
             }
         }
         return out;
@@ -98,7 +113,10 @@ fn spmm_analytic(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f) -> vec3f {
     for (var j = 0u; j < h.tx.count; j++) {
         let slot = slot0 + j;
         let rec = m.dict + (first + hu16(m.indices, slot)) * 16u;
-        out = out + hvec3(m.weights + slot * 3u) * lobe_eval(rec, wi, wo);
+        let w = hvec3(m.weights + slot * 3u);
+        let p = lobe_eval_pair(rec, wia, wib, wo, two);
+        out.a += w * p.x;
+        out.b += w * p.y;
     }
     return out;
 }
@@ -356,84 +374,76 @@ fn scalar_pair_words(m: Material) -> u32 {
 // (`layout::SCALAR_FAST_COMPONENTS`).
 const SCALAR_FAST_COMPONENTS: u32 = 29u;
 
-// Components 4 g to 4 g + 3 (those below `kk`; none, and no load, where `kk <= 4 g`) of the
-// scalar layout, weighted by the texel's RGB coefficients: `sums` holds the 4 components' code
-// sums over the taps. The coefficient words are component-major, channel-minor (word 3 j +
-// channel), so the group's are the 12 words from 12 g, read 16 bytes at a time as far as `kk`
-// needs them; a word past `kk` may hold the next component's coefficient, so those components
-// are selected away.
-fn scalar_group(coeff_base: u32, g: u32, kk: u32, sums: vec4f) -> vec3f {
+// The 16-byte coefficient words of group `g` (components 4 g to 4 g + 3) that `kk` needs:
+// `qa` always, `qb` past component 4 g, `qc` past 4 g + 1 (zero where not read).
+struct GroupWords {
+    qa: vec4f,
+    qb: vec4f,
+    qc: vec4f,
+}
+
+// The coefficient words are component-major, channel-minor (word 3 j + channel), so group
+// `g`'s are the 12 words from 12 g.
+fn group_words(coeff_base: u32, g: u32, kk: u32) -> GroupWords {
     let j0 = 4u * g;
-    if (kk <= j0) {
-        return vec3f(0.0);
-    }
     let base = coeff_base + 12u * g;
-    let qa = hf4(base);
-    var qb = vec4f(0.0);
-    var qc = vec4f(0.0);
+    var q = GroupWords(hf4(base), vec4f(0.0), vec4f(0.0));
     if (kk > j0 + 1u) {
-        qb = hf4(base + 4u);
+        q.qb = hf4(base + 4u);
     }
     if (kk > j0 + 2u) {
-        qc = hf4(base + 8u);
+        q.qc = hf4(base + 8u);
     }
-    var s = qa.xyz * sums.x;
-    s += select(vec3f(0.0), vec3f(qa.w, qb.x, qb.y) * sums.y, kk > j0 + 1u);
-    s += select(vec3f(0.0), vec3f(qb.z, qb.w, qc.x) * sums.z, kk > j0 + 2u);
-    s += select(vec3f(0.0), qc.yzw * sums.w, kk > j0 + 3u);
+    return q;
+}
+
+// Components 4 g to 4 g + 3 below `kk` weighted by their RGB coefficients `q`: `sums` holds
+// the 4 components' code sums over the taps. A word past `kk` may hold the next component's
+// coefficient, so those components are selected away.
+fn group_rgb(q: GroupWords, j0: u32, kk: u32, sums: vec4f) -> vec3f {
+    var s = q.qa.xyz * sums.x;
+    s += select(vec3f(0.0), vec3f(q.qa.w, q.qb.x, q.qb.y) * sums.y, kk > j0 + 1u);
+    s += select(vec3f(0.0), vec3f(q.qb.z, q.qb.w, q.qc.x) * sums.z, kk > j0 + 2u);
+    s += select(vec3f(0.0), q.qc.yzw * sums.w, kk > j0 + 3u);
     return s;
 }
 
-// The scalar-layout residual interpolated with the 9 taps, first `k_limit` components
-// (clamped to K). Linear in the taps: each component's code is summed over the taps with the
-// taps' weights first (a pair's first 16 bytes hold the mean's 3 codes and components 0 to 12,
-// in `b0` = (mean, component 0) and `b1`..`b3` = components 1 to 12; its second 16 bytes,
-// read only from K = 14, components 13 to 28 in `b4`..`b7`), then weighted by the texel's RGB
-// coefficients (which carry their components' scales) and the mean by its scale; the curve's
-// 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read byte by
-// byte (`hsnorm8`).
-fn spmm_residual_scalar(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -> vec3f {
-    let kk = min(k_limit, m.components);
+// Group `g` of the scalar layout for both light directions (`sa`, and `sb` where `two`): its
+// coefficient words are read once; none, and no load, where `kk <= 4 g`.
+fn scalar_group_pair(coeff_base: u32, g: u32, kk: u32, sa: vec4f, sb: vec4f, two: bool) -> SpmmPair {
+    let j0 = 4u * g;
+    var out = SpmmPair(vec3f(0.0), vec3f(0.0));
+    if (kk <= j0) {
+        return out;
+    }
+    let q = group_words(coeff_base, g, kk);
+    out.a = group_rgb(q, j0, kk, sa);
+    if (two) {
+        out.b = group_rgb(q, j0, kk, sb);
+    }
+    return out;
+}
+
+// The code sums of one light direction's 9 taps in the scalar layout (K <=
+// SCALAR_FAST_COMPONENTS): `b0` = (mean, component 0), `b1`..`b3` = components 1 to 12 (a
+// pair's first 16 bytes), `b4`..`b7` = components 13 to 28 (its second 16 bytes, read only
+// from K = 14); each sum only where `kk` reaches it.
+struct ScalarSums {
+    b0: vec4f,
+    b1: vec4f,
+    b2: vec4f,
+    b3: vec4f,
+    b4: vec4f,
+    b5: vec4f,
+    b6: vec4f,
+    b7: vec4f,
+}
+
+fn scalar_sums(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> ScalarSums {
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
     let per_pair = scalar_pair_words(m);
-    let pairs = m.n_views * m.n_lights;
-    let cluster_base = m.basis + h.tx.cluster * pairs * per_pair;
-    let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
-    if (m.components > SCALAR_FAST_COMPONENTS) {
-        var s = vec3f(0.0);
-        for (var va = 0u; va < 3u; va++) {
-            for (var lb = 0u; lb < 3u; lb++) {
-                let w = h.vw.w[va] * lw.w[lb];
-                if (w == 0.0) {
-                    continue;
-                }
-                let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
-                var r = h.mean * vec3f(
-                    hsnorm8(pair_base, 0u, square),
-                    hsnorm8(pair_base, 1u, square),
-                    hsnorm8(pair_base, 2u, square),
-                );
-                for (var j = 0u; j < kk; j++) {
-                    let c = vec3f(
-                        hf(coeff_base + 3u * j),
-                        hf(coeff_base + 3u * j + 1u),
-                        hf(coeff_base + 3u * j + 2u),
-                    );
-                    r = r + c * hsnorm8(pair_base, 3u + j, square);
-                }
-                s = s + w * r;
-            }
-        }
-        return s;
-    }
-    var b0 = vec4f(0.0);
-    var b1 = vec4f(0.0);
-    var b2 = vec4f(0.0);
-    var b3 = vec4f(0.0);
-    var b4 = vec4f(0.0);
-    var b5 = vec4f(0.0);
-    var b6 = vec4f(0.0);
-    var b7 = vec4f(0.0);
+    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
+    var s: ScalarSums;
     for (var va = 0u; va < 3u; va++) {
         for (var lb = 0u; lb < 3u; lb++) {
             let w = h.vw.w[va] * lw.w[lb];
@@ -442,62 +452,134 @@ fn spmm_residual_scalar(m: Material, h: SpmmHit, lw: DirWeights, k_limit: u32) -
             }
             let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
             let q = hw4(pair_base);
-            b0 += w * codes8x4(q.x, square);
+            s.b0 += w * codes8x4(q.x, square);
             if (kk > 1u) {
-                b1 += w * codes8x4(q.y, square);
+                s.b1 += w * codes8x4(q.y, square);
             }
             if (kk > 5u) {
-                b2 += w * codes8x4(q.z, square);
+                s.b2 += w * codes8x4(q.z, square);
             }
             if (kk > 9u) {
-                b3 += w * codes8x4(q.w, square);
+                s.b3 += w * codes8x4(q.w, square);
             }
             if (kk > 13u) {
                 let r = hw4(pair_base + 4u);
-                b4 += w * codes8x4(r.x, square);
+                s.b4 += w * codes8x4(r.x, square);
                 if (kk > 17u) {
-                    b5 += w * codes8x4(r.y, square);
+                    s.b5 += w * codes8x4(r.y, square);
                 }
                 if (kk > 21u) {
-                    b6 += w * codes8x4(r.z, square);
+                    s.b6 += w * codes8x4(r.z, square);
                 }
                 if (kk > 25u) {
-                    b7 += w * codes8x4(r.w, square);
+                    s.b7 += w * codes8x4(r.w, square);
                 }
             }
         }
     }
-    let code_scale = select(1.0 / 127.0, 1.0 / 16129.0, square);
-    var s = h.mean * b0.xyz;
-    s += scalar_group(coeff_base, 0u, kk, vec4f(b0.w, b1.xyz));
-    s += scalar_group(coeff_base, 1u, kk, vec4f(b1.w, b2.xyz));
-    s += scalar_group(coeff_base, 2u, kk, vec4f(b2.w, b3.xyz));
-    s += scalar_group(coeff_base, 3u, kk, vec4f(b3.w, b4.xyz));
-    s += scalar_group(coeff_base, 4u, kk, vec4f(b4.w, b5.xyz));
-    s += scalar_group(coeff_base, 5u, kk, vec4f(b5.w, b6.xyz));
-    s += scalar_group(coeff_base, 6u, kk, vec4f(b6.w, b7.xyz));
-    s += scalar_group(coeff_base, 7u, kk, vec4f(b7.w, 0.0, 0.0, 0.0));
-    return s * code_scale;
+    return s;
 }
 
-// An SPMM at (wi, wo), the per-light part; `k_limit` residual components (ALL_COMPONENTS for
-// all); the material's MAT_RESIDUAL_OFF flag drops the residual.
+// The scalar-layout residual of one light direction for models past SCALAR_FAST_COMPONENTS,
+// byte by byte (`hsnorm8`), first `kk` components.
+fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
+    let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
+    let per_pair = scalar_pair_words(m);
+    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
+    let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
+    var s = vec3f(0.0);
+    for (var va = 0u; va < 3u; va++) {
+        for (var lb = 0u; lb < 3u; lb++) {
+            let w = h.vw.w[va] * lw.w[lb];
+            if (w == 0.0) {
+                continue;
+            }
+            let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
+            var r = h.mean * vec3f(
+                hsnorm8(pair_base, 0u, square),
+                hsnorm8(pair_base, 1u, square),
+                hsnorm8(pair_base, 2u, square),
+            );
+            for (var j = 0u; j < kk; j++) {
+                let c = vec3f(
+                    hf(coeff_base + 3u * j),
+                    hf(coeff_base + 3u * j + 1u),
+                    hf(coeff_base + 3u * j + 2u),
+                );
+                r = r + c * hsnorm8(pair_base, 3u + j, square);
+            }
+            s = s + w * r;
+        }
+    }
+    return s;
+}
+
+// The scalar-layout residual interpolated with the 9 taps at light weights `lwa` and, where
+// `two`, `lwb`, first `k_limit` components (clamped to K). Linear in the taps: each
+// component's code is summed over the taps with the taps' weights first (`scalar_sums`), then
+// weighted by the texel's RGB coefficients (which carry their components' scales; read once
+// for both directions) and the mean by its scale; the curve's 1 / 127 or 1 / 127^2 is applied
+// once at the end. Models with more components read byte by byte (`scalar_bytewise`).
+fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, k_limit: u32, two: bool) -> SpmmPair {
+    let kk = min(k_limit, m.components);
+    if (m.components > SCALAR_FAST_COMPONENTS) {
+        var r = SpmmPair(scalar_bytewise(m, h, lwa, kk), vec3f(0.0));
+        if (two) {
+            r.b = scalar_bytewise(m, h, lwb, kk);
+        }
+        return r;
+    }
+    let sa = scalar_sums(m, h, lwa, kk);
+    var sb: ScalarSums;
+    if (two) {
+        sb = scalar_sums(m, h, lwb, kk);
+    }
+    let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
+    var s = SpmmPair(h.mean * sa.b0.xyz, h.mean * sb.b0.xyz);
+    s = pair_add(s, scalar_group_pair(coeff_base, 0u, kk, vec4f(sa.b0.w, sa.b1.xyz), vec4f(sb.b0.w, sb.b1.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, 1u, kk, vec4f(sa.b1.w, sa.b2.xyz), vec4f(sb.b1.w, sb.b2.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, 2u, kk, vec4f(sa.b2.w, sa.b3.xyz), vec4f(sb.b2.w, sb.b3.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, 3u, kk, vec4f(sa.b3.w, sa.b4.xyz), vec4f(sb.b3.w, sb.b4.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, 4u, kk, vec4f(sa.b4.w, sa.b5.xyz), vec4f(sb.b4.w, sb.b5.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, 5u, kk, vec4f(sa.b5.w, sa.b6.xyz), vec4f(sb.b5.w, sb.b6.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, 6u, kk, vec4f(sa.b6.w, sa.b7.xyz), vec4f(sb.b6.w, sb.b7.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, 7u, kk, vec4f(sa.b7.w, 0.0, 0.0, 0.0), vec4f(sb.b7.w, 0.0, 0.0, 0.0), two));
+    let code_scale = select(1.0 / 127.0, 1.0 / 16129.0, (m.flags & MAT_BASIS_SQUARE) != 0u);
+    return SpmmPair(s.a * code_scale, s.b * code_scale);
+}
+
+// An SPMM at light directions `wia` and, where `two`, `wib` (`b` = 0 otherwise), view
+// direction `wo`, all three above the horizon (the callers check); `k_limit` residual
+// components (ALL_COMPONENTS for all); the material's MAT_RESIDUAL_OFF flag drops the
+// residual. Each direction's result is what `spmm_eval_hit` gives for it alone.
+fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool) -> SpmmPair {
+    var out = spmm_analytic_pair(m, h, wia, wib, wo, two);
+    if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
+        let lwa = dir_weights_t(h.lt, wia);
+        var lwb = lwa;
+        if (two) {
+            lwb = dir_weights_t(h.lt, wib);
+        }
+        var r = SpmmPair(vec3f(0.0), vec3f(0.0));
+        if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
+            r = spmm_residual_scalar_pair(m, h, lwa, lwb, k_limit, two);
+        } else {
+            r.a = spmm_residual(m, h, lwa, k_limit);
+            if (two) {
+                r.b = spmm_residual(m, h, lwb, k_limit);
+            }
+        }
+        out = pair_add(out, r);
+    }
+    return out;
+}
+
+// An SPMM at (wi, wo), one light direction alone.
 fn spmm_eval_hit(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f, k_limit: u32) -> vec3f {
     if (wi.z <= 0.0 || wo.z <= 0.0) {
         return vec3f(0.0);
     }
-    var out = spmm_analytic(m, h, wi, wo);
-    if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
-        let lw = dir_weights_t(h.lt, wi);
-        var r: vec3f;
-        if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
-            r = spmm_residual_scalar(m, h, lw, k_limit);
-        } else {
-            r = spmm_residual(m, h, lw, k_limit);
-        }
-        out = out + r;
-    }
-    return out;
+    return spmm_eval_pair(m, h, wi, wi, wo, k_limit, false).a;
 }
 
 // A raw BTF (f16 RGB per texel and (view, light) pair) at (wi, wo) by 9-tap interpolation.

@@ -303,6 +303,12 @@ pub struct MaterialCost {
     pub bytes: f64,
     /// Of `bytes`, the dictionary lobes and the light table.
     pub table_bytes: f64,
+    /// What a second light direction shaded with the first adds (the frame shades its lights
+    /// two at a time); absent from records made before pairs.
+    #[serde(default)]
+    pub second_flops: f64,
+    #[serde(default)]
+    pub second_bytes: f64,
     /// Per hit, shared by its evaluations.
     pub hit_flops: f64,
     pub hit_bytes: f64,

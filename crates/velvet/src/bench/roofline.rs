@@ -32,7 +32,9 @@ sqrt/exp2/log2 1, fma 2; min/max/clamp/select/conversions/integer ops 0; every h
 4 bytes, cached or not, so a bandwidth bound assumes every byte comes from memory. The frame \
 shader's own work (rotating the light direction, shadow rays) is not counted. Bounds: the \
 per-evaluation bound leaves the hit work out (many lights); the kernel does one hit per \
-evaluation; the frame shares a hit among its evaluations per hit.";
+evaluation; the frame shares a hit among its evaluations per hit and shades its lights two at \
+a time (spmm_eval_pair: the second direction reads no lobe record and no scalar coefficient \
+word), so its bound takes the mean of one evaluation and the second of a pair.";
 
 /// Evaluations per second of the evaluation kernel alone (`spmm_eval.wgsl`) on `queries`
 /// pseudo-random (texel, wi, wo) queries, best of three dispatches, wall clock from submission
@@ -127,6 +129,8 @@ fn material_cost(
         flops: c.flops,
         bytes: c.bytes,
         table_bytes: c.table_bytes,
+        second_flops: c.second_flops,
+        second_bytes: c.second_bytes,
         hit_flops: c.hit_flops,
         hit_bytes: c.hit_bytes,
         bandwidth_bound: bound(gbs * 1e9, c.bytes),
@@ -206,14 +210,17 @@ pub fn roofline(runner: &mut Runner<'_>, size: (u32, u32)) -> Result<Roofline> {
         frame_point = Some(p.label.clone());
         frame_material = Some("wool".to_string());
         frame_evals_per_s = p.spmm_evals_per_s;
-        // Every hit of the plane scene is wool: the hit work is shared by evals / hits.
+        // Every hit of the plane scene is wool: the hit work is shared by evals / hits, and
+        // the evaluations come in pairs (16 lights, no shadows).
         if let (Some(c), Some(wool)) = (p.counts, materials.iter().find(|m| m.name == "wool"))
             && c.spmm_evals > 0
         {
             let per_hit = c.spmm_evals as f64 / c.hits.max(1) as f64;
             frame_evals_per_hit = Some(per_hit);
-            frame_bandwidth_bound = bound(gbs * 1e9, wool.bytes + wool.hit_bytes / per_hit);
-            frame_compute_bound = bound(gflops * 1e9, wool.flops + wool.hit_flops / per_hit);
+            let bytes = 0.5 * (wool.bytes + wool.second_bytes);
+            let flops = 0.5 * (wool.flops + wool.second_flops);
+            frame_bandwidth_bound = bound(gbs * 1e9, bytes + wool.hit_bytes / per_hit);
+            frame_compute_bound = bound(gflops * 1e9, flops + wool.hit_flops / per_hit);
         }
     }
     Ok(Roofline {
