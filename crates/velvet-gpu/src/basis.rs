@@ -9,7 +9,7 @@
 
 use std::str::FromStr;
 
-use velvet_spmm::model::{BasisPrecision, Spmm};
+use velvet_spmm::model::{BasisPrecision, ResidualLayout, Spmm, TexelPrecision};
 pub use velvet_spmm::snorm8::{Curve, QuantisedVector, quantise_vector};
 
 use crate::error::{GpuError, Result};
@@ -131,12 +131,37 @@ pub fn dequantised(model: &Spmm, curve: Curve) -> Result<Spmm> {
     Spmm::from_parts(parts).map_err(|e| GpuError::Invalid(format!("dequantised 8-bit basis: {e}")))
 }
 
+/// The model whose values are exactly those the GPU decodes for `model` packed under `basis`:
+/// the CPU specification the GPU evaluation is tested against. Its basis is the dequantised
+/// 8-bit basis where the packer stores one ([`crate::material::gpu_basis_format`]), and for
+/// scalar residual components each texel's coefficients are rounded to the 8-bit codes of
+/// [`TexelPrecision::Q8`] as the GPU holds them (no change for a q8 model). Otherwise it is
+/// `model` itself.
+///
+/// # Errors
+/// When the rebuilt model does not validate (it always should).
+pub fn gpu_reference(model: &Spmm, basis: GpuBasis) -> Result<Spmm> {
+    let mut m = match crate::material::gpu_basis_format(model, basis).curve() {
+        Some(curve) => dequantised(model, curve)?,
+        None => model.clone(),
+    };
+    if m.residual_layout() == ResidualLayout::Scalar && m.components() > 0 {
+        let mut parts = m.into_parts();
+        let row = parts.components * 3;
+        for r in parts.coefficients.chunks_exact_mut(row) {
+            TexelPrecision::Q8.round_coefficients(r);
+        }
+        m = Spmm::from_parts(parts)
+            .map_err(|e| GpuError::Invalid(format!("8-bit scalar coefficients: {e}")))?;
+    }
+    Ok(m)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::layout::basis_pair_words;
     use crate::test_models::small_spmm;
-    use velvet_spmm::model::TexelPrecision;
 
     #[test]
     fn a_stored_snorm8_basis_quantises_back_to_its_own_codes_and_scales() {

@@ -15,7 +15,8 @@
 //! | lobe count m | texel | u8 | `counts` |
 //! | lobe index into the cluster's dictionary | lobe slot (`max_lobes` per texel, fixed stride) | u16 (2 per word) | `indices` |
 //! | lobe weight | lobe slot | 3 x f32 (RGB; f16 weights of the file are exact in f32) | `weights` |
-//! | residual coefficients | texel | K x f32 (also for a model that stores them as f16: the values are exact in f32); an 8-bit basis adds the texel's cluster mean scale (K + 1 words, the scale last) and stores each coefficient times its component's scale | `coeffs` |
+//! | residual coefficients | texel | K x f32 (also for a model that stores them as f16: the values are exact in f32); an 8-bit basis adds the texel's cluster mean scale (K + 1 words, the scale last) and stores each coefficient times its component's scale; scalar components: 8-bit codes and a power-of-two scale (below) | `coeffs` |
+//! | component scales, then the mean's | cluster (scalar components) | f32 ([`scalar_scale_stride`] words) | `scales` |
 //! | first dictionary lobe | cluster | u32 | `dict_offsets` |
 //! | dictionary lobe | lobe | [`LOBE_WORDS`] words: model, kernel constants, frame | `dict` |
 //! | residual basis | cluster x (view, light) pair | the pair's K + 1 RGB vectors, mean first: f16 packed 3 halves per vector, RGBA f32 (4 words per vector), or snorm8 packed 3 bytes per vector ([`BasisFormat::Snorm8`]); each pair padded to [`basis_pair_words`] | `basis` |
@@ -55,10 +56,21 @@
 //! [`MAT_RESIDUAL_SCALAR`]) is always packed with an 8-bit basis (its stored snorm8 codes, or
 //! its f16 or f32 basis quantised on the square curve under `stored`). A pair holds the mean's 3
 //! codes, then one code per component: `3 + K` bytes, padded to a multiple of 4 words
-//! ([`scalar_pair_words`]: one 16-byte load up to K = 13, two up to K = 29). A texel's
-//! coefficients are its `3 K` values `c_{k,ch} s_k` (component-major, channel-minor), then the
-//! mean's scale, padded to a multiple of 4 words ([`scalar_coeff_stride`]) so that the taps
-//! read them 16 bytes at a time.
+//! ([`scalar_pair_words`]: one 16-byte load up to K = 13, two up to K = 29).
+//!
+//! Its texel coefficients are 8-bit too: the `3 K` values `c_{k,ch}` of a texel as the codes
+//! `q` and the power-of-two scale `2^e` of `velvet_spmm::model::TexelPrecision::Q8` (the
+//! codes a `q8` file stores; a model stored with f16 or f32 coefficients is rounded to them at
+//! upload, [`crate::basis::gpu_reference`]). They are grouped by four components: group `g`
+//! (components `4 g .. 4 g + 3`) is the 16 bytes at word `4 g`, its 12 codes component-major,
+//! channel-minor (byte `3 (k - 4 g) + ch`), so that one 16-byte load reads a group
+//! ([`scalar_coeff_stride`]); word 3 of group 0 holds `2^e` as an f32. The component scales
+//! `s_k` of the 8-bit basis, which the RGB layout multiplies into the coefficients, are one
+//! table per cluster ([`scalar_scale_stride`] words at [`GpuMaterial::scales`]): `s_k` at word
+//! `k`, the mean's scale `s_0` at word `4 ceil(K / 4)`, so that group `g`'s four scales are
+//! one 16-byte load too. A tap's component `k` in channel `ch` then weighs
+//! `q_{k,ch} 2^e s_k`, exactly the coefficient times the scale: at K = 18 a texel's
+//! coefficients take 80 bytes instead of 224.
 
 use bytemuck::{Pod, Zeroable};
 use velvet_spmm::snorm8::Curve;
@@ -163,10 +175,18 @@ pub const fn scalar_pair_words(k: usize) -> usize {
     (3 + k).div_ceil(4).next_multiple_of(4)
 }
 
-/// Coefficient words per texel of a scalar-layout model with `k` components: `3 k`, the mean's
-/// scale, rounded up to a multiple of 4 (`spmm.wgsl` computes the same).
+/// Coefficient words per texel of a scalar-layout model with `k` components: one 16-byte
+/// group of 12 codes per 4 components, `4 ceil(k / 4)` (the module documentation;
+/// `spmm.wgsl` computes the same).
 pub const fn scalar_coeff_stride(k: usize) -> usize {
-    (3 * k + 1).next_multiple_of(4)
+    4 * k.div_ceil(4)
+}
+
+/// Words per cluster of a scalar-layout model's scale table with `k` components: the
+/// component scales padded to whole 16-byte groups, then the mean's scale in a group of its
+/// own, `4 ceil(k / 4) + 4` (`spmm.wgsl` computes the same).
+pub const fn scalar_scale_stride(k: usize) -> usize {
+    4 * k.div_ceil(4) + 4
 }
 
 /// Components the scalar taps read in at most two 16-byte loads per pair (`spmm.wgsl`: one
@@ -207,7 +227,7 @@ pub const MAT_BASIS_SQUARE: u32 = 8;
 /// documentation).
 pub const MAT_RESIDUAL_SCALAR: u32 = 16;
 
-/// One material (128 bytes; WGSL `Material` in `heap.wgsl`).
+/// One material (144 bytes; WGSL `Material` in `heap.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct GpuMaterial {
@@ -248,6 +268,11 @@ pub struct GpuMaterial {
     pub view_table: u32,
     pub light_table: u32,
     pub btf: u32,
+    /// Scalar-layout SPMM: the clusters' scale tables ([`scalar_scale_stride`] words each).
+    pub scales: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
 }
 
 /// A point light (32 bytes; WGSL `Light` in `frame.wgsl`).

@@ -10,14 +10,14 @@ use half::f16;
 use velvet_btf::interp::{DirectionTable, Outside, Projection, RECORD_LEN};
 use velvet_btf::{Btf, BtfData, Sampling};
 use velvet_scene::{Material, MaterialKind};
-use velvet_spmm::model::{ResidualLayout, Spmm};
+use velvet_spmm::model::{ResidualLayout, Spmm, q8_decode, q8_encode};
 
 use crate::basis::{GpuBasis, pack_snorm8_bytes, pack_snorm8_pair, quantise_basis};
 use crate::error::{GpuError, Result};
 use crate::heap::HeapBuilder;
 use crate::layout::{
     BasisFormat, GpuMaterial, LOBE_WORDS, MAT_RESIDUAL_OFF, MAT_RESIDUAL_SCALAR, MaterialKindId,
-    TABLE_WORDS, basis_pair_words, scalar_coeff_stride, scalar_pair_words,
+    TABLE_WORDS, basis_pair_words, scalar_coeff_stride, scalar_pair_words, scalar_scale_stride,
 };
 
 /// What a material slot renders with, files loaded.
@@ -238,6 +238,29 @@ pub fn gpu_basis_format(m: &Spmm, basis: GpuBasis) -> BasisFormat {
     }
 }
 
+/// The 8-bit coefficient words of a scalar-layout model, [`scalar_coeff_stride`] per texel
+/// (`layout`): each texel's `3 K` coefficients as the codes and power-of-two scale of
+/// `TexelPrecision::Q8` (for a q8 model the codes it stores, since rounding its decoded values
+/// gives them back), in 16-byte groups of four components, `2^e` in word 3.
+pub fn scalar_coefficient_words(m: &Spmm) -> Vec<u32> {
+    let k = m.components();
+    let stride = scalar_coeff_stride(k);
+    let mut words = vec![0u32; m.texel_count() * stride];
+    if k == 0 {
+        return words;
+    }
+    let mut codes = Vec::with_capacity(3 * k);
+    for (t, out) in words.chunks_exact_mut(stride).enumerate() {
+        let e = q8_encode(m.coefficients(t), &mut codes);
+        for (i, &q) in codes.iter().enumerate() {
+            let (group, byte) = (i / 12, i % 12);
+            out[4 * group + byte / 4] |= (q as u8 as u32) << (8 * (byte % 4));
+        }
+        out[3] = q8_decode(1, e).to_bits();
+    }
+    words
+}
+
 /// Packs one SPMM with its basis as `basis` says; fills the SPMM fields of `g`.
 fn pack_spmm(
     heap: &mut HeapBuilder,
@@ -283,23 +306,27 @@ fn pack_spmm(
     // The 8-bit basis: per cluster its K + 1 quantised vectors; the texels' coefficients carry
     // the component scales, and the mean's scale follows them (see `layout`). A model stored
     // as snorm8 holds the decoded values, which quantise back to its stored codes and scales.
-    // Lobe weights and coefficients stored as f16 are held as the f32 values they are.
+    // Lobe weights and coefficients stored as f16 are held as the f32 values they are. Scalar
+    // components keep 8-bit coefficients (a q8 model's own codes) and a scale table per
+    // cluster instead.
     let curve = format.curve();
     let snorm8 = curve.is_some();
     let quantised = curve.map(|c| quantise_basis(m, c)).unwrap_or_default();
     g.coeffs = if scalar {
-        let stride = scalar_coeff_stride(k);
-        let mut coeffs = vec![0f32; n * stride];
-        for (t, out) in coeffs.chunks_exact_mut(stride).enumerate() {
-            let vectors = &quantised[m.cluster_of(t)];
-            let c = m.coefficients(t);
-            for (i, o) in out[..3 * k].iter_mut().enumerate() {
-                *o = c[i] * vectors[i / 3 + 1].scale;
+        let words = scalar_coefficient_words(m);
+        heap.align(4, &what)?;
+        let at = heap.push_u32s(&words, &what)?;
+        let stride = scalar_scale_stride(k);
+        let mut scales = vec![0f32; m.n_clusters() * stride];
+        for (out, vectors) in scales.chunks_exact_mut(stride).zip(&quantised) {
+            for (o, v) in out[..k].iter_mut().zip(&vectors[1..]) {
+                *o = v.scale;
             }
-            out[3 * k] = vectors[0].scale;
+            out[stride - 4] = vectors[0].scale;
         }
         heap.align(4, &what)?;
-        heap.push_f32s(&coeffs, &what)?
+        g.scales = heap.push_f32s(&scales, &what)?;
+        at
     } else if snorm8 {
         let mut coeffs = Vec::with_capacity(n * (k + 1));
         for t in 0..n {
@@ -505,7 +532,7 @@ mod tests {
     use super::*;
     use crate::basis::Curve;
     use crate::layout::{MAT_BASIS_SNORM8, MAT_BASIS_SQUARE};
-    use crate::test_models::small_spmm;
+    use crate::test_models::{small_scalar_spmm, small_spmm};
     use velvet_spmm::model::{BasisPrecision, TexelPrecision};
 
     fn pack(model: Spmm, basis: GpuBasis) -> PackedMaterials {
@@ -594,6 +621,73 @@ mod tests {
             let (a, b) = (pack(m, GpuBasis::Stored), pack(same, GpuBasis::Stored));
             assert_eq!(a.heap.words(), b.heap.words());
             assert_eq!(a.materials[0].flags, b.materials[0].flags);
+        }
+    }
+
+    #[test]
+    fn scalar_coefficients_pack_as_8bit_codes_beside_a_scale_table_per_cluster() {
+        use crate::basis::gpu_reference;
+        use crate::layout::{scalar_coeff_stride, scalar_scale_stride};
+        for (k, texel) in [0, 1, 4, 5, 18].into_iter().flat_map(|k| {
+            [TexelPrecision::Q8, TexelPrecision::F32, TexelPrecision::F16].map(|t| (k, t))
+        }) {
+            let m = small_scalar_spmm(k, BasisPrecision::Snorm8Sq, texel);
+            let packed = pack(m.clone(), GpuBasis::Stored);
+            let g = packed.materials[0];
+            assert_ne!(g.flags & MAT_RESIDUAL_SCALAR, 0);
+            let w = packed.heap.words();
+            let reference = gpu_reference(&m, GpuBasis::Stored).unwrap();
+            if texel == TexelPrecision::Q8 {
+                // A q8 model's own values: nothing is rounded again.
+                assert_eq!(reference.all_coefficients(), m.all_coefficients(), "K {k}");
+            }
+            let stride = scalar_coeff_stride(k);
+            let mut scales_seen = std::collections::BTreeSet::new();
+            for t in 0..m.texel_count() {
+                let at = g.coeffs as usize + stride * t;
+                let words = &w[at..at + stride];
+                if k == 0 {
+                    continue;
+                }
+                let scale = f32::from_bits(words[3]);
+                assert_eq!(scale.to_bits() & 0x007f_ffff, 0, "2^e: a power of two");
+                scales_seen.insert(scale.to_bits());
+                let byte = |b: usize| (words[b / 4] >> (8 * (b % 4))) as u8 as i8;
+                let want = reference.coefficients(t);
+                let mut used = vec![false; 4 * stride];
+                for j in 0..k {
+                    for ch in 0..3 {
+                        let b = 16 * (j / 4) + 3 * (j % 4) + ch;
+                        used[b] = true;
+                        assert_eq!(
+                            byte(b) as f32 * scale,
+                            want[3 * j + ch],
+                            "K {k} {texel:?} texel {t} component {j} channel {ch}"
+                        );
+                    }
+                }
+                // Every other byte is zero but the scale's (bytes 12 to 15).
+                for b in (0..4 * stride).filter(|&b| !used[b] && !(12..16).contains(&b)) {
+                    assert_eq!(byte(b), 0, "K {k} texel {t} padding byte {b}");
+                }
+                // Within one rounding of the model's own coefficients.
+                for (x, y) in m.coefficients(t).iter().zip(want) {
+                    assert!((x - y).abs() <= 0.5 * scale, "K {k} texel {t}: {x} vs {y}");
+                }
+            }
+            if k > 0 {
+                assert!(scales_seen.len() > 1, "K {k}: texels of different scales");
+            }
+            // Per cluster: component k's scale at word k, the mean's after the groups.
+            let q = quantise_basis(&m, Curve::Square);
+            let ss = scalar_scale_stride(k);
+            for (c, vectors) in q.iter().enumerate() {
+                let at = g.scales as usize + c * ss;
+                for j in 0..k {
+                    assert_eq!(w[at + j], vectors[j + 1].scale.to_bits(), "cluster {c} comp {j}");
+                }
+                assert_eq!(w[at + 4 * k.div_ceil(4)], vectors[0].scale.to_bits(), "mean {c}");
+            }
         }
     }
 }

@@ -618,8 +618,11 @@ pub mod costs {
     pub const HIT_PER_LOBE: OpCount = OpCount::new(0, 4);
     /// `spmm_hit` per kept residual coefficient.
     pub const HIT_PER_COEFF: OpCount = OpCount::new(0, 1);
-    /// `spmm_hit`: the mean's scale of an snorm8 basis (one coefficient word).
+    /// `spmm_hit`: the mean's scale of an RGB-layout snorm8 basis (one coefficient word).
     pub const HIT_MEAN_SCALE: OpCount = OpCount::new(0, 1);
+    /// `spmm_hit` for scalar components: the mean's scale from the cluster's scale table and
+    /// the texel's coefficient scale `2^e`.
+    pub const HIT_SCALAR_SCALES: OpCount = OpCount::new(0, 2);
     /// (view, light) taps of the residual: 3 view weights x 3 light weights (a tap of weight
     /// exactly 0 is skipped; inside a triangle none is).
     pub const TAPS: u32 = 9;
@@ -635,8 +638,9 @@ pub mod costs {
     /// Groups of codes a scalar tap can sum.
     pub const SCALAR_GROUPS: u32 = 8;
     /// `spmm_residual_scalar_pair` per direction after its taps besides the components: the
-    /// mean's scale times its code sums, the curve's scale at the end.
-    pub const SCALAR_COMBINE: OpCount = OpCount::new(6, 0);
+    /// mean's scale times its code sums, the texel's `2^e` times the components' sum, their
+    /// sum, the curve's scale at the end.
+    pub const SCALAR_COMBINE: OpCount = OpCount::new(12, 0);
     /// `group_rgb`, per direction and group of 4 components the limit reaches
     /// (`scalar_group_pair` returns at once for the others; components past the limit are
     /// selected away): 4 RGB coefficients times their code sums.
@@ -646,17 +650,23 @@ pub mod costs {
     pub const SCALAR_GROUP_ADD: OpCount = OpCount::new(3, 0);
     /// Groups of components the scalar path can weigh.
     pub const SCALAR_COEFF_GROUPS: u32 = 8;
-    /// `group_words` per 16-byte load of the texel's coefficient words (four words; as many as
-    /// the component limit needs, at most 3 a group), once for both directions.
+    /// `group_words`: the 16-byte load of a group's 12 coefficient codes, once for both
+    /// directions, for each group the component limit reaches.
     pub const SCALAR_COEFF_LOAD: OpCount = OpCount::new(0, 4);
+    /// `scalar_group_pair`: the 16-byte load of a group's four component scales from the
+    /// cluster's table, once for both directions.
+    pub const SCALAR_SCALE_LOAD: OpCount = OpCount::new(0, 4);
+    /// `scalar_group_pair` per direction: the group's code sums times their scales.
+    pub const SCALAR_SCALE_SUMS: OpCount = OpCount::new(4, 0);
     /// Components the scalar taps read in at most two loads (`SCALAR_FAST_COMPONENTS` in
     /// `spmm.wgsl`).
     pub const SCALAR_FAST_COMPONENTS: u32 = 29;
     /// `scalar_bytewise` (past [`SCALAR_FAST_COMPONENTS`]), per tap besides its components:
     /// the weight, the mean's 3 codes (`hsnorm8`) times its scale, `s += w * r`.
     pub const SCALAR_HEAP_PER_TAP: OpCount = OpCount::new(13, 3);
-    /// The same per tap and component: the RGB coefficient (3 words) times the code.
-    pub const SCALAR_HEAP_PER_COMPONENT: OpCount = OpCount::new(7, 4);
+    /// The same per tap and component: the RGB coefficient codes (3 words), the component's
+    /// scale (1 word) times the texel's `2^e` and the tap's code, times the codes.
+    pub const SCALAR_HEAP_PER_COMPONENT: OpCount = OpCount::new(9, 5);
 }
 
 /// What an SPMM looks like to the cost model.
@@ -857,7 +867,13 @@ impl SpmmEvalCost {
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs =
             if stats.scalar { 0.0 } else { stats.components.min(SHARED_COEFFS) as f64 };
-        let mean_scale = if stats.basis.curve().is_some() { w(HIT_MEAN_SCALE) } else { 0.0 };
+        let mean_scale = if stats.scalar {
+            w(HIT_SCALAR_SCALES)
+        } else if stats.basis.curve().is_some() {
+            w(HIT_MEAN_SCALE)
+        } else {
+            0.0
+        };
         let hit_words = w(HIT_SETUP)
             + mean_scale
             + stats.hit_lobes * w(HIT_PER_LOBE)
@@ -949,13 +965,12 @@ fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64, f64) {
     let reached = |after: &mut dyn Iterator<Item = u32>| after.filter(|&t| k > t as f64).count();
     let code_groups = reached(&mut (0..SCALAR_GROUPS).map(|g| if g == 0 { 0 } else { 4 * g - 3 }));
     let coeff_groups = reached(&mut (0..SCALAR_COEFF_GROUPS).map(|g| 4 * g)) as f64;
-    let loads = reached(&mut (0..SCALAR_COEFF_GROUPS).flat_map(|g| [4 * g, 4 * g + 1, 4 * g + 2]));
     let tap_w = w(SCALAR_PER_TAP) + if k > 13.0 { w(SCALAR_SECOND_LOAD) } else { 0.0 };
     let tap_f = f(SCALAR_PER_TAP) + code_groups as f64 * f(SCALAR_PER_GROUP);
     let combine = f(SCALAR_COMBINE)
-        + coeff_groups * f(SCALAR_PER_COEFF_GROUP)
+        + coeff_groups * (f(SCALAR_PER_COEFF_GROUP) + f(SCALAR_SCALE_SUMS))
         + SCALAR_COEFF_GROUPS as f64 * f(SCALAR_GROUP_ADD);
-    let coeff_w = loads as f64 * w(SCALAR_COEFF_LOAD);
+    let coeff_w = coeff_groups * (w(SCALAR_COEFF_LOAD) + w(SCALAR_SCALE_LOAD));
     (combine + taps * tap_f, coeff_w + taps * tap_w, tap_w, coeff_w)
 }
 
@@ -1270,8 +1285,8 @@ mod tests {
         assert_eq!((hit[0], hit[1]), (HIT_PER_LOBE, HIT_PER_COEFF), "spmm_hit loops");
         assert_eq!(
             sub(c.total("spmm_hit"), sum(&hit)),
-            sum(&[HIT_SETUP, HIT_MEAN_SCALE]),
-            "spmm_hit outside its loops"
+            sum(&[HIT_SETUP, HIT_MEAN_SCALE, HIT_SCALAR_SCALES]),
+            "spmm_hit outside its loops (both layouts' scales)"
         );
 
         let analytic = c.loops("spmm_analytic_pair");
@@ -1346,10 +1361,11 @@ mod tests {
         assert_eq!(c.total("codes8x4").flops * 3, SCALAR_PER_GROUP.flops, "group: 4 + 8 flops");
         assert_eq!(c.total("group_rgb"), SCALAR_PER_COEFF_GROUP, "group_rgb");
         let words = c.total("group_words");
-        assert_eq!(words, OpCount::new(0, 3 * SCALAR_COEFF_LOAD.words), "group_words loads");
+        assert_eq!(words, SCALAR_COEFF_LOAD, "group_words: one load");
         let rgb2 = sum(&[SCALAR_PER_COEFF_GROUP, SCALAR_PER_COEFF_GROUP]);
-        assert_eq!(c.total("scalar_group_pair"), sum(&[words, rgb2]), "scalar_group_pair");
-        let per_group = sum(&[rgb2, words, SCALAR_GROUP_ADD, SCALAR_GROUP_ADD]);
+        let scales2 = sum(&[SCALAR_SCALE_LOAD, SCALAR_SCALE_SUMS, SCALAR_SCALE_SUMS]);
+        assert_eq!(c.total("scalar_group_pair"), sum(&[words, rgb2, scales2]), "scalar_group_pair");
+        let per_group = sum(&[rgb2, words, scales2, SCALAR_GROUP_ADD, SCALAR_GROUP_ADD]);
         let groups = OpCount::new(
             SCALAR_COEFF_GROUPS * per_group.flops,
             SCALAR_COEFF_GROUPS * per_group.words,
@@ -1361,9 +1377,9 @@ mod tests {
         );
         assert_eq!(konst_wgsl("SCALAR_FAST_COMPONENTS"), SCALAR_FAST_COMPONENTS);
         assert_eq!(SCALAR_FAST_COMPONENTS, crate::layout::SCALAR_FAST_COMPONENTS);
-        // The last group's loads end at the coefficient stride of the largest fast model.
+        // The last group's load ends at the coefficient stride of the largest fast model.
         let last = crate::layout::scalar_coeff_stride(SCALAR_FAST_COMPONENTS as usize);
-        assert_eq!(12 * (SCALAR_COEFF_GROUPS as usize - 1) + 4, last);
+        assert_eq!(4 * SCALAR_COEFF_GROUPS as usize, last);
 
         // The per-hit limits are the shader's.
         let konst = |name: &str| -> u32 {
@@ -1423,25 +1439,28 @@ mod tests {
         assert_eq!(c.second_flops, 3.0 + 22.0 + 26.0 + 9.0 + 9.0 * 23.0);
         assert_eq!(c.second_bytes, 4.0 * (19.0 + 36.0));
         // Twelve scalar components: per tap one load and four groups of codes (1 + 48 flops);
-        // after the taps the combination (6 + 3 groups of components x 21 flops + 8 adds of
-        // 3) and nine 16-byte loads of the 36 coefficient words.
+        // after the taps the combination (12 + 3 groups of components x (21 + 4 for the
+        // scales) flops + 8 adds of 3) and per group one 16-byte load of its codes and one of
+        // its scales (24 words).
         let s12 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 12) };
         let c12 = SpmmEvalCost::of(&s12, None);
-        assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 93.0 + 9.0 * 49.0);
-        assert_eq!(c12.bytes, 4.0 * (16.0 + 19.0 + 36.0 + 9.0 * 4.0));
+        assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 111.0 + 9.0 * 49.0);
+        assert_eq!(c12.bytes, 4.0 * (16.0 + 19.0 + 24.0 + 9.0 * 4.0));
         assert_eq!(c12.tap_bytes, 16.0);
         // Eighteen: two loads and six groups of codes a tap (1 + 72 flops), five groups of
-        // components (6 + 105 + 24 flops) and 14 coefficient loads (the 54 words and the
-        // mean's scale, in 56).
+        // components (12 + 125 + 24 flops) and ten loads (the five groups' codes in the 20
+        // coefficient words of a texel, and their scales).
         let s18 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 18) };
         let c18 = SpmmEvalCost::of(&s18, None);
-        assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 135.0 + 9.0 * 73.0);
-        assert_eq!(c18.bytes, 4.0 * (16.0 + 19.0 + 9.0 * 8.0 + 56.0));
+        assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 161.0 + 9.0 * 73.0);
+        assert_eq!(c18.bytes, 4.0 * (16.0 + 19.0 + 9.0 * 8.0 + 40.0));
         assert_eq!(c18.tap_bytes, 32.0);
-        // Its second direction reads the taps, not the coefficient words.
-        assert_eq!(c18.second_flops, 3.0 + 22.0 + 26.0 + 135.0 + 9.0 * 73.0);
+        // Its second direction reads the taps, not the coefficient codes and scales.
+        assert_eq!(c18.second_flops, 3.0 + 22.0 + 26.0 + 161.0 + 9.0 * 73.0);
         assert_eq!(c18.second_bytes, 4.0 * (19.0 + 9.0 * 8.0));
-        assert_eq!(crate::layout::scalar_coeff_stride(18), 56);
+        assert_eq!(crate::layout::scalar_coeff_stride(18), 20);
+        // The hit reads the mean's scale and the texel's 2^e.
+        assert_eq!(c18.hit_bytes, c.hit_bytes + 4.0 * 2.0);
         // Four components: 15 halves in two loads (16 halves, 32 flops) per tap instead of one
         // (16 flops), and a coefficient per hit; the limit clamps to K.
         let s4 = stats(mix, 4);

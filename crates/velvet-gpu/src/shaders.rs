@@ -108,6 +108,7 @@ mod tests {
             indices => "indices", weights => "weights", coeffs => "coeffs",
             dict_offsets => "dict_offsets", dict => "dict", basis => "basis",
             view_table => "view_table", light_table => "light_table", btf => "btf",
+            scales => "scales", _pad0 => "pad0", _pad1 => "pad1", _pad2 => "pad2",
         ]);
         check_layout!(&frame, "RayCounters", GpuRayCounters, [
             primary => "primary", shadow => "shadow", ao => "ao", specular => "specular",

@@ -48,3 +48,27 @@ pub(crate) fn small_spmm(k: usize, precision: BasisPrecision, texel: TexelPrecis
     })
     .unwrap()
 }
+
+/// [`small_spmm`] with `k` scalar components (`ResidualLayout::Scalar`: each component one
+/// value per pair, three coefficients per texel and component).
+pub(crate) fn small_scalar_spmm(
+    k: usize,
+    precision: BasisPrecision,
+    texel: TexelPrecision,
+) -> Spmm {
+    let mut rng = Pcg64Mcg::seed_from_u64(5);
+    let mut parts = small_spmm(0, precision, TexelPrecision::F32).into_parts();
+    let pairs = parts.views.len() * parts.lights.len();
+    for cluster in &mut parts.clusters {
+        cluster.components = (0..k * pairs).map(|_| rng.random_range(-0.3f32..0.3)).collect();
+    }
+    let texels = parts.cluster_ids.len();
+    // Rows of different magnitudes, so that texels get different power-of-two scales.
+    parts.coefficients = (0..texels * 3 * k)
+        .map(|i| rng.random_range(-2.0f32..2.0) * (0.5f32).powi((i / (3 * k).max(1)) as i32))
+        .collect();
+    parts.components = k;
+    parts.texel_precision = texel;
+    parts.residual_layout = velvet_spmm::model::ResidualLayout::Scalar;
+    Spmm::from_parts(parts).unwrap()
+}

@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use velvet_btf::interp::{BtfInterpolator, Outside, Projection};
 use velvet_btf::{Btf, BtfMeta, Sampling, Storage};
-use velvet_gpu::basis::{Curve, dequantised};
+use velvet_gpu::basis::gpu_reference;
 use velvet_gpu::material::{MaterialData, ResolvedMaterial};
 use velvet_gpu::{ALL_COMPONENTS, ContextOptions, EvalQuery, GpuBasis, GpuEvaluator, GpuTracer};
 use velvet_scene::bvh::intersect_triangle;
@@ -66,8 +66,10 @@ fn queries(seed: u64, texels: u32, k: u32, n: usize) -> Vec<EvalQuery> {
 /// `k` components and up to `max_lobes` lobes per texel: the frame keeps up to 4 lobes and 8
 /// coefficients of a hit in registers and reads larger texels from the heap; both paths run.
 /// The model stores its basis at `precision` and its lobe weights and coefficients at `texel`;
-/// the GPU holds the basis as `basis` says. With the 8-bit basis the reference is the CPU
-/// evaluation of the dequantised model (for a model stored as snorm8, the model itself).
+/// the GPU holds the basis as `basis` says. The reference is the CPU evaluation of the model
+/// whose values the GPU holds (`gpu_reference`: the dequantised 8-bit basis, and 8-bit
+/// coefficients for scalar components; for a model stored as snorm8, and q8 for scalar
+/// components, the model itself).
 fn check_spmm(
     opts: &ContextOptions,
     precisions: (BasisPrecision, TexelPrecision),
@@ -96,13 +98,7 @@ fn check_spmm_in(
         .into_parts();
     parts.texel_precision = texel;
     let model = Spmm::from_parts(parts).unwrap();
-    let scalar_f = layout == ResidualLayout::Scalar && precision.curve().is_none();
-    let reference = match basis {
-        GpuBasis::Stored if scalar_f => dequantised(&model, Curve::Square).unwrap(),
-        GpuBasis::Stored => model.clone(),
-        GpuBasis::Snorm8 => dequantised(&model, Curve::Linear).unwrap(),
-        GpuBasis::Snorm8Sq => dequantised(&model, Curve::Square).unwrap(),
-    };
+    let reference = gpu_reference(&model, basis).unwrap();
     let interp = BtfInterpolator::new(&s, &s, Projection::default(), Outside::default()).unwrap();
     for residual in [true, false] {
         let material = spmm_material(model.clone(), residual);

@@ -348,15 +348,16 @@ fn scalar_as_rgb(model: &velvet_spmm::model::Spmm) -> velvet_spmm::model::Spmm {
 
 #[test]
 fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
-    // A scalar model and the RGB model that equals it, both packed with the 8-bit square-curve
-    // basis: a scalar vector and its RGB copy quantise to the same codes and scales, so the
+    // A scalar model (q8 coefficients) and the RGB model that equals it, both packed with the
+    // 8-bit square-curve basis: a scalar vector and its RGB copy quantise to the same codes
+    // and scales, so the
     // renders agree to rounding, whether the scene's other material is scalar or RGB (one
     // pipeline with both residual paths, or the RGB path alone).
     use velvet_gpu::GpuBasis;
     use velvet_spmm::model::{BasisPrecision, ResidualLayout};
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = velvet_btf::Sampling::ubo2003();
-    let scalar = common::random_spmm_layout(
+    let mut parts = common::random_spmm_layout(
         9,
         8,
         s.clone(),
@@ -365,7 +366,11 @@ fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
         3,
         BasisPrecision::Snorm8Sq,
         ResidualLayout::Scalar,
-    );
+    )
+    .into_parts();
+    // 8-bit coefficients, as the GPU holds scalar ones: the RGB model holds the same values.
+    parts.texel_precision = velvet_spmm::model::TexelPrecision::Q8;
+    let scalar = velvet_spmm::model::Spmm::from_parts(parts).unwrap();
     let rgb = scalar_as_rgb(&scalar);
     let other = common::random_spmm(10, 8, s.clone(), s, 3, 2, BasisPrecision::Snorm8Sq);
     let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();

@@ -41,7 +41,7 @@ const MAT_BASIS_SNORM8: u32 = 4u;
 const MAT_BASIS_SQUARE: u32 = 8u;
 const MAT_RESIDUAL_SCALAR: u32 = 16u;
 
-// One material, 32 words (Rust mirror: `layout::GpuMaterial`).
+// One material, 36 words (Rust mirror: `layout::GpuMaterial`).
 struct Material {
     kind: u32,
     flags: u32,
@@ -59,13 +59,17 @@ struct Material {
     counts: u32,        // u8 per texel: lobe count m
     indices: u32,       // u16 per lobe slot: index into the cluster's dictionary
     weights: u32,       // 3 f32 per lobe slot: RGB weight
-    coeffs: u32,        // K f32 per texel: residual coefficients (snorm8 basis: K + 1, see spmm.wgsl)
+    coeffs: u32,        // K f32 per texel: residual coefficients (snorm8 basis: K + 1; scalar: 8-bit, see spmm.wgsl)
     dict_offsets: u32,  // u32 per cluster: first lobe of its dictionary
     dict: u32,          // 16 words per dictionary lobe (`layout::LOBE_WORDS`)
     basis: u32,         // per cluster, per (view, light) pair, K + 1 RGB vectors (f16, f32 or snorm8)
     view_table: u32,    // direction table header (`layout::TABLE_WORDS` words)
     light_table: u32,
     btf: u32,           // raw BTF: per texel, per (view, light) pair, RGB f16 (3 halves)
+    scales: u32,        // scalar SPMM: per cluster its component scales, then the mean's (spmm.wgsl)
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> heap0: array<u32>;

@@ -35,6 +35,7 @@ struct SpmmHit {
     w: array<vec3f, 4>,      // each lobe's RGB weight
     coeff: array<f32, 8>,    // residual coefficients (components <= SHARED_COEFFS)
     mean: f32,               // the mean's weight: 1, or the mean's scale of an snorm8 basis
+    qscale: f32,             // scalar components: the texel's coefficient scale 2^e
     lt: DirTable,            // the light table's header
     vw: DirWeights,          // the view direction's weights
 }
@@ -42,17 +43,19 @@ struct SpmmHit {
 // Coefficient words per texel (`layout::BasisFormat::coeff_stride`): K, and for an snorm8
 // basis one more, the texel's cluster mean scale, after the K coefficients (which the packer
 // multiplied by their components' scales). Scalar components (`layout::scalar_coeff_stride`):
-// 3 K coefficients and the mean scale, padded to a multiple of 4 words.
+// 8-bit codes, 16 bytes per group of 4 components (12 codes), word 3 the texel's scale 2^e.
 fn coeff_stride(m: Material) -> u32 {
     if ((m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
-        return (3u * m.components + 4u) & ~3u;
+        return 4u * ((m.components + 3u) / 4u);
     }
     return m.components + select(0u, 1u, (m.flags & MAT_BASIS_SNORM8) != 0u);
 }
 
-// The heap word of a texel's mean scale (an snorm8 basis): after its coefficients.
-fn mean_scale_word(m: Material) -> u32 {
-    return select(m.components, 3u * m.components, (m.flags & MAT_RESIDUAL_SCALAR) != 0u);
+// Heap word of the scale table of cluster `cluster` (scalar components,
+// `layout::scalar_scale_stride`): the component scales s_k at words k, the mean's s_0 at word
+// 4 ceil(K / 4).
+fn scale_base(m: Material, cluster: u32) -> u32 {
+    return m.scales + cluster * (4u * ((m.components + 3u) / 4u) + 4u);
 }
 
 fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
@@ -76,8 +79,14 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
         }
     }
     h.mean = 1.0;
-    if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
-        h.mean = hf(coeff_base + mean_scale_word(m));
+    h.qscale = 0.0;
+    if (!rgb) {
+        h.mean = hf(scale_base(m, h.tx.cluster) + coeff_stride(m));
+        if (m.components > 0u) {
+            h.qscale = hf(coeff_base + 3u);
+        }
+    } else if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
+        h.mean = hf(coeff_base + m.components);
     }
     h.lt = load_table(m.light_table);
     h.vw = dir_weights(m.view_table, wo);
@@ -374,32 +383,23 @@ fn scalar_pair_words(m: Material) -> u32 {
 // (`layout::SCALAR_FAST_COMPONENTS`).
 const SCALAR_FAST_COMPONENTS: u32 = 29u;
 
-// The 16-byte coefficient words of group `g` (components 4 g to 4 g + 3) that `kk` needs:
-// `qa` always, `qb` past component 4 g, `qc` past 4 g + 1 (zero where not read).
+// The RGB coefficient codes of group `g` (components 4 g to 4 g + 3): one 16-byte load of
+// its 12 codes, component-major, channel-minor (`qa` = component 4 g and the red of 4 g + 1,
+// ...; word 3 is not a code).
 struct GroupWords {
     qa: vec4f,
     qb: vec4f,
     qc: vec4f,
 }
 
-// The coefficient words are component-major, channel-minor (word 3 j + channel), so group
-// `g`'s are the 12 words from 12 g.
-fn group_words(coeff_base: u32, g: u32, kk: u32) -> GroupWords {
-    let j0 = 4u * g;
-    let base = coeff_base + 12u * g;
-    var q = GroupWords(hf4(base), vec4f(0.0), vec4f(0.0));
-    if (kk > j0 + 1u) {
-        q.qb = hf4(base + 4u);
-    }
-    if (kk > j0 + 2u) {
-        q.qc = hf4(base + 8u);
-    }
-    return q;
+fn group_words(coeff_base: u32, g: u32) -> GroupWords {
+    let q = hw4(coeff_base + 4u * g);
+    return GroupWords(vec4f(unpack4xI8(q.x)), vec4f(unpack4xI8(q.y)), vec4f(unpack4xI8(q.z)));
 }
 
-// Components 4 g to 4 g + 3 below `kk` weighted by their RGB coefficients `q`: `sums` holds
-// the 4 components' code sums over the taps. A word past `kk` may hold the next component's
-// coefficient, so those components are selected away.
+// Components 4 g to 4 g + 3 below `kk` weighted by their RGB coefficient codes `q`: `sums`
+// holds the 4 components' code sums over the taps times their scales. Components past `kk`
+// (the live limit) are selected away.
 fn group_rgb(q: GroupWords, j0: u32, kk: u32, sums: vec4f) -> vec3f {
     var s = q.qa.xyz * sums.x;
     s += select(vec3f(0.0), vec3f(q.qa.w, q.qb.x, q.qb.y) * sums.y, kk > j0 + 1u);
@@ -409,17 +409,19 @@ fn group_rgb(q: GroupWords, j0: u32, kk: u32, sums: vec4f) -> vec3f {
 }
 
 // Group `g` of the scalar layout for both light directions (`sa`, and `sb` where `two`): its
-// coefficient words are read once; none, and no load, where `kk <= 4 g`.
-fn scalar_group_pair(coeff_base: u32, g: u32, kk: u32, sa: vec4f, sb: vec4f, two: bool) -> SpmmPair {
+// coefficient codes and its four component scales are read once; none, and no load, where
+// `kk <= 4 g`.
+fn scalar_group_pair(coeff_base: u32, scales: u32, g: u32, kk: u32, sa: vec4f, sb: vec4f, two: bool) -> SpmmPair {
     let j0 = 4u * g;
     var out = SpmmPair(vec3f(0.0), vec3f(0.0));
     if (kk <= j0) {
         return out;
     }
-    let q = group_words(coeff_base, g, kk);
-    out.a = group_rgb(q, j0, kk, sa);
+    let q = group_words(coeff_base, g);
+    let sc = hf4(scales + 4u * g);
+    out.a = group_rgb(q, j0, kk, sa * sc);
     if (two) {
-        out.b = group_rgb(q, j0, kk, sb);
+        out.b = group_rgb(q, j0, kk, sb * sc);
     }
     return out;
 }
@@ -480,6 +482,13 @@ fn scalar_sums(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> ScalarSums {
     return s;
 }
 
+// The 8-bit code of component `j`, channel `ch` of a scalar-layout texel whose coefficients
+// start at `coeff_base` (byte 3 (j % 4) + ch of group j / 4).
+fn coeff_code(coeff_base: u32, j: u32, ch: u32) -> f32 {
+    let b = 3u * (j & 3u) + ch;
+    return f32(unpack4xI8(hw(coeff_base + 4u * (j >> 2u) + (b >> 2u)))[b & 3u]);
+}
+
 // The scalar-layout residual of one light direction for models past SCALAR_FAST_COMPONENTS,
 // byte by byte (`hsnorm8`), first `kk` components.
 fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
@@ -487,6 +496,7 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
     let per_pair = scalar_pair_words(m);
     let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
     let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
+    let scales = scale_base(m, h.tx.cluster);
     var s = vec3f(0.0);
     for (var va = 0u; va < 3u; va++) {
         for (var lb = 0u; lb < 3u; lb++) {
@@ -501,12 +511,8 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
                 hsnorm8(pair_base, 2u, square),
             );
             for (var j = 0u; j < kk; j++) {
-                let c = vec3f(
-                    hf(coeff_base + 3u * j),
-                    hf(coeff_base + 3u * j + 1u),
-                    hf(coeff_base + 3u * j + 2u),
-                );
-                r = r + c * hsnorm8(pair_base, 3u + j, square);
+                let c = vec3f(coeff_code(coeff_base, j, 0u), coeff_code(coeff_base, j, 1u), coeff_code(coeff_base, j, 2u));
+                r = r + c * (h.qscale * hf(scales + j) * hsnorm8(pair_base, 3u + j, square));
             }
             s = s + w * r;
         }
@@ -517,9 +523,9 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
 // The scalar-layout residual interpolated with the 9 taps at light weights `lwa` and, where
 // `two`, `lwb`, first `k_limit` components (clamped to K). Linear in the taps: each
 // component's code is summed over the taps with the taps' weights first (`scalar_sums`), then
-// weighted by the texel's RGB coefficients (which carry their components' scales; read once
-// for both directions) and the mean by its scale; the curve's 1 / 127 or 1 / 127^2 is applied
-// once at the end. Models with more components read byte by byte (`scalar_bytewise`).
+// times its component's scale and weighted by the texel's RGB coefficient codes (both read
+// once for both directions), that sum times the texel's 2^e, and the mean by its scale; the
+// curve's 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read byte by byte (`scalar_bytewise`).
 fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, k_limit: u32, two: bool) -> SpmmPair {
     let kk = min(k_limit, m.components);
     if (m.components > SCALAR_FAST_COMPONENTS) {
@@ -535,15 +541,17 @@ fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirW
         sb = scalar_sums(m, h, lwb, kk);
     }
     let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
-    var s = SpmmPair(h.mean * sa.b0.xyz, h.mean * sb.b0.xyz);
-    s = pair_add(s, scalar_group_pair(coeff_base, 0u, kk, vec4f(sa.b0.w, sa.b1.xyz), vec4f(sb.b0.w, sb.b1.xyz), two));
-    s = pair_add(s, scalar_group_pair(coeff_base, 1u, kk, vec4f(sa.b1.w, sa.b2.xyz), vec4f(sb.b1.w, sb.b2.xyz), two));
-    s = pair_add(s, scalar_group_pair(coeff_base, 2u, kk, vec4f(sa.b2.w, sa.b3.xyz), vec4f(sb.b2.w, sb.b3.xyz), two));
-    s = pair_add(s, scalar_group_pair(coeff_base, 3u, kk, vec4f(sa.b3.w, sa.b4.xyz), vec4f(sb.b3.w, sb.b4.xyz), two));
-    s = pair_add(s, scalar_group_pair(coeff_base, 4u, kk, vec4f(sa.b4.w, sa.b5.xyz), vec4f(sb.b4.w, sb.b5.xyz), two));
-    s = pair_add(s, scalar_group_pair(coeff_base, 5u, kk, vec4f(sa.b5.w, sa.b6.xyz), vec4f(sb.b5.w, sb.b6.xyz), two));
-    s = pair_add(s, scalar_group_pair(coeff_base, 6u, kk, vec4f(sa.b6.w, sa.b7.xyz), vec4f(sb.b6.w, sb.b7.xyz), two));
-    s = pair_add(s, scalar_group_pair(coeff_base, 7u, kk, vec4f(sa.b7.w, 0.0, 0.0, 0.0), vec4f(sb.b7.w, 0.0, 0.0, 0.0), two));
+    let scales = scale_base(m, h.tx.cluster);
+    var s = SpmmPair(vec3f(0.0), vec3f(0.0));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 0u, kk, vec4f(sa.b0.w, sa.b1.xyz), vec4f(sb.b0.w, sb.b1.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 1u, kk, vec4f(sa.b1.w, sa.b2.xyz), vec4f(sb.b1.w, sb.b2.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 2u, kk, vec4f(sa.b2.w, sa.b3.xyz), vec4f(sb.b2.w, sb.b3.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 3u, kk, vec4f(sa.b3.w, sa.b4.xyz), vec4f(sb.b3.w, sb.b4.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 4u, kk, vec4f(sa.b4.w, sa.b5.xyz), vec4f(sb.b4.w, sb.b5.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 5u, kk, vec4f(sa.b5.w, sa.b6.xyz), vec4f(sb.b5.w, sb.b6.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 6u, kk, vec4f(sa.b6.w, sa.b7.xyz), vec4f(sb.b6.w, sb.b7.xyz), two));
+    s = pair_add(s, scalar_group_pair(coeff_base, scales, 7u, kk, vec4f(sa.b7.w, 0.0, 0.0, 0.0), vec4f(sb.b7.w, 0.0, 0.0, 0.0), two));
+    s = SpmmPair(h.mean * sa.b0.xyz + h.qscale * s.a, h.mean * sb.b0.xyz + h.qscale * s.b);
     let code_scale = select(1.0 / 127.0, 1.0 / 16129.0, (m.flags & MAT_BASIS_SQUARE) != 0u);
     return SpmmPair(s.a * code_scale, s.b * code_scale);
 }
