@@ -91,6 +91,9 @@ pub struct Specialization {
     pub basis_formats: u32,
     /// `WIDE_COMPONENTS`: some SPMM with RGB components has more than [`SHARED_COEFFS`].
     pub wide_components: bool,
+    /// `SCALAR_COMPONENTS`: the most components of an SPMM with scalar components (0 where
+    /// there is none).
+    pub scalar_components: u32,
     /// `PAIR_LIGHTS` of the frame kernel (`frame.wgsl`; `None` for the other kernels): shade
     /// the incoming directions two at a time.
     pub pair_lights: Option<bool>,
@@ -104,6 +107,7 @@ impl Specialization {
             kinds: 0,
             basis_formats: 0,
             wide_components: false,
+            scalar_components: 0,
             pair_lights: None,
         };
         for m in materials {
@@ -112,6 +116,7 @@ impl Specialization {
                 s.basis_formats |= BasisFormat::of_flags(m.flags).specialization_bit();
                 if m.flags & MAT_RESIDUAL_SCALAR != 0 {
                     s.basis_formats |= SCALAR_LAYOUT_BIT;
+                    s.scalar_components = s.scalar_components.max(m.components);
                 } else {
                     s.wide_components |= m.components > SHARED_COEFFS;
                 }
@@ -127,6 +132,7 @@ impl Specialization {
             ("MATERIAL_KINDS", self.kinds as f64),
             ("BASIS_FORMATS", self.basis_formats as f64),
             ("WIDE_COMPONENTS", if self.wide_components { 1.0 } else { 0.0 }),
+            ("SCALAR_COMPONENTS", self.scalar_components as f64),
         ];
         if let Some(pair) = self.pair_lights {
             c.push(("PAIR_LIGHTS", if pair { 1.0 } else { 0.0 }));
@@ -247,6 +253,16 @@ mod tests {
         let s = Specialization::of(&mixed, split);
         assert_eq!(s.kinds, 1 | 1 << 3 | 1 << 4);
         assert_eq!((s.basis_formats, s.wide_components), (1 | 4, false));
+        assert_eq!(s.scalar_components, 0, "no scalar components");
+        let scalar = MAT_BASIS_SNORM8 | MAT_RESIDUAL_SCALAR;
+        let scalars = [
+            mat(MaterialKindId::Spmm, scalar, 13),
+            mat(MaterialKindId::Spmm, scalar, 18),
+            mat(MaterialKindId::Spmm, MAT_BASIS_F16, 30),
+        ];
+        let s = Specialization::of(&scalars, split);
+        assert_eq!(s.basis_formats, 1 | 4 | SCALAR_LAYOUT_BIT);
+        assert_eq!(s.scalar_components, 18, "the most of a scalar model, not of an RGB one");
         let wide = [mat(MaterialKindId::Spmm, 0, SHARED_COEFFS + 1)];
         let s = Specialization::of(&wide, split);
         assert_eq!((s.basis_formats, s.wide_components), (2, true));

@@ -414,7 +414,7 @@ fn group_rgb(q: GroupWords, j0: u32, kk: u32, sums: vec4f) -> vec3f {
 fn scalar_group_pair(coeff_base: u32, scales: u32, g: u32, kk: u32, sa: vec4f, sb: vec4f, two: bool) -> SpmmPair {
     let j0 = 4u * g;
     var out = SpmmPair(vec3f(0.0), vec3f(0.0));
-    if (kk <= j0) {
+    if (kk <= j0 || SCALAR_COMPONENTS <= j0) {
         return out;
     }
     let q = group_words(coeff_base, g);
@@ -455,25 +455,25 @@ fn scalar_sums(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> ScalarSums {
             let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
             let q = hw4(pair_base);
             s.b0 += w * codes8x4(q.x, square);
-            if (kk > 1u) {
+            if (SCALAR_COMPONENTS > 1u && kk > 1u) {
                 s.b1 += w * codes8x4(q.y, square);
             }
-            if (kk > 5u) {
+            if (SCALAR_COMPONENTS > 5u && kk > 5u) {
                 s.b2 += w * codes8x4(q.z, square);
             }
-            if (kk > 9u) {
+            if (SCALAR_COMPONENTS > 9u && kk > 9u) {
                 s.b3 += w * codes8x4(q.w, square);
             }
-            if (kk > 13u) {
+            if (SCALAR_COMPONENTS > 13u && kk > 13u) {
                 let r = hw4(pair_base + 4u);
                 s.b4 += w * codes8x4(r.x, square);
-                if (kk > 17u) {
+                if (SCALAR_COMPONENTS > 17u && kk > 17u) {
                     s.b5 += w * codes8x4(r.y, square);
                 }
-                if (kk > 21u) {
+                if (SCALAR_COMPONENTS > 21u && kk > 21u) {
                     s.b6 += w * codes8x4(r.z, square);
                 }
-                if (kk > 25u) {
+                if (SCALAR_COMPONENTS > 25u && kk > 25u) {
                     s.b7 += w * codes8x4(r.w, square);
                 }
             }
@@ -528,7 +528,7 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
 // curve's 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read byte by byte (`scalar_bytewise`).
 fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, k_limit: u32, two: bool) -> SpmmPair {
     let kk = min(k_limit, m.components);
-    if (m.components > SCALAR_FAST_COMPONENTS) {
+    if (SCALAR_COMPONENTS > SCALAR_FAST_COMPONENTS && m.components > SCALAR_FAST_COMPONENTS) {
         var r = SpmmPair(scalar_bytewise(m, h, lwa, kk), vec3f(0.0));
         if (two) {
             r.b = scalar_bytewise(m, h, lwb, kk);
