@@ -91,8 +91,6 @@ pub struct Specialization {
     pub basis_formats: u32,
     /// `WIDE_COMPONENTS`: some SPMM with RGB components has more than [`SHARED_COEFFS`].
     pub wide_components: bool,
-    /// `RGB_LAYOUT`: some SPMM has RGB residual components.
-    pub rgb_layout: bool,
     /// `SCALAR_COMPONENTS`: the most components of an SPMM with scalar components (0 where
     /// there is none).
     pub scalar_components: u32,
@@ -109,7 +107,6 @@ impl Specialization {
             kinds: 0,
             basis_formats: 0,
             wide_components: false,
-            rgb_layout: false,
             scalar_components: 0,
             pair_lights: None,
         };
@@ -121,7 +118,6 @@ impl Specialization {
                     s.basis_formats |= SCALAR_LAYOUT_BIT;
                     s.scalar_components = s.scalar_components.max(m.components);
                 } else {
-                    s.rgb_layout = true;
                     s.wide_components |= m.components > SHARED_COEFFS;
                 }
             }
@@ -136,7 +132,6 @@ impl Specialization {
             ("MATERIAL_KINDS", self.kinds as f64),
             ("BASIS_FORMATS", self.basis_formats as f64),
             ("WIDE_COMPONENTS", if self.wide_components { 1.0 } else { 0.0 }),
-            ("RGB_LAYOUT", if self.rgb_layout { 1.0 } else { 0.0 }),
             ("SCALAR_COMPONENTS", self.scalar_components as f64),
         ];
         if let Some(pair) = self.pair_lights {
@@ -258,7 +253,7 @@ mod tests {
         let s = Specialization::of(&mixed, split);
         assert_eq!(s.kinds, 1 | 1 << 3 | 1 << 4);
         assert_eq!((s.basis_formats, s.wide_components), (1 | 4, false));
-        assert_eq!((s.scalar_components, s.rgb_layout), (0, true), "RGB components only");
+        assert_eq!(s.scalar_components, 0, "no scalar components");
         let scalar = MAT_BASIS_SNORM8 | MAT_RESIDUAL_SCALAR;
         let scalars = [
             mat(MaterialKindId::Spmm, scalar, 13),
@@ -268,8 +263,6 @@ mod tests {
         let s = Specialization::of(&scalars, split);
         assert_eq!(s.basis_formats, 1 | 4 | SCALAR_LAYOUT_BIT);
         assert_eq!(s.scalar_components, 18, "the most of a scalar model, not of an RGB one");
-        let s = Specialization::of(&scalars[..2], split);
-        assert_eq!((s.basis_formats, s.rgb_layout), (4 | SCALAR_LAYOUT_BIT, false), "scalar only");
         let wide = [mat(MaterialKindId::Spmm, 0, SHARED_COEFFS + 1)];
         let s = Specialization::of(&wide, split);
         assert_eq!((s.basis_formats, s.wide_components), (2, true));

@@ -17,14 +17,12 @@ override HEAP_SLICES: u32 = 1u;
 // out when the pipeline is compiled. MATERIAL_KINDS: bit 1 << KIND_* per kind present;
 // BASIS_FORMATS: 1 f16, 2 f32, 4 snorm8 per SPMM basis format present, 8 where some SPMM has
 // scalar residual components; WIDE_COMPONENTS: some SPMM with RGB components has more than
-// SHARED_COEFFS; RGB_LAYOUT: some SPMM has RGB residual components (else the RGB residual
-// path and the coefficients a hit keeps for it are left out); SCALAR_COMPONENTS: the most
-// components of an SPMM with scalar ones (the scalar path's accumulators, loads and groups
-// past it are left out). The defaults compile everything.
+// SHARED_COEFFS; SCALAR_COMPONENTS: the most components of an SPMM with scalar ones (the
+// scalar path's accumulators, loads and groups past it are left out). The defaults compile
+// everything.
 override MATERIAL_KINDS: u32 = 0x1fu;
 override BASIS_FORMATS: u32 = 15u;
 override WIDE_COMPONENTS: bool = true;
-override RGB_LAYOUT: bool = true;
 override SCALAR_COMPONENTS: u32 = 0xffffffffu;
 
 const PI: f32 = 3.14159265358979;

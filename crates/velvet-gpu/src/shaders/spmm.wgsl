@@ -71,10 +71,8 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
         }
     }
     let coeff_base = m.coeffs + t * coeff_stride(m);
-    // Scalar components read their coefficients per light pair (`spmm_residual_scalar_pair`);
-    // without RGB-layout materials bound (RGB_LAYOUT) the kept coefficients are compiled out.
-    let scalar = (m.flags & MAT_RESIDUAL_SCALAR) != 0u;
-    let rgb = RGB_LAYOUT && !scalar;
+    // Scalar components read their coefficients per light pair (`spmm_residual_scalar_pair`).
+    let rgb = (m.flags & MAT_RESIDUAL_SCALAR) == 0u;
     for (var c = 0u; c < SHARED_COEFFS; c++) {
         if (rgb && c < m.components) {
             h.coeff[c] = hf(coeff_base + c);
@@ -82,12 +80,12 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
     }
     h.mean = 1.0;
     h.qscale = 0.0;
-    if (scalar) {
+    if (!rgb) {
         h.mean = hf(scale_base(m, h.tx.cluster) + coeff_stride(m));
         if (m.components > 0u) {
             h.qscale = hf(coeff_base + 3u);
         }
-    } else if (rgb && (m.flags & MAT_BASIS_SNORM8) != 0u) {
+    } else if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
         h.mean = hf(coeff_base + m.components);
     }
     h.lt = load_table(m.light_table);
@@ -573,7 +571,7 @@ fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_
         var r = SpmmPair(vec3f(0.0), vec3f(0.0));
         if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
             r = spmm_residual_scalar_pair(m, h, lwa, lwb, k_limit, two);
-        } else if (RGB_LAYOUT) {
+        } else {
             r.a = spmm_residual(m, h, lwa, k_limit);
             if (two) {
                 r.b = spmm_residual(m, h, lwb, k_limit);
