@@ -506,7 +506,7 @@ impl OpCount {
 ///
 /// The evaluation is split as in `spmm.wgsl`: `spmm_hit` reads once per hit what every light
 /// needs (texel, up to [`SHARED_LOBES`] lobe records and weights, up to [`SHARED_COEFFS`]
-/// residual coefficients, the light table's header, the view direction's weights);
+/// residual coefficients, the view direction's weights);
 /// `spmm_eval_pair` is the per-light part, for one light direction or two at once. Texels with
 /// more lobes, or models with more components, read the rest from the heap per light (the
 /// `_HEAP` blocks). The blocks count one direction; the `_SECOND` blocks what a second
@@ -878,12 +878,15 @@ impl SpmmEvalCost {
             + mean_scale
             + stats.hit_lobes * w(HIT_PER_LOBE)
             + kept_coeffs * w(HIT_PER_COEFF)
-            + 2.0 * w(LOAD_TABLE)
+            + w(LOAD_TABLE)
             + view_words;
+        // The light table's header: read per evaluation (once for a pair), the view table's
+        // per hit.
+        let header = w(LOAD_TABLE);
         SpmmEvalCost {
             flops: f(EVAL) + analytic_flops + light_flops + residual_flops,
-            bytes: 4.0 * (w(EVAL) + analytic_words + light_words + residual_words),
-            table_bytes: 4.0 * (stats.lobes_per_texel * w(LOBE_EVAL) + light_words),
+            bytes: 4.0 * (w(EVAL) + header + analytic_words + light_words + residual_words),
+            table_bytes: 4.0 * (stats.lobes_per_texel * w(LOBE_EVAL) + header + light_words),
             tap_bytes: 4.0 * tap_words,
             second_flops: f(EVAL) + second_analytic_flops + light_flops + residual_flops,
             second_bytes: 4.0 * (w(EVAL) + light_words + residual_words - shared_words),
@@ -1427,15 +1430,16 @@ mod tests {
         // snorm8 code scale, computed whatever the format) + 9 taps x (7 + one load's 8 halves
         // x 2).
         assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 9.0 + 9.0 * 23.0);
-        // words: analytic 16, light lookup 2 + 17, taps 9 x one 16-byte load.
-        assert_eq!(c.bytes, 4.0 * (16.0 + 19.0 + 36.0));
-        assert_eq!(c.table_bytes, 4.0 * (16.0 + 19.0));
-        // Per hit: view lookup (14 + 2 x 12) flops; texel 3 + lobe 4 + two headers 20 + view
-        // lookup 2 + 2 x 17 words.
+        // words: analytic 16, the light table's header 10, light lookup 2 + 17, taps 9 x one
+        // 16-byte load.
+        assert_eq!(c.bytes, 4.0 * (16.0 + 10.0 + 19.0 + 36.0));
+        assert_eq!(c.table_bytes, 4.0 * (16.0 + 10.0 + 19.0));
+        // Per hit: view lookup (14 + 2 x 12) flops; texel 3 + lobe 4 + the view table's
+        // header 10 + view lookup 2 + 2 x 17 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
-        assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 20.0 + 36.0));
+        assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 10.0 + 36.0));
         // A second direction with it: the lobe's rotation of wi, its cosine and sum (16 + 6),
-        // its own light lookup and residual; no lobe record.
+        // its own light lookup and residual; no lobe record, no table header.
         assert_eq!(c.second_flops, 3.0 + 22.0 + 26.0 + 9.0 + 9.0 * 23.0);
         assert_eq!(c.second_bytes, 4.0 * (19.0 + 36.0));
         // Twelve scalar components: per tap one load and four groups of codes (1 + 48 flops);
@@ -1445,7 +1449,7 @@ mod tests {
         let s12 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 12) };
         let c12 = SpmmEvalCost::of(&s12, None);
         assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 111.0 + 9.0 * 49.0);
-        assert_eq!(c12.bytes, 4.0 * (16.0 + 19.0 + 24.0 + 9.0 * 4.0));
+        assert_eq!(c12.bytes, 4.0 * (16.0 + 10.0 + 19.0 + 24.0 + 9.0 * 4.0));
         assert_eq!(c12.tap_bytes, 16.0);
         // Eighteen: two loads and six groups of codes a tap (1 + 72 flops), five groups of
         // components (12 + 125 + 24 flops) and ten loads (the five groups' codes in the 20
@@ -1453,7 +1457,7 @@ mod tests {
         let s18 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 18) };
         let c18 = SpmmEvalCost::of(&s18, None);
         assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 161.0 + 9.0 * 73.0);
-        assert_eq!(c18.bytes, 4.0 * (16.0 + 19.0 + 9.0 * 8.0 + 40.0));
+        assert_eq!(c18.bytes, 4.0 * (16.0 + 10.0 + 19.0 + 9.0 * 8.0 + 40.0));
         assert_eq!(c18.tap_bytes, 32.0);
         // Its second direction reads the taps, not the coefficient codes and scales.
         assert_eq!(c18.second_flops, 3.0 + 22.0 + 26.0 + 161.0 + 9.0 * 73.0);

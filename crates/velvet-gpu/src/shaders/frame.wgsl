@@ -84,7 +84,8 @@ fn r2(n: u32, offset: vec2f) -> vec2f {
 
 // Light-independent shading state of a hit.
 struct Shade {
-    m: Material,
+    mat: u32,         // material id: the per-light code reads its record again (`materials`)
+                      // rather than holding it in registers across the light loop
     n: vec3f,         // shading normal, facing the viewer
     x: vec3f,         // material frame x (texture u rotated by the pattern rotation)
     y: vec3f,         // material frame y
@@ -92,12 +93,12 @@ struct Shade {
     texel: u32,
     spmm: SpmmHit,    // SPMM: everything every light needs (spmm.wgsl)
     vw: DirWeights,   // raw BTF: the view direction's weights
-    lt: DirTable,     // raw BTF: the light table's header
 }
 
-fn make_shade(m: Material, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f32, wo_world: vec3f) -> Shade {
+fn make_shade(mat: u32, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f32, wo_world: vec3f) -> Shade {
     var sh: Shade;
-    sh.m = m;
+    let m = materials[mat];
+    sh.mat = mat;
     sh.n = n;
     let c = m.mirror.w;
     let s = m.rot_sin;
@@ -118,7 +119,6 @@ fn make_shade(m: Material, n: vec3f, t: vec3f, b: vec3f, uv: vec2f, uv_scale: f3
             sh.spmm = spmm_hit(m, sh.texel, sh.wo);
         } else if ((MATERIAL_KINDS & (1u << KIND_BTF)) != 0u) {
             sh.vw = dir_weights(m.view_table, sh.wo);
-            sh.lt = load_table(m.light_table);
         }
     }
     return sh;
@@ -140,24 +140,24 @@ fn ggx_brdf(m: Material, wi: vec3f, wo: vec3f) -> vec3f {
 
 // "Reflectance times cosine" of a hit that is not an SPMM, light direction `wi` in the
 // material frame.
-fn shade_eval_dir(sh: Shade, wi: vec3f) -> vec3f {
+fn shade_eval_dir(m: Material, sh: Shade, wi: vec3f) -> vec3f {
     if (wi.z <= 0.0 || sh.wo.z <= 0.0) {
         return vec3f(0.0);
     }
-    switch (sh.m.kind) {
+    switch (m.kind) {
         case 0u: {
-            return sh.m.albedo.xyz * (FRAC_1_PI * wi.z);
+            return m.albedo.xyz * (FRAC_1_PI * wi.z);
         }
         // Kinds no bound material has are compiled out (MATERIAL_KINDS).
         case 1u: {
             if ((MATERIAL_KINDS & (1u << KIND_GGX)) != 0u) {
-                return ggx_brdf(sh.m, wi, sh.wo) * wi.z;
+                return ggx_brdf(m, wi, sh.wo) * wi.z;
             }
             return vec3f(0.0);
         }
         case 4u: {
             if ((MATERIAL_KINDS & (1u << KIND_BTF)) != 0u) {
-                return btf_eval(sh.m, sh.texel, sh.vw, sh.lt, wi);
+                return btf_eval(m, sh.texel, sh.vw, load_table(m.light_table), wi);
             }
             return vec3f(0.0);
         }
@@ -173,23 +173,24 @@ fn shade_eval_dir(sh: Shade, wi: vec3f) -> vec3f {
 fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool) -> SpmmPair {
     let wia = vec3f(dot(wia_world, sh.x), dot(wia_world, sh.y), dot(wia_world, sh.n));
     let wib = vec3f(dot(wib_world, sh.x), dot(wib_world, sh.y), dot(wib_world, sh.n));
-    if ((MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u && sh.m.kind == KIND_SPMM) {
+    let m = materials[sh.mat];
+    if ((MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u && m.kind == KIND_SPMM) {
         let a_up = wia.z > 0.0 && sh.wo.z > 0.0;
         let b_up = two && wib.z > 0.0 && sh.wo.z > 0.0;
         if (!a_up && !b_up) {
             return SpmmPair(vec3f(0.0), vec3f(0.0));
         }
         // One direction below: the other alone, in `a`, then where it belongs.
-        let r = spmm_eval_pair(sh.m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
+        let r = spmm_eval_pair(m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
             frame.components, a_up && b_up);
         if (a_up) {
             return r;
         }
         return SpmmPair(vec3f(0.0), r.a);
     }
-    var out = SpmmPair(shade_eval_dir(sh, wia), vec3f(0.0));
+    var out = SpmmPair(shade_eval_dir(m, sh, wia), vec3f(0.0));
     if (two) {
-        out.b = shade_eval_dir(sh, wib);
+        out.b = shade_eval_dir(m, sh, wib);
     }
     return out;
 }
@@ -259,13 +260,14 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         let uv_scale = w.x * va.uv_scale + w.y * vb.uv_scale + w.z * vc.uv_scale;
         let pos = ray.origin + hit.t * ray.dir;
         let offset = pos + ng * eps;
-        let mat = materials[tri.material];
+        let mat_id = tri.material;
+        let mat = materials[mat_id];
         let evals_before = n_evals;
         let ao_on = (frame.flags & FRAME_AO) != 0u
             && max(frame.ambient.x, max(frame.ambient.y, frame.ambient.z)) > 0.0;
         // Shading work only where something consumes it (no lights and no AO: none).
         if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
-            let sh = make_shade(mat, n, t, b, uv, uv_scale, wo_world);
+            let sh = make_shade(mat_id, n, t, b, uv, uv_scale, wo_world);
             // Incoming directions: the point lights, then the AO ray's (index light_count), in
             // fixed groups of one or two (so that the pixels of a warp trace the same lights'
             // shadow rays together); those of a group that reach the hit are shaded together.
@@ -319,8 +321,9 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                         // Lambertian surface exactly its albedo; elsewhere the cosine is kept
                         // above 0.05 against the variance of grazing samples).
                         let amb = throughput * frame.ambient.xyz;
-                        if (sh.m.kind == KIND_LAMBERT) {
-                            radiance = radiance + amb * sh.m.albedo.xyz;
+                        let ml = materials[sh.mat];
+                        if (ml.kind == KIND_LAMBERT) {
+                            radiance = radiance + amb * ml.albedo.xyz;
                             continue;
                         }
                         e = amb * (PI / max(local.z, 0.05));
@@ -342,12 +345,14 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                 radiance = radiance + ea * f.a + eb * f.b;
             }
         }
-        if (mat.kind == KIND_SPMM) {
+        // The record again after the light loop, rather than held across it.
+        let after = materials[mat_id];
+        if (after.kind == KIND_SPMM) {
             n_spmm += n_evals - evals_before;
-        } else if (mat.kind == KIND_BTF) {
+        } else if (after.kind == KIND_BTF) {
             n_btf += n_evals - evals_before;
         }
-        let mirror = mat.mirror.xyz;
+        let mirror = after.mirror.xyz;
         if (depth == frame.specular_depth || max(mirror.x, max(mirror.y, mirror.z)) <= 0.0) {
             break;
         }

@@ -6,7 +6,7 @@
 //
 // Light-independent work is split from the per-light work: `spmm_hit` reads once per hit what
 // every light needs (the texel's cluster and lobes with their weights, its residual
-// coefficients, the light table's header, the view direction's three interpolation weights);
+// coefficients, the view direction's three interpolation weights);
 // `spmm_eval_pair` is the per-light part, for two light directions at a time: what depends on
 // the texel and the view only (each lobe's record and the view direction in its frame, the
 // scalar layout's coefficient words) is read once for both. `spmm_eval_hit` is one direction
@@ -36,7 +36,6 @@ struct SpmmHit {
     coeff: array<f32, 8>,    // residual coefficients (components <= SHARED_COEFFS)
     mean: f32,               // the mean's weight: 1, or the mean's scale of an snorm8 basis
     qscale: f32,             // scalar components: the texel's coefficient scale 2^e
-    lt: DirTable,            // the light table's header
     vw: DirWeights,          // the view direction's weights
 }
 
@@ -88,7 +87,6 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
     } else if ((m.flags & MAT_BASIS_SNORM8) != 0u) {
         h.mean = hf(coeff_base + m.components);
     }
-    h.lt = load_table(m.light_table);
     h.vw = dir_weights(m.view_table, wo);
     return h;
 }
@@ -563,10 +561,13 @@ fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirW
 fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool) -> SpmmPair {
     var out = spmm_analytic_pair(m, h, wia, wib, wo, two);
     if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
-        let lwa = dir_weights_t(h.lt, wia);
+        // The light table's header is read here, once for both directions, rather than held
+        // in registers across the light loop.
+        let lt = load_table(m.light_table);
+        let lwa = dir_weights_t(lt, wia);
         var lwb = lwa;
         if (two) {
-            lwb = dir_weights_t(h.lt, wib);
+            lwb = dir_weights_t(lt, wib);
         }
         var r = SpmmPair(vec3f(0.0), vec3f(0.0));
         if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
