@@ -78,11 +78,27 @@ fn check_spmm(
     max_lobes: usize,
     expect_split: bool,
 ) {
-    check_spmm_in(ResidualLayout::Rgb, opts, precisions, basis, k, max_lobes, expect_split);
+    let rgb = ResidualLayout::Rgb;
+    check_spmm_in(rgb, opts, precisions, basis, k, max_lobes, expect_split, false);
 }
 
-/// [`check_spmm`] for a model whose residual components are in `layout`. Scalar components are
-/// always packed with an 8-bit basis, on the square curve for a model stored as f16 or f32.
+/// [`check_spmm`], and with the residual also the same light directions two at a time at one
+/// hit (the pair kernel, its own pipeline: compiled only where a check asks for it, since
+/// lavapipe takes seconds a pipeline).
+fn check_spmm_paired(
+    opts: &ContextOptions,
+    precisions: (BasisPrecision, TexelPrecision),
+    basis: GpuBasis,
+    k: usize,
+    max_lobes: usize,
+) {
+    check_spmm_in(ResidualLayout::Rgb, opts, precisions, basis, k, max_lobes, false, true);
+}
+
+/// [`check_spmm`] for a model whose residual components are in `layout`, in pairs too where
+/// `pairs` ([`check_spmm_paired`]). Scalar components are always packed with an 8-bit basis,
+/// on the square curve for a model stored as f16 or f32.
+#[allow(clippy::too_many_arguments)]
 fn check_spmm_in(
     layout: ResidualLayout,
     opts: &ContextOptions,
@@ -91,6 +107,7 @@ fn check_spmm_in(
     k: usize,
     max_lobes: usize,
     expect_split: bool,
+    pairs: bool,
 ) {
     let Some(ctx) = context(opts) else { return };
     let s = Sampling::ubo2003();
@@ -105,18 +122,18 @@ fn check_spmm_in(
         let ev = GpuEvaluator::with_basis(&ctx, &material, basis).unwrap();
         assert_eq!(ev.heap().split().slices > 1, expect_split, "{:?}", ev.heap().split());
         let q = queries(11, model.texel_count() as u32, k as u32, 4000);
-        // With the residual: the same light directions two at a time at one hit (texel, view,
-        // limit), as the frame kernel shades its lights (the analytic part alone takes the
-        // same path).
-        let paired: Vec<EvalQuery> = if residual {
+        // With the residual and `pairs`: the same light directions two at a time at one hit
+        // (texel, view, limit), as the frame kernel shades its lights from 4 (the analytic
+        // part alone takes the same path).
+        let paired: Vec<EvalQuery> = if residual && pairs {
             q.chunks_exact(2).flat_map(|p| [p[0], EvalQuery { wi: p[1].wi, ..p[0] }]).collect()
         } else {
             Vec::new()
         };
         let (single, _) = ev.eval(&q).unwrap();
-        let (pairs, _) = ev.eval_pairs(&paired).unwrap();
+        let (in_pairs, _) = ev.eval_pairs(&paired).unwrap();
         let (mut worst, mut worst_stored) = (0.0f32, 0.0f32);
-        for (how, q, gpu) in [("alone", &q, &single), ("in pairs", &paired, &pairs)] {
+        for (how, q, gpu) in [("alone", &q, &single), ("in pairs", &paired, &in_pairs)] {
             for (q, g) in q.iter().zip(gpu) {
                 let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
                 let (texel, res) =
@@ -149,9 +166,9 @@ const F32: (BasisPrecision, TexelPrecision) = (BasisPrecision::F32, TexelPrecisi
 #[test]
 fn spmm_eval_matches_the_cpu_specification() {
     let o = ContextOptions::default();
-    check_spmm(&o, F16, GpuBasis::Stored, 4, 4, false);
+    check_spmm_paired(&o, F16, GpuBasis::Stored, 4, 4);
     check_spmm(&o, F32, GpuBasis::Stored, 4, 4, false);
-    check_spmm(&o, F16, GpuBasis::Stored, 10, 7, false);
+    check_spmm_paired(&o, F16, GpuBasis::Stored, 10, 7);
     // f16 lobe weights and coefficients.
     check_spmm(&o, (BasisPrecision::F16, TexelPrecision::F16), GpuBasis::Stored, 5, 4, false);
 }
@@ -163,14 +180,14 @@ fn spmm_eval_with_the_8bit_basis_matches_the_dequantised_model() {
     let o = ContextOptions::default();
     check_spmm(&o, F16, GpuBasis::Snorm8, 0, 2, false);
     check_spmm(&o, F16, GpuBasis::Snorm8, 4, 4, false);
-    check_spmm(&o, F32, GpuBasis::Snorm8, 5, 4, false);
+    check_spmm_paired(&o, F32, GpuBasis::Snorm8, 5, 4);
     check_spmm(&o, F16, GpuBasis::Snorm8, 8, 4, false);
     check_spmm(&o, F16, GpuBasis::Snorm8, 10, 7, false);
     // The square curve, on both paths.
     check_spmm(&o, F16, GpuBasis::Snorm8Sq, 0, 2, false);
     check_spmm(&o, F32, GpuBasis::Snorm8Sq, 5, 4, false);
     check_spmm(&o, F16, GpuBasis::Snorm8Sq, 8, 4, false);
-    check_spmm(&o, F16, GpuBasis::Snorm8Sq, 10, 7, false);
+    check_spmm_paired(&o, F16, GpuBasis::Snorm8Sq, 10, 7);
 }
 
 #[test]
@@ -185,7 +202,7 @@ fn spmm_eval_of_a_model_stored_with_an_8bit_basis_matches_the_model() {
     check_spmm(&o, s32, GpuBasis::Stored, 4, 4, false);
     check_spmm(&o, s16, GpuBasis::Stored, 0, 2, false);
     check_spmm(&o, s16, GpuBasis::Stored, 8, 4, false);
-    check_spmm(&o, s16, GpuBasis::Stored, 12, 7, false);
+    check_spmm_paired(&o, s16, GpuBasis::Stored, 12, 7);
     check_spmm(&o, s16, GpuBasis::Snorm8, 8, 4, false);
     // On the square curve; re-quantised to the linear one at upload.
     let q16 = (BasisPrecision::Snorm8Sq, TexelPrecision::F16);
@@ -206,14 +223,16 @@ fn spmm_eval_of_scalar_components_matches_the_cpu_specification() {
     let sq8 = (BasisPrecision::Snorm8Sq, TexelPrecision::Q8);
     let s8 = (BasisPrecision::Snorm8, TexelPrecision::F32);
     let scalar = ResidualLayout::Scalar;
+    // In pairs: one load a tap, two, and past the fast path.
     for k in [0, 1, 5, 9, 12, 13, 14, 29] {
-        check_spmm_in(scalar, &o, sq16, GpuBasis::Stored, k, 4, false);
+        let pairs = [5, 14, 29].contains(&k);
+        check_spmm_in(scalar, &o, sq16, GpuBasis::Stored, k, 4, false, pairs);
     }
-    check_spmm_in(scalar, &o, sq8, GpuBasis::Stored, 18, 4, false);
-    check_spmm_in(scalar, &o, sq8, GpuBasis::Stored, 30, 7, false);
-    check_spmm_in(scalar, &o, s8, GpuBasis::Stored, 12, 4, false);
-    check_spmm_in(scalar, &o, F16, GpuBasis::Stored, 12, 4, false);
-    check_spmm_in(scalar, &o, F32, GpuBasis::Snorm8, 6, 4, false);
+    check_spmm_in(scalar, &o, sq8, GpuBasis::Stored, 18, 4, false, true);
+    check_spmm_in(scalar, &o, sq8, GpuBasis::Stored, 30, 7, false, true);
+    check_spmm_in(scalar, &o, s8, GpuBasis::Stored, 12, 4, false, false);
+    check_spmm_in(scalar, &o, F16, GpuBasis::Stored, 12, 4, false, false);
+    check_spmm_in(scalar, &o, F32, GpuBasis::Snorm8, 6, 4, false, false);
 }
 
 #[test]

@@ -59,6 +59,21 @@ fn max_diff(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
     a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
+/// Slot `name` bound to `model` at a 4 mm tile, residual on.
+fn spmm_slot(name: &str, model: &velvet_spmm::model::Spmm) -> ResolvedMaterial {
+    ResolvedMaterial {
+        name: name.into(),
+        data: MaterialData::Spmm {
+            model: Arc::new(model.clone()),
+            tile_mm: 4.0,
+            rotation_deg: 0.0,
+            residual: true,
+        },
+        mirror: Vec3::ZERO,
+        file: None,
+    }
+}
+
 /// The plane scene with a Lambertian material, one light and no ambient light.
 fn lambert_plane(albedo: f32, size: u32) -> Scene {
     let mut s = BuiltinScene::Plane { tilt_deg: 20.0 }.scene(settings(size, 1)).unwrap();
@@ -288,17 +303,7 @@ fn the_8bit_basis_renders_as_its_dequantised_model() {
     scene.ambient = AmbientLight { color: Vec3::splat(0.05), ao_distance: 0.05 };
     let g = SceneGeometry::build(&scene).unwrap();
     let render = |model: &velvet_spmm::model::Spmm, basis: GpuBasis| {
-        let m = vec![ResolvedMaterial {
-            name: "spmm0".into(),
-            data: MaterialData::Spmm {
-                model: Arc::new(model.clone()),
-                tile_mm: 4.0,
-                rotation_deg: 0.0,
-                residual: true,
-            },
-            mirror: Vec3::ZERO,
-            file: None,
-        }];
+        let m = vec![spmm_slot("spmm0", model)];
         let opts = RendererOptions { seed: 3, basis, ..Default::default() };
         let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
         r.render(1, false).unwrap();
@@ -376,20 +381,10 @@ fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
     let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();
     scene.ambient = AmbientLight { color: Vec3::splat(0.05), ao_distance: 0.05 };
     let g = SceneGeometry::build(&scene).unwrap();
-    let slot = |name: &str, model: &velvet_spmm::model::Spmm| ResolvedMaterial {
-        name: name.into(),
-        data: MaterialData::Spmm {
-            model: Arc::new(model.clone()),
-            tile_mm: 4.0,
-            rotation_deg: 0.0,
-            residual: true,
-        },
-        mirror: Vec3::ZERO,
-        file: None,
-    };
     let render = |a: &velvet_spmm::model::Spmm, b: &velvet_spmm::model::Spmm| {
         let opts = RendererOptions { seed: 3, basis: GpuBasis::Stored, ..Default::default() };
-        let mut r = scene_renderer(&ctx, &g, &[slot("spmm0", a), slot("spmm1", b)], &scene, opts);
+        let m = [spmm_slot("spmm0", a), spmm_slot("spmm1", b)];
+        let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
         r.render(1, false).unwrap();
         r.read_linear().unwrap()
     };
@@ -406,6 +401,67 @@ fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
     assert!(d <= 1e-4 * peak, "scalar alone: {d:e} (peak {peak})");
     // The two layouts are not confused: the scalar model is not the other material.
     assert!(max_diff(&render(&other, &other), &reference) > 1e-3 * peak);
+}
+
+/// The pipeline is compiled for the most scalar components of the bound materials
+/// (`SCALAR_COMPONENTS`): a 5-component material beside an 18-component one renders as it does
+/// beside a Lambertian sphere, which compiles the pipeline for 5. Direct light only, so that
+/// each pixel depends on its own sphere's material: the pair of SPMMs is the sum of each beside
+/// the Lambertian sphere, less the two Lambertian spheres.
+#[test]
+fn scalar_materials_of_different_component_counts_render_as_each_alone() {
+    use velvet_gpu::GpuBasis;
+    use velvet_spmm::model::{BasisPrecision, ResidualLayout, Spmm, TexelPrecision};
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = velvet_btf::Sampling::ubo2003();
+    let scalar = |seed: u64, k: usize| {
+        let mut parts = common::random_spmm_layout(
+            seed,
+            8,
+            s.clone(),
+            s.clone(),
+            k,
+            3,
+            BasisPrecision::Snorm8Sq,
+            ResidualLayout::Scalar,
+        )
+        .into_parts();
+        parts.texel_precision = TexelPrecision::Q8;
+        Spmm::from_parts(parts).unwrap()
+    };
+    let (a5, b18) = (scalar(21, 5), scalar(22, 18));
+    let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();
+    scene.render.ambient_occlusion = false;
+    scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let spmm = spmm_slot;
+    let lambert = |name: &str| ResolvedMaterial {
+        name: name.into(),
+        data: MaterialData::Lambert { albedo: Vec3::splat(0.4) },
+        mirror: Vec3::ZERO,
+        file: None,
+    };
+    let render = |m: &[ResolvedMaterial]| {
+        let opts = RendererOptions { seed: 5, basis: GpuBasis::Stored, ..Default::default() };
+        let mut r = scene_renderer(&ctx, &g, m, &scene, opts);
+        let k = r.specialization().scalar_components;
+        r.render(1, false).unwrap();
+        (k, r.read_linear().unwrap())
+    };
+    let (k_both, both) = render(&[spmm("spmm0", &a5), spmm("spmm1", &b18)]);
+    let (k_a, a) = render(&[spmm("spmm0", &a5), lambert("spmm1")]);
+    let (k_b, b) = render(&[lambert("spmm0"), spmm("spmm1", &b18)]);
+    let (_, l) = render(&[lambert("spmm0"), lambert("spmm1")]);
+    assert_eq!((k_both, k_a, k_b), (18, 5, 18), "compiled for the most components bound");
+    let sum: Vec<[f32; 3]> =
+        (0..both.len()).map(|i| std::array::from_fn(|c| a[i][c] + b[i][c] - l[i][c])).collect();
+    let peak = both.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+    assert!(peak > 0.01, "the spheres are lit (peak {peak})");
+    let d = max_diff(&both, &sum);
+    eprintln!("5 and 18 scalar components together: {d:e} from each alone (peak {peak})");
+    assert!(d <= 1e-4 * peak, "5 and 18 components together: {d:e} (peak {peak})");
+    // Both SPMMs show: neither sphere is the Lambertian one.
+    assert!(max_diff(&both, &a) > 1e-3 * peak && max_diff(&both, &b) > 1e-3 * peak);
 }
 
 #[test]
