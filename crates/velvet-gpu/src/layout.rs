@@ -182,11 +182,18 @@ pub const fn scalar_coeff_stride(k: usize) -> usize {
     4 * k.div_ceil(4)
 }
 
+/// The word of the mean's scale in a cluster's scale table of a scalar-layout model with `k`
+/// components: after the component scales padded to whole 16-byte groups, `4 ceil(k / 4)`
+/// (`spmm.wgsl`: `scalar_group_words`).
+pub const fn scalar_mean_scale_word(k: usize) -> usize {
+    4 * k.div_ceil(4)
+}
+
 /// Words per cluster of a scalar-layout model's scale table with `k` components: the
-/// component scales padded to whole 16-byte groups, then the mean's scale in a group of its
-/// own, `4 ceil(k / 4) + 4` (`spmm.wgsl` computes the same).
+/// component scales, then the mean's scale in a 16-byte group of its own
+/// ([`scalar_mean_scale_word`] + 4; `spmm.wgsl` computes the same).
 pub const fn scalar_scale_stride(k: usize) -> usize {
-    4 * k.div_ceil(4) + 4
+    scalar_mean_scale_word(k) + 4
 }
 
 /// Components the scalar taps read in at most two 16-byte loads per pair (`spmm.wgsl`: one

@@ -17,7 +17,8 @@ use crate::error::{GpuError, Result};
 use crate::heap::HeapBuilder;
 use crate::layout::{
     BasisFormat, GpuMaterial, LOBE_WORDS, MAT_RESIDUAL_OFF, MAT_RESIDUAL_SCALAR, MaterialKindId,
-    TABLE_WORDS, basis_pair_words, scalar_coeff_stride, scalar_pair_words, scalar_scale_stride,
+    TABLE_WORDS, basis_pair_words, scalar_coeff_stride, scalar_mean_scale_word, scalar_pair_words,
+    scalar_scale_stride,
 };
 
 /// What a material slot renders with, files loaded.
@@ -242,7 +243,7 @@ pub fn gpu_basis_format(m: &Spmm, basis: GpuBasis) -> BasisFormat {
 /// (`layout`): each texel's `3 K` coefficients as the codes and power-of-two scale of
 /// `TexelPrecision::Q8` (for a q8 model the codes it stores, since rounding its decoded values
 /// gives them back), in 16-byte groups of four components, `2^e` in word 3.
-pub fn scalar_coefficient_words(m: &Spmm) -> Vec<u32> {
+fn scalar_coefficient_words(m: &Spmm) -> Vec<u32> {
     let k = m.components();
     let stride = scalar_coeff_stride(k);
     let mut words = vec![0u32; m.texel_count() * stride];
@@ -322,7 +323,7 @@ fn pack_spmm(
             for (o, v) in out[..k].iter_mut().zip(&vectors[1..]) {
                 *o = v.scale;
             }
-            out[stride - 4] = vectors[0].scale;
+            out[scalar_mean_scale_word(k)] = vectors[0].scale;
         }
         heap.align(4, &what)?;
         g.scales = heap.push_f32s(&scales, &what)?;

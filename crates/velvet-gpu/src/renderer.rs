@@ -60,6 +60,23 @@ fn frame_specialization(
     }
 }
 
+/// The frame kernel (`trace_frame`) compiled with `spec`; `layouts` are the heap, scene and
+/// accumulation bind group layouts.
+fn frame_pipeline(
+    device: &wgpu::Device,
+    layouts: [&wgpu::BindGroupLayout; 3],
+    spec: Specialization,
+) -> wgpu::ComputePipeline {
+    compute_pipeline(
+        device,
+        "trace_frame",
+        &shaders::frame_module(),
+        "trace_frame",
+        &layouts,
+        Some(spec),
+    )
+}
+
 /// Renderer options that are not scene settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RendererOptions {
@@ -214,13 +231,10 @@ impl Renderer {
         let materials_buf =
             storage_buffer(d, "velvet materials", bytemuck::cast_slice(&packed.materials));
         let heap_group = heap_bind_group(d, &heap_layout, &heap, &materials_buf);
-        let frame_pipeline = compute_pipeline(
+        let frame_pipeline = frame_pipeline(
             d,
-            "trace_frame",
-            &shaders::frame_module(),
-            "trace_frame",
-            &[&heap_layout, &scene_layout, &accum_layout],
-            Some(frame_specialization(&packed.materials, heap.split(), lights.len())),
+            [&heap_layout, &scene_layout, &accum_layout],
+            frame_specialization(&packed.materials, heap.split(), lights.len()),
         );
         let tonemap_pipeline = compute_pipeline(
             d,
@@ -577,13 +591,10 @@ impl Renderer {
     }
 
     fn rebuild_frame_pipeline(&mut self) {
-        self.frame_pipeline = compute_pipeline(
+        self.frame_pipeline = frame_pipeline(
             &self.device,
-            "trace_frame",
-            &shaders::frame_module(),
-            "trace_frame",
-            &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
-            Some(self.specialization()),
+            [&self.heap_layout, &self.scene_layout, &self.accum_layout],
+            self.specialization(),
         );
         self.count_pipeline = None;
     }

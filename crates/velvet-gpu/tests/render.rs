@@ -74,6 +74,27 @@ fn spmm_slot(name: &str, model: &velvet_spmm::model::Spmm) -> ResolvedMaterial {
     }
 }
 
+/// A random scalar-layout model (`common::random_spmm_layout`, 8 x 8 texels, UBO2003, snorm8sq
+/// basis) with `k` components, up to `max_lobes` lobes and q8 coefficients, as the GPU holds
+/// scalar ones.
+fn random_q8_scalar(seed: u64, k: usize, max_lobes: usize) -> velvet_spmm::model::Spmm {
+    use velvet_spmm::model::{BasisPrecision, ResidualLayout, Spmm, TexelPrecision};
+    let s = velvet_btf::Sampling::ubo2003();
+    let mut parts = common::random_spmm_layout(
+        seed,
+        8,
+        s.clone(),
+        s,
+        k,
+        max_lobes,
+        BasisPrecision::Snorm8Sq,
+        ResidualLayout::Scalar,
+    )
+    .into_parts();
+    parts.texel_precision = TexelPrecision::Q8;
+    Spmm::from_parts(parts).unwrap()
+}
+
 /// The plane scene with a Lambertian material, one light and no ambient light.
 fn lambert_plane(albedo: f32, size: u32) -> Scene {
     let mut s = BuiltinScene::Plane { tilt_deg: 20.0 }.scene(settings(size, 1)).unwrap();
@@ -353,29 +374,16 @@ fn scalar_as_rgb(model: &velvet_spmm::model::Spmm) -> velvet_spmm::model::Spmm {
 
 #[test]
 fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
-    // A scalar model (q8 coefficients) and the RGB model that equals it, both packed with the
-    // 8-bit square-curve basis: a scalar vector and its RGB copy quantise to the same codes
-    // and scales, so the
-    // renders agree to rounding, whether the scene's other material is scalar or RGB (one
-    // pipeline with both residual paths, or the RGB path alone).
+    // A scalar model (q8 coefficients, so that the RGB model holds the same values) and the
+    // RGB model that equals it, both packed with the 8-bit square-curve basis: a scalar vector
+    // and its RGB copy quantise to the same codes and scales, so the renders agree to
+    // rounding, whether the scene's other material is scalar or RGB (one pipeline with both
+    // residual paths, or the RGB path alone).
     use velvet_gpu::GpuBasis;
-    use velvet_spmm::model::{BasisPrecision, ResidualLayout};
+    use velvet_spmm::model::BasisPrecision;
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = velvet_btf::Sampling::ubo2003();
-    let mut parts = common::random_spmm_layout(
-        9,
-        8,
-        s.clone(),
-        s.clone(),
-        4,
-        3,
-        BasisPrecision::Snorm8Sq,
-        ResidualLayout::Scalar,
-    )
-    .into_parts();
-    // 8-bit coefficients, as the GPU holds scalar ones: the RGB model holds the same values.
-    parts.texel_precision = velvet_spmm::model::TexelPrecision::Q8;
-    let scalar = velvet_spmm::model::Spmm::from_parts(parts).unwrap();
+    let scalar = random_q8_scalar(9, 4, 3);
     let rgb = scalar_as_rgb(&scalar);
     let other = common::random_spmm(10, 8, s.clone(), s, 3, 2, BasisPrecision::Snorm8Sq);
     let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();
@@ -411,30 +419,12 @@ fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
 #[test]
 fn scalar_materials_of_different_component_counts_render_as_each_alone() {
     use velvet_gpu::GpuBasis;
-    use velvet_spmm::model::{BasisPrecision, ResidualLayout, Spmm, TexelPrecision};
     let Some(ctx) = context(&ContextOptions::default()) else { return };
-    let s = velvet_btf::Sampling::ubo2003();
-    let scalar = |seed: u64, k: usize| {
-        let mut parts = common::random_spmm_layout(
-            seed,
-            8,
-            s.clone(),
-            s.clone(),
-            k,
-            3,
-            BasisPrecision::Snorm8Sq,
-            ResidualLayout::Scalar,
-        )
-        .into_parts();
-        parts.texel_precision = TexelPrecision::Q8;
-        Spmm::from_parts(parts).unwrap()
-    };
-    let (a5, b18) = (scalar(21, 5), scalar(22, 18));
+    let (a5, b18) = (random_q8_scalar(21, 5, 3), random_q8_scalar(22, 18, 3));
     let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();
     scene.render.ambient_occlusion = false;
     scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
     let g = SceneGeometry::build(&scene).unwrap();
-    let spmm = spmm_slot;
     let lambert = |name: &str| ResolvedMaterial {
         name: name.into(),
         data: MaterialData::Lambert { albedo: Vec3::splat(0.4) },
@@ -448,9 +438,9 @@ fn scalar_materials_of_different_component_counts_render_as_each_alone() {
         r.render(1, false).unwrap();
         (k, r.read_linear().unwrap())
     };
-    let (k_both, both) = render(&[spmm("spmm0", &a5), spmm("spmm1", &b18)]);
-    let (k_a, a) = render(&[spmm("spmm0", &a5), lambert("spmm1")]);
-    let (k_b, b) = render(&[lambert("spmm0"), spmm("spmm1", &b18)]);
+    let (k_both, both) = render(&[spmm_slot("spmm0", &a5), spmm_slot("spmm1", &b18)]);
+    let (k_a, a) = render(&[spmm_slot("spmm0", &a5), lambert("spmm1")]);
+    let (k_b, b) = render(&[lambert("spmm0"), spmm_slot("spmm1", &b18)]);
     let (_, l) = render(&[lambert("spmm0"), lambert("spmm1")]);
     assert_eq!((k_both, k_a, k_b), (18, 5, 18), "compiled for the most components bound");
     let sum: Vec<[f32; 3]> =
@@ -521,23 +511,11 @@ fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
 /// RGB and for scalar residual components.
 #[test]
 fn lights_add_up() {
-    use velvet_spmm::model::{BasisPrecision, ResidualLayout, TexelPrecision};
+    use velvet_spmm::model::BasisPrecision;
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = velvet_btf::Sampling::ubo2003();
-    let rgb = common::random_spmm(8, 8, s.clone(), s.clone(), 3, 3, BasisPrecision::F16);
-    let mut parts = common::random_spmm_layout(
-        9,
-        8,
-        s.clone(),
-        s,
-        18,
-        6,
-        BasisPrecision::Snorm8Sq,
-        ResidualLayout::Scalar,
-    )
-    .into_parts();
-    parts.texel_precision = TexelPrecision::Q8;
-    let scalar = velvet_spmm::model::Spmm::from_parts(parts).unwrap();
+    let rgb = common::random_spmm(8, 8, s.clone(), s, 3, 3, BasisPrecision::F16);
+    let scalar = random_q8_scalar(9, 18, 6);
     for (name, model) in [("rgb", rgb), ("scalar", scalar)] {
         lights_add_up_for(&ctx, name, Arc::new(model));
     }

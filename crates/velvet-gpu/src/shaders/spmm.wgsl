@@ -9,7 +9,8 @@
 // coefficients, the view direction's three interpolation weights);
 // `spmm_eval_pair` is the per-light part, for two light directions at a time: what depends on
 // the texel and the view only (each lobe's record and the view direction in its frame, the
-// scalar layout's coefficient words) is read once for both. `spmm_eval_hit` is one direction
+// light table's header, the scalar layout's coefficient codes and scales) is read once for
+// both. `spmm_eval_hit` is one direction
 // alone. The frame kernel (its lights and AO ray) and the test kernel go through these.
 
 // Residual components: all of them.
@@ -45,16 +46,23 @@ struct SpmmHit {
 // 8-bit codes, 16 bytes per group of 4 components (12 codes), word 3 the texel's scale 2^e.
 fn coeff_stride(m: Material) -> u32 {
     if ((m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
-        return 4u * ((m.components + 3u) / 4u);
+        return scalar_group_words(m);
     }
     return m.components + select(0u, 1u, (m.flags & MAT_BASIS_SNORM8) != 0u);
 }
 
+// Words of a scalar-layout model's groups of 4 components, 4 ceil(K / 4): a texel's
+// coefficient codes (`layout::scalar_coeff_stride`), and the component scales of a cluster's
+// scale table, the mean's scale after them (`layout::scalar_mean_scale_word`).
+fn scalar_group_words(m: Material) -> u32 {
+    return 4u * ((m.components + 3u) / 4u);
+}
+
 // Heap word of the scale table of cluster `cluster` (scalar components,
 // `layout::scalar_scale_stride`): the component scales s_k at words k, the mean's s_0 at word
-// 4 ceil(K / 4).
+// `scalar_group_words`.
 fn scale_base(m: Material, cluster: u32) -> u32 {
-    return m.scales + cluster * (4u * ((m.components + 3u) / 4u) + 4u);
+    return m.scales + cluster * (scalar_group_words(m) + 4u);
 }
 
 fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
@@ -80,7 +88,7 @@ fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
     h.mean = 1.0;
     h.qscale = 0.0;
     if (!rgb) {
-        h.mean = hf(scale_base(m, h.tx.cluster) + coeff_stride(m));
+        h.mean = hf(scale_base(m, h.tx.cluster) + scalar_group_words(m));
         if (m.components > 0u) {
             h.qscale = hf(coeff_base + 3u);
         }
@@ -523,7 +531,8 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
 // component's code is summed over the taps with the taps' weights first (`scalar_sums`), then
 // times its component's scale and weighted by the texel's RGB coefficient codes (both read
 // once for both directions), that sum times the texel's 2^e, and the mean by its scale; the
-// curve's 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read byte by byte (`scalar_bytewise`).
+// curve's 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read
+// byte by byte (`scalar_bytewise`).
 fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, k_limit: u32, two: bool) -> SpmmPair {
     let kk = min(k_limit, m.components);
     if (SCALAR_COMPONENTS > SCALAR_FAST_COMPONENTS && m.components > SCALAR_FAST_COMPONENTS) {
