@@ -502,7 +502,7 @@ impl OpCount {
 /// leaves out the calls it makes to the functions [`SpmmEvalCost`] composes itself: `lobe_f`,
 /// `lobe_eval_pair`, `basis_rgb`, `tap_f16`, `tap_f32`, `tap_snorm8`, `load_table`,
 /// `dir_weights`, `dir_weights_t`, `spmm_analytic_pair`, `spmm_residual`, `scalar_sums`,
-/// `scalar_bytewise` and `spmm_residual_scalar_pair`.
+/// `scalar_sums_pair`, `scalar_bytewise` and `spmm_residual_scalar_pair`.
 ///
 /// The evaluation is split as in `spmm.wgsl`: `spmm_hit` reads once per hit what every light
 /// needs (texel, up to [`SHARED_LOBES`] lobe records and weights, up to [`SHARED_COEFFS`]
@@ -627,14 +627,24 @@ pub mod costs {
     /// exactly 0 is skipped; inside a triangle none is).
     pub const TAPS: u32 = 9;
     /// `scalar_sums` per tap (K <= [`SCALAR_FAST_COMPONENTS`]) besides its groups: the tap's
-    /// weight and the 16-byte load of the mean's codes and components 0 to 12.
+    /// weight and the 16-byte load of the mean's codes and components 0 to 12 (`tap_fma`);
+    /// the same for a tap only the second direction of `scalar_sums_pair` has.
     pub const SCALAR_PER_TAP: OpCount = OpCount::new(1, 4);
     /// The second 16-byte load of a tap (components 13 to 28), where the limit passes 13.
     pub const SCALAR_SECOND_LOAD: OpCount = OpCount::new(0, 4);
-    /// `scalar_sums` per tap and group of 4 codes it sums (`codes8x4`, `b += w * v`):
-    /// the mean's 3 codes and component 0, then components 1 to 4, 5 to 8, ..., 25 to 28,
-    /// each group only where the component limit reaches it.
+    /// `tap_fma` per group of 4 codes it sums (`codes8x4`, `b += w * v`): the mean's 3 codes
+    /// and component 0, then components 1 to 4, 5 to 8, ..., 25 to 28, each group only where
+    /// the component limit reaches it.
     pub const SCALAR_PER_GROUP: OpCount = OpCount::new(12, 0);
+    /// `scalar_sums_pair` per tap of the first direction (`tap_fma_pair`): the second
+    /// direction's weight at the same tap (0 where it lacks the tap).
+    pub const SCALAR_SHARED_WEIGHT: OpCount = OpCount::new(1, 0);
+    /// `scalar_sums_pair` per light slot of the first direction, with two: the second
+    /// direction's weight at that captured direction (a sum of three selects).
+    pub const SCALAR_SHARED_SLOT: OpCount = OpCount::new(2, 0);
+    /// `tap_fma_pair` per group of codes besides [`SCALAR_PER_GROUP`]: the second
+    /// direction's `b += w * v` from the same decoded codes (weight 0 where it lacks the tap).
+    pub const SCALAR_SHARED_GROUP: OpCount = OpCount::new(8, 0);
     /// Groups of codes a scalar tap can sum.
     pub const SCALAR_GROUPS: u32 = 8;
     /// `spmm_residual_scalar_pair` per direction after its taps besides the components: the
@@ -858,12 +868,13 @@ impl SpmmEvalCost {
         let (light_flops, light_words) = dir(stats.light_candidates);
         // The second direction reads everything of the residual again but the scalar
         // coefficient words.
-        let (residual_flops, residual_words, tap_words, shared_words) = if stats.scalar {
-            scalar_residual_cost(stats, k)
-        } else {
-            let (flops, words, tap) = rgb_residual_cost(stats, k);
-            (flops, words, tap, 0.0)
-        };
+        let (residual_flops, residual_words, tap_words, shared_words, second_residual_flops) =
+            if stats.scalar {
+                scalar_residual_cost(stats, k)
+            } else {
+                let (flops, words, tap) = rgb_residual_cost(stats, k);
+                (flops, words, tap, 0.0, flops)
+            };
         let (view_flops, view_words) = dir(stats.view_candidates);
         let kept_coeffs =
             if stats.scalar { 0.0 } else { stats.components.min(SHARED_COEFFS) as f64 };
@@ -888,7 +899,7 @@ impl SpmmEvalCost {
             bytes: 4.0 * (w(EVAL) + header + analytic_words + light_words + residual_words),
             table_bytes: 4.0 * (stats.lobes_per_texel * w(LOBE_EVAL) + header + light_words),
             tap_bytes: 4.0 * tap_words,
-            second_flops: f(EVAL) + second_analytic_flops + light_flops + residual_flops,
+            second_flops: f(EVAL) + second_analytic_flops + light_flops + second_residual_flops,
             second_bytes: 4.0 * (w(EVAL) + light_words + residual_words - shared_words),
             hit_flops: view_flops,
             hit_bytes: 4.0 * hit_words,
@@ -951,11 +962,12 @@ fn rgb_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64) {
 }
 
 /// Flops, heap words, words per tap and words a second direction shares of
-/// `spmm_residual_scalar_pair` with `k` components: up to [`costs::SCALAR_FAST_COMPONENTS`] one
-/// or two loads a tap, the groups of codes, the groups of components and the coefficient loads
-/// the component limit reaches (the guards of `spmm.wgsl`; the loads shared), else byte by
-/// byte (nothing shared).
-fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64, f64) {
+/// `spmm_residual_scalar_pair` with `k` components, and the flops of a second direction
+/// evaluated with it whose taps are all its own (as for random queries): up to
+/// [`costs::SCALAR_FAST_COMPONENTS`] one or two loads a tap, the groups of codes, the groups of
+/// components and the coefficient loads the component limit reaches (the guards of
+/// `spmm.wgsl`; the coefficient loads shared), else byte by byte (nothing shared).
+fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64, f64, f64) {
     use costs::*;
     let f = |c: OpCount| c.flops as f64;
     let w = |c: OpCount| c.words as f64;
@@ -963,7 +975,8 @@ fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64, f64) {
     if stats.components > SCALAR_FAST_COMPONENTS {
         let (t, c) = (SCALAR_HEAP_PER_TAP, SCALAR_HEAP_PER_COMPONENT);
         let tap_w = w(t) + k * w(c);
-        return (taps * (f(t) + k * f(c)), taps * tap_w, tap_w, 0.0);
+        let flops = taps * (f(t) + k * f(c));
+        return (flops, taps * tap_w, tap_w, 0.0, flops);
     }
     let reached = |after: &mut dyn Iterator<Item = u32>| after.filter(|&t| k > t as f64).count();
     let code_groups = reached(&mut (0..SCALAR_GROUPS).map(|g| if g == 0 { 0 } else { 4 * g - 3 }));
@@ -974,7 +987,11 @@ fn scalar_residual_cost(stats: &SpmmStats, k: f64) -> (f64, f64, f64, f64) {
         + coeff_groups * (f(SCALAR_PER_COEFF_GROUP) + f(SCALAR_SCALE_SUMS))
         + SCALAR_COEFF_GROUPS as f64 * f(SCALAR_GROUP_ADD);
     let coeff_w = coeff_groups * (w(SCALAR_COEFF_LOAD) + w(SCALAR_SCALE_LOAD));
-    (combine + taps * tap_f, coeff_w + taps * tap_w, tap_w, coeff_w)
+    // A second direction: its weights at the first's light slots and taps and its share of
+    // their decoded codes (here none), then its own taps.
+    let shared = f(SCALAR_SHARED_WEIGHT) + code_groups as f64 * f(SCALAR_SHARED_GROUP);
+    let second = combine + 3.0 * f(SCALAR_SHARED_SLOT) + taps * (shared + tap_f);
+    (combine + taps * tap_f, coeff_w + taps * tap_w, tap_w, coeff_w, second)
 }
 
 #[cfg(test)]
@@ -1270,6 +1287,7 @@ mod tests {
             "spmm_analytic_pair",
             "spmm_residual",
             "scalar_sums",
+            "scalar_sums_pair",
             "scalar_bytewise",
             "spmm_residual_scalar_pair",
         ];
@@ -1356,12 +1374,23 @@ mod tests {
         assert_eq!(sc[2], SCALAR_HEAP_PER_COMPONENT, "scalar heap component loop");
         assert_eq!(sub(sc[1], sc[2]), SCALAR_HEAP_PER_TAP, "scalar heap tap");
         assert_eq!((sc[0], c.total("scalar_bytewise")), (sc[1], sc[1]), "nothing outside taps");
+        // The fast path, one direction (view, light loops).
         let fast = c.loops("scalar_sums");
         assert_eq!(fast.len(), 2, "scalar_sums loops");
         assert_eq!((fast[0], c.total("scalar_sums")), (fast[1], fast[1]), "only the taps");
         let groups = OpCount::new(SCALAR_GROUPS * SCALAR_PER_GROUP.flops, 0);
-        assert_eq!(fast[1], sum(&[SCALAR_PER_TAP, SCALAR_SECOND_LOAD, groups]), "scalar tap");
+        let tap = sum(&[SCALAR_PER_TAP, SCALAR_SECOND_LOAD, groups]);
+        assert_eq!(fast[1], tap, "scalar tap");
         assert_eq!(c.total("codes8x4").flops * 3, SCALAR_PER_GROUP.flops, "group: 4 + 8 flops");
+        // Two: the first direction's light slots and their view taps (each read once for
+        // both), then the light slots only the second has.
+        let pair = c.loops("scalar_sums_pair");
+        assert_eq!(pair.len(), 4, "scalar_sums_pair loops");
+        let shared = OpCount::new(SCALAR_GROUPS * SCALAR_SHARED_GROUP.flops, 0);
+        assert_eq!(pair[1], sum(&[tap, SCALAR_SHARED_WEIGHT, shared]), "first direction's tap");
+        assert_eq!(pair[0], sum(&[pair[1], SCALAR_SHARED_SLOT]), "first direction's slot");
+        assert_eq!((pair[2], pair[3]), (tap, tap), "second direction's own taps");
+        assert_eq!(c.total("scalar_sums_pair"), sum(&[pair[0], pair[2]]), "only the taps");
         assert_eq!(c.total("group_rgb"), SCALAR_PER_COEFF_GROUP, "group_rgb");
         let words = c.total("group_words");
         assert_eq!(words, SCALAR_COEFF_LOAD, "group_words: one load");
@@ -1459,8 +1488,11 @@ mod tests {
         assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 161.0 + 9.0 * 73.0);
         assert_eq!(c18.bytes, 4.0 * (16.0 + 10.0 + 19.0 + 9.0 * 8.0 + 40.0));
         assert_eq!(c18.tap_bytes, 32.0);
-        // Its second direction reads the taps, not the coefficient codes and scales.
-        assert_eq!(c18.second_flops, 3.0 + 22.0 + 26.0 + 161.0 + 9.0 * 73.0);
+        // Its second direction, sharing no tap with the first: its weights at the first's
+        // three light slots (3 x 2 flops) and nine taps, the zero-weighted sums of their six
+        // groups of codes (1 + 48 flops a tap), and its own taps (1 + 72 flops each); not the
+        // coefficient codes and scales.
+        assert_eq!(c18.second_flops, 3.0 + 22.0 + 26.0 + 161.0 + 6.0 + 9.0 * 49.0 + 9.0 * 73.0);
         assert_eq!(c18.second_bytes, 4.0 * (19.0 + 9.0 * 8.0));
         assert_eq!(crate::layout::scalar_coeff_stride(18), 20);
         // The hit reads the mean's scale and the texel's 2^e.

@@ -48,6 +48,33 @@ pub const OUTPUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 /// BENCHMARKS.md).
 pub const PAIR_LIGHTS_FROM: usize = 4;
 
+/// The order in which the frame kernel receives `lights` (which it shades in pairs 0 + 1, 2 +
+/// 3, ...): each light in turn, of those not yet placed, followed by the nearest other one
+/// (ties to the first in the list). Lights close together reach a hit from close directions,
+/// which often share the captured light directions of the residual's interpolation: an SPMM
+/// reads such a tap once for both lights of a pair, and their shadow rays take similar paths.
+/// The sum over the lights is the same in any order.
+pub fn shading_order(lights: &[PointLight]) -> Vec<PointLight> {
+    let mut left: Vec<PointLight> = lights.to_vec();
+    let mut out = Vec::with_capacity(left.len());
+    while !left.is_empty() {
+        let first = left.remove(0);
+        let nearest = left
+            .iter()
+            .enumerate()
+            .min_by(|(_, a), (_, b)| {
+                let da = a.position.distance_squared(first.position);
+                da.total_cmp(&b.position.distance_squared(first.position))
+            })
+            .map(|(i, _)| i);
+        out.push(first);
+        if let Some(i) = nearest {
+            out.push(left.remove(i));
+        }
+    }
+    out
+}
+
 /// The frame kernel's pipeline constants for `materials` and `lights` point lights.
 fn frame_specialization(
     materials: &[GpuMaterial],
@@ -361,7 +388,7 @@ impl Renderer {
     }
 
     fn make_lights(d: &wgpu::Device, lights: &[PointLight]) -> wgpu::Buffer {
-        let l: Vec<GpuLight> = lights
+        let l: Vec<GpuLight> = shading_order(lights)
             .iter()
             .map(|l| GpuLight {
                 position: l.position.extend(1.0).to_array(),
@@ -972,5 +999,34 @@ impl Renderer {
             s.render,
             opts,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x: f32) -> PointLight {
+        PointLight { position: Vec3::new(x, 1.0, 0.0), color: Vec3::ONE, intensity: x + 1.0 }
+    }
+
+    #[test]
+    fn shading_order_pairs_each_light_with_its_nearest_neighbour() {
+        let xs = [0.0, 10.0, 1.0, 11.0, 5.0];
+        let order: Vec<f32> = shading_order(&xs.map(at)).iter().map(|l| l.position.x).collect();
+        assert_eq!(order, [0.0, 1.0, 10.0, 11.0, 5.0]);
+        // A permutation: every light once, with its own intensity.
+        let mut got: Vec<(f32, f32)> =
+            shading_order(&xs.map(at)).iter().map(|l| (l.position.x, l.intensity)).collect();
+        got.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut want: Vec<(f32, f32)> = xs.iter().map(|&x| (x, x + 1.0)).collect();
+        want.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert_eq!(got, want);
+        // Ties go to the first in the list; nothing and one light stay as they are.
+        let tied: Vec<f32> =
+            shading_order(&[0.0, 2.0, -2.0].map(at)).iter().map(|l| l.position.x).collect();
+        assert_eq!(tied, [0.0, 2.0, -2.0]);
+        assert!(shading_order(&[]).is_empty());
+        assert_eq!(shading_order(&[at(3.0)]).len(), 1);
     }
 }

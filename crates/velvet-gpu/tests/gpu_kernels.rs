@@ -122,11 +122,23 @@ fn check_spmm_in(
         let ev = GpuEvaluator::with_basis(&ctx, &material, basis).unwrap();
         assert_eq!(ev.heap().split().slices > 1, expect_split, "{:?}", ev.heap().split());
         let q = queries(11, model.texel_count() as u32, k as u32, 4000);
-        // With the residual and `pairs`: the same light directions two at a time at one hit
-        // (texel, view, limit), as the frame kernel shades its lights from 4 (the analytic
-        // part alone takes the same path).
+        // With the residual and `pairs`: light directions two at a time at one hit (texel,
+        // view, limit), as the frame kernel shades its lights from 4 (the analytic part alone
+        // takes the same path). The second direction of a pair is an unrelated one, one near
+        // the first (their interpolation triangles often share some or all captured
+        // directions, whose taps the scalar layout reads once for both) or the first itself.
         let paired: Vec<EvalQuery> = if residual && pairs {
-            q.chunks_exact(2).flat_map(|p| [p[0], EvalQuery { wi: p[1].wi, ..p[0] }]).collect()
+            q.chunks_exact(2)
+                .enumerate()
+                .flat_map(|(i, p)| {
+                    let wi = match i % 3 {
+                        0 => p[1].wi,
+                        1 => (p[0].wi + 0.15 * p[1].wi).normalize(),
+                        _ => p[0].wi,
+                    };
+                    [p[0], EvalQuery { wi, ..p[0] }]
+                })
+                .collect()
         } else {
             Vec::new()
         };

@@ -10,8 +10,10 @@
 // `spmm_eval_pair` is the per-light part, for two light directions at a time: what depends on
 // the texel and the view only (each lobe's record and the view direction in its frame, the
 // light table's header, the scalar layout's coefficient codes and scales) is read once for
-// both. `spmm_eval_hit` is one direction
-// alone. The frame kernel (its lights and AO ray) and the test kernel go through these.
+// both, and so is a residual tap the two directions share. `spmm_eval_hit` is one direction
+// alone. The frame kernel (its lights and AO ray) and the test kernel go through these; both
+// modules declare the pipeline constant PAIR_LIGHTS (whether `spmm_eval_pair` is ever called
+// with two directions), which picks the scalar layout's code sums.
 
 // Residual components: all of them.
 const ALL_COMPONENTS: u32 = 0xffffffffu;
@@ -432,7 +434,7 @@ fn scalar_group_pair(coeff_base: u32, scales: u32, g: u32, kk: u32, sa: vec4f, s
     return out;
 }
 
-// The code sums of one light direction's 9 taps in the scalar layout (K <=
+// The code sums of a light direction's 9 taps in the scalar layout (K <=
 // SCALAR_FAST_COMPONENTS): `b0` = (mean, component 0), `b1`..`b3` = components 1 to 12 (a
 // pair's first 16 bytes), `b4`..`b7` = components 13 to 28 (its second 16 bytes, read only
 // from K = 14); each sum only where `kk` reaches it.
@@ -447,6 +449,39 @@ struct ScalarSums {
     b7: vec4f,
 }
 
+// `s` plus `x` times the codes of the (view, light) pair at heap word `pair_base`, each word
+// added as soon as it is decoded; only the loads and sums `kk` reaches.
+fn tap_fma(s: ScalarSums, pair_base: u32, x: f32, kk: u32, square: bool) -> ScalarSums {
+    var o = s;
+    let q = hw4(pair_base);
+    o.b0 += x * codes8x4(q.x, square);
+    if (SCALAR_COMPONENTS > 1u && kk > 1u) {
+        o.b1 += x * codes8x4(q.y, square);
+    }
+    if (SCALAR_COMPONENTS > 5u && kk > 5u) {
+        o.b2 += x * codes8x4(q.z, square);
+    }
+    if (SCALAR_COMPONENTS > 9u && kk > 9u) {
+        o.b3 += x * codes8x4(q.w, square);
+    }
+    if (SCALAR_COMPONENTS > 13u && kk > 13u) {
+        let r = hw4(pair_base + 4u);
+        o.b4 += x * codes8x4(r.x, square);
+        if (SCALAR_COMPONENTS > 17u && kk > 17u) {
+            o.b5 += x * codes8x4(r.y, square);
+        }
+        if (SCALAR_COMPONENTS > 21u && kk > 21u) {
+            o.b6 += x * codes8x4(r.z, square);
+        }
+        if (SCALAR_COMPONENTS > 25u && kk > 25u) {
+            o.b7 += x * codes8x4(r.w, square);
+        }
+    }
+    return o;
+}
+
+// The code sums of one light direction (`spmm_eval_hit`, and every evaluation of a pipeline
+// built without PAIR_LIGHTS).
 fn scalar_sums(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> ScalarSums {
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
     let per_pair = scalar_pair_words(m);
@@ -458,30 +493,120 @@ fn scalar_sums(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> ScalarSums {
             if (w == 0.0) {
                 continue;
             }
-            let pair_base = cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair;
-            let q = hw4(pair_base);
-            s.b0 += w * codes8x4(q.x, square);
-            if (SCALAR_COMPONENTS > 1u && kk > 1u) {
-                s.b1 += w * codes8x4(q.y, square);
+            s = tap_fma(s, cluster_base + (h.vw.ids[va] * m.n_lights + lw.ids[lb]) * per_pair, w,
+                kk, square);
+        }
+    }
+    return s;
+}
+
+struct ScalarSumsPair {
+    a: ScalarSums,
+    b: ScalarSums,
+}
+
+// As `tap_fma` for two directions' sums at once, `xa` into `s.a` and `xb` into `s.b`, from
+// one load and one decoding of each word.
+fn tap_fma_pair(s: ScalarSumsPair, pair_base: u32, xa: f32, xb: f32, kk: u32, square: bool) -> ScalarSumsPair {
+    var o = s;
+    let q = hw4(pair_base);
+    let v0 = codes8x4(q.x, square);
+    o.a.b0 += xa * v0;
+    o.b.b0 += xb * v0;
+    if (SCALAR_COMPONENTS > 1u && kk > 1u) {
+        let v = codes8x4(q.y, square);
+        o.a.b1 += xa * v;
+        o.b.b1 += xb * v;
+    }
+    if (SCALAR_COMPONENTS > 5u && kk > 5u) {
+        let v = codes8x4(q.z, square);
+        o.a.b2 += xa * v;
+        o.b.b2 += xb * v;
+    }
+    if (SCALAR_COMPONENTS > 9u && kk > 9u) {
+        let v = codes8x4(q.w, square);
+        o.a.b3 += xa * v;
+        o.b.b3 += xb * v;
+    }
+    if (SCALAR_COMPONENTS > 13u && kk > 13u) {
+        let r = hw4(pair_base + 4u);
+        let v4 = codes8x4(r.x, square);
+        o.a.b4 += xa * v4;
+        o.b.b4 += xb * v4;
+        if (SCALAR_COMPONENTS > 17u && kk > 17u) {
+            let v = codes8x4(r.y, square);
+            o.a.b5 += xa * v;
+            o.b.b5 += xb * v;
+        }
+        if (SCALAR_COMPONENTS > 21u && kk > 21u) {
+            let v = codes8x4(r.z, square);
+            o.a.b6 += xa * v;
+            o.b.b6 += xb * v;
+        }
+        if (SCALAR_COMPONENTS > 25u && kk > 25u) {
+            let v = codes8x4(r.w, square);
+            o.a.b7 += xa * v;
+            o.b.b7 += xb * v;
+        }
+    }
+    return o;
+}
+
+// The slot (0 to 2) of the first of `ids` equal to `id`, 3 where none is.
+fn first_slot(ids: vec3<u32>, id: u32) -> u32 {
+    return select(select(select(3u, 2u, ids.z == id), 1u, ids.y == id), 0u, ids.x == id);
+}
+
+// The code sums of light directions `lwa` and, where `two`, `lwb` (zero otherwise), in a
+// pipeline built with PAIR_LIGHTS. The two share the view taps, and often light taps too
+// (nearby lights fall in the same triangle of captured directions, or share a corner of it):
+// each captured light direction of `a` is read once for both, with `b`'s weight where `b` has
+// it (0 where not), then the light directions only `b` has. A tap of weight 0 is skipped. Nine
+// taps' loads and decoding instead of eighteen where the triangles are the same; eighteen
+// where they share no corner.
+fn scalar_sums_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, kk: u32, two: bool) -> ScalarSumsPair {
+    let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
+    let per_pair = scalar_pair_words(m);
+    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
+    // Each of b's light slots goes to the first of a's slots with its direction, or none (3).
+    let into_a = vec3<u32>(
+        first_slot(lwa.ids, lwb.ids.x),
+        first_slot(lwa.ids, lwb.ids.y),
+        first_slot(lwa.ids, lwb.ids.z),
+    );
+    var s: ScalarSumsPair;
+    for (var lb = 0u; lb < 3u; lb++) {
+        var wb = 0.0;
+        if (two) {
+            wb = select(0.0, lwb.w.x, into_a.x == lb) + select(0.0, lwb.w.y, into_a.y == lb)
+                + select(0.0, lwb.w.z, into_a.z == lb);
+        }
+        let wa = lwa.w[lb];
+        let light = lwa.ids[lb];
+        for (var va = 0u; va < 3u; va++) {
+            let xa = h.vw.w[va] * wa;
+            let xb = h.vw.w[va] * wb;
+            if (xa == 0.0 && xb == 0.0) {
+                continue;
             }
-            if (SCALAR_COMPONENTS > 5u && kk > 5u) {
-                s.b2 += w * codes8x4(q.z, square);
+            s = tap_fma_pair(s, cluster_base + (h.vw.ids[va] * m.n_lights + light) * per_pair, xa,
+                xb, kk, square);
+        }
+    }
+    if (two) {
+        for (var lb = 0u; lb < 3u; lb++) {
+            if (into_a[lb] != 3u) {
+                continue;
             }
-            if (SCALAR_COMPONENTS > 9u && kk > 9u) {
-                s.b3 += w * codes8x4(q.w, square);
-            }
-            if (SCALAR_COMPONENTS > 13u && kk > 13u) {
-                let r = hw4(pair_base + 4u);
-                s.b4 += w * codes8x4(r.x, square);
-                if (SCALAR_COMPONENTS > 17u && kk > 17u) {
-                    s.b5 += w * codes8x4(r.y, square);
+            let wb = lwb.w[lb];
+            let light = lwb.ids[lb];
+            for (var va = 0u; va < 3u; va++) {
+                let xb = h.vw.w[va] * wb;
+                if (xb == 0.0) {
+                    continue;
                 }
-                if (SCALAR_COMPONENTS > 21u && kk > 21u) {
-                    s.b6 += w * codes8x4(r.z, square);
-                }
-                if (SCALAR_COMPONENTS > 25u && kk > 25u) {
-                    s.b7 += w * codes8x4(r.w, square);
-                }
+                s.b = tap_fma(s.b, cluster_base + (h.vw.ids[va] * m.n_lights + light) * per_pair,
+                    xb, kk, square);
             }
         }
     }
@@ -528,11 +653,11 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
 
 // The scalar-layout residual interpolated with the 9 taps at light weights `lwa` and, where
 // `two`, `lwb`, first `k_limit` components (clamped to K). Linear in the taps: each
-// component's code is summed over the taps with the taps' weights first (`scalar_sums`), then
-// times its component's scale and weighted by the texel's RGB coefficient codes (both read
-// once for both directions), that sum times the texel's 2^e, and the mean by its scale; the
-// curve's 1 / 127 or 1 / 127^2 is applied once at the end. Models with more components read
-// byte by byte (`scalar_bytewise`).
+// component's code is summed over the taps with the taps' weights first (`scalar_sums_pair`,
+// which reads a tap the two directions share once), then times its component's scale and
+// weighted by the texel's RGB coefficient codes (both read once for both directions), that sum
+// times the texel's 2^e, and the mean by its scale; the curve's 1 / 127 or 1 / 127^2 is
+// applied once at the end. Models with more components read byte by byte (`scalar_bytewise`).
 fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, k_limit: u32, two: bool) -> SpmmPair {
     let kk = min(k_limit, m.components);
     if (SCALAR_COMPONENTS > SCALAR_FAST_COMPONENTS && m.components > SCALAR_FAST_COMPONENTS) {
@@ -542,11 +667,16 @@ fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirW
         }
         return r;
     }
-    let sa = scalar_sums(m, h, lwa, kk);
-    var sb: ScalarSums;
-    if (two) {
-        sb = scalar_sums(m, h, lwb, kk);
+    // A pipeline that shades one direction at a time keeps the one-direction sums (and their
+    // registers).
+    var sums: ScalarSumsPair;
+    if (PAIR_LIGHTS) {
+        sums = scalar_sums_pair(m, h, lwa, lwb, kk, two);
+    } else {
+        sums.a = scalar_sums(m, h, lwa, kk);
     }
+    let sa = sums.a;
+    let sb = sums.b;
     let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
     let scales = scale_base(m, h.tx.cluster);
     var s = SpmmPair(vec3f(0.0), vec3f(0.0));
