@@ -234,6 +234,10 @@ pub struct GpuHit {
     pub v: f32,
     /// The any-hit query's answer.
     pub any: bool,
+    /// `occluded_pair` of this ray and its partner (ray `i ^ 1`, or this ray itself for the
+    /// last of an odd count), both from this ray's origin and `t_min`: this ray's answer and
+    /// the partner direction's.
+    pub pair: [bool; 2],
 }
 
 impl GpuTracer {
@@ -352,7 +356,8 @@ impl GpuTracer {
                 triangle: h[1].to_bits(),
                 u: h[2],
                 v: h[3],
-                any: any != 0,
+                any: any & 1 != 0,
+                pair: [any & 2 != 0, any & 4 != 0],
             })
             .collect())
     }

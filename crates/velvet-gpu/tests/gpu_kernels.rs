@@ -335,14 +335,22 @@ fn brute_force(g: &SceneGeometry, ray: &Ray) -> Option<(f32, u32)> {
     best
 }
 
-fn check_traversal(g: &SceneGeometry, rays: &[Ray]) {
+/// GPU traversal of `rays` (closest hit, any hit, and the two-ray any hit of each ray with its
+/// partner) against brute force; more than `min_hits` of them (a fraction) hit something.
+fn check_traversal(g: &SceneGeometry, rays: &[Ray], min_hits: f64) {
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let tracer = GpuTracer::new(&ctx, g);
     let hits = tracer.trace(rays).unwrap();
     let mut hit_count = 0;
-    for (ray, h) in rays.iter().zip(&hits) {
+    for (i, (ray, h)) in rays.iter().zip(&hits).enumerate() {
         let want = brute_force(g, ray);
         assert_eq!(h.any, want.is_some(), "any-hit of {ray:?}");
+        // The two-ray traversal: this ray and its partner's direction and interval from this
+        // ray's origin.
+        let p = &rays[if i ^ 1 < rays.len() { i ^ 1 } else { i }];
+        let partner = Ray { dir: p.dir, t_max: p.t_max, ..*ray };
+        let pair = [want.is_some(), brute_force(g, &partner).is_some()];
+        assert_eq!(h.pair, pair, "occluded_pair of {ray:?} and {partner:?}");
         match want {
             None => assert_eq!(h.triangle, u32::MAX, "{ray:?} should miss"),
             Some((t, tri)) => {
@@ -353,7 +361,46 @@ fn check_traversal(g: &SceneGeometry, rays: &[Ray]) {
             }
         }
     }
-    assert!(hit_count > rays.len() / 4, "the test rays hit something ({hit_count})");
+    let n = rays.len() as f64;
+    assert!(hit_count as f64 > min_hits * n, "the test rays hit something ({hit_count})");
+}
+
+/// Shadow rays in pairs, as the frame traces two lights at a hit: from points on the Cornell
+/// box's surfaces toward two points inside it, close together (coherent rays, mostly through
+/// the same nodes), equal, or unrelated, each ray ending short of its point.
+#[test]
+fn shadow_ray_pairs_match_brute_force() {
+    let scene = BuiltinScene::Cornell.scene(RenderSettings::default()).unwrap();
+    let g = SceneGeometry::build(&scene).unwrap();
+    let mut rng = Pcg64Mcg::seed_from_u64(8);
+    let (lo, hi) = g.bounds;
+    let inside =
+        |rng: &mut Pcg64Mcg| lo + (hi - lo) * Vec3::new(rng.random(), rng.random(), rng.random());
+    let mut rays = Vec::new();
+    for k in 0..1500 {
+        let t = &g.triangles[rng.random_range(0..g.triangles.len())];
+        let (a, b) = (rng.random::<f32>(), rng.random::<f32>());
+        let (a, b) = if a + b > 1.0 { (1.0 - a, 1.0 - b) } else { (a, b) };
+        let v = |q: &[f32; 4]| Vec3::from_slice(&q[..3]);
+        let p = v(&t.p0) * (1.0 - a - b) + v(&t.p1) * a + v(&t.p2) * b;
+        let l0 = inside(&mut rng);
+        let l1 = match k % 3 {
+            0 => l0 + 0.02 * (inside(&mut rng) - lo) / (hi - lo).max_element(),
+            1 => l0,
+            _ => inside(&mut rng),
+        };
+        for l in [l0, l1] {
+            let d = l - p;
+            let len = d.length().max(1e-6);
+            let mut r = Ray::new(p, d / len);
+            r.t_min = 1e-4;
+            r.t_max = len * (1.0 - 1e-4);
+            rays.push(r);
+        }
+    }
+    check_traversal(&g, &rays, 0.1);
+    let misses = rays.iter().filter(|r| brute_force(&g, r).is_none()).count();
+    assert!(misses as f64 > 0.1 * rays.len() as f64, "{misses} unoccluded shadow rays");
 }
 
 #[test]
@@ -378,7 +425,7 @@ fn traversal_matches_brute_force_on_random_rays() {
             r
         })
         .collect();
-    check_traversal(&g, &rays);
+    check_traversal(&g, &rays, 0.25);
 }
 
 #[test]
@@ -429,5 +476,5 @@ fn traversal_of_a_mesh_with_degenerate_triangles() {
             Ray::new(o, d.normalize())
         })
         .collect();
-    check_traversal(&g, &rays);
+    check_traversal(&g, &rays, 0.25);
 }

@@ -583,3 +583,50 @@ fn lights_add_up_for(
     );
     assert!(d <= 1e-5 * peak, "{name}: {d:e} from the sum of single-light renders (peak {peak})");
 }
+
+/// Two point lights trace their shadow rays in one traversal (`occluded_pair`): in the Cornell
+/// box (Lambertian placeholders; its blocks cast shadows on the floor and walls) five lights,
+/// two pairs and one alone (a pair a centimetre apart, a pair across the box), render as the
+/// sum of each light alone.
+#[test]
+fn shadowed_lights_add_up() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let mut scene = BuiltinScene::Cornell.scene(settings(48, 1)).unwrap();
+    scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
+    let (lo, hi) = SceneGeometry::build(&scene).unwrap().bounds;
+    let at = |x: f32, y: f32, z: f32, color: Vec3| PointLight {
+        position: lo + (hi - lo) * Vec3::new(x, y, z),
+        color,
+        intensity: 0.5,
+    };
+    let lights = [
+        at(0.5, 0.9, 0.5, Vec3::new(1.0, 0.5, 0.25)),
+        at(0.52, 0.9, 0.5, Vec3::new(0.25, 1.0, 0.5)),
+        at(0.15, 0.6, 0.2, Vec3::new(0.5, 0.25, 1.0)),
+        at(0.85, 0.3, 0.8, Vec3::ONE),
+        at(0.3, 0.95, 0.7, Vec3::new(1.0, 0.8, 0.6)),
+    ];
+    let (mut r, _) = renderer(&ctx, &scene, false);
+    let mut render = |lights: &[PointLight]| {
+        r.set_lights(lights);
+        r.render(1, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let all = render(&lights);
+    let mut sum = vec![[0.0f32; 3]; all.len()];
+    let mut dark = 0;
+    for l in &lights {
+        let one = render(std::slice::from_ref(l));
+        dark += one.iter().filter(|v| v.iter().all(|&c| c == 0.0)).count();
+        for (s, v) in sum.iter_mut().zip(one) {
+            for c in 0..3 {
+                s[c] += v[c];
+            }
+        }
+    }
+    assert!(dark > all.len() / 20, "the lights cast shadows ({dark} unlit pixels over five)");
+    let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+    let d = max_diff(&all, &sum);
+    eprintln!("five shadowed lights against the sum of each alone: max difference {d:e}");
+    assert!(d <= 1e-5 * peak, "{d:e} from the sum of single-light renders (peak {peak})");
+}

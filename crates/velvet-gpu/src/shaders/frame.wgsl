@@ -12,9 +12,11 @@
 // (surface frame, texel, view-side interpolation weights) once, then one shadow ray per point
 // light and one ambient-occlusion ray (cosine-distributed, stratified over frames by a
 // per-pixel rotated R2 sequence); with PAIR_LIGHTS the directions are taken two at a time
-// (lights 0 and 1, 2 and 3, ..., the AO direction last) and those of a pair that reach the hit
-// are shaded together (`shade_eval_pair`: an SPMM reads what depends on the texel and the view
-// once for both), else one at a time.
+// (lights 0 and 1, 2 and 3, ..., the AO direction last; the renderer sends the lights in
+// nearest-neighbour pairs), two point lights' shadow rays are traced together
+// (`occluded_pair`), and the directions of a pair that reach the hit are shaded together
+// (`shade_eval_pair`: an SPMM reads what depends on the texel and the view once for both),
+// else one at a time.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 
@@ -279,64 +281,102 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                 var wb = vec3f(0.0);
                 var ea = vec3f(0.0);
                 var eb = vec3f(0.0);
-                for (var k = 0u; k < group; k++) {
-                    let i = first + k;
-                    if (i >= dirs) {
-                        break;
+                if (PAIR_LIGHTS && first + 1u < frame.light_count) {
+                    // Two point lights: their shadow rays in one traversal (`occluded_pair`).
+                    let la = lights[first];
+                    let lb = lights[first + 1u];
+                    let to_a = la.position.xyz - offset;
+                    let to_b = lb.position.xyz - offset;
+                    let d2a = dot(to_a, to_a);
+                    let d2b = dot(to_b, to_b);
+                    let da = sqrt(d2a);
+                    let db = sqrt(d2b);
+                    let wia = to_a / da;
+                    let wib = to_b / db;
+                    let up_a = dot(wia, ng) > 0.0 && d2a > 0.0;
+                    let up_b = dot(wib, ng) > 0.0 && d2b > 0.0;
+                    n_shadow += select(0u, 1u, up_a) + select(0u, 1u, up_b);
+                    let occ = occluded_pair(offset, 0.0, wia, select(-1.0, da * (1.0 - 1e-4), up_a),
+                        wib, select(-1.0, db * (1.0 - 1e-4), up_b), frame.node_count);
+                    if (up_a && !occ.x) {
+                        wa = wia;
+                        ea = throughput * la.intensity.xyz / d2a;
+                        got = 1u;
                     }
-                    var wi: vec3f;
-                    var e: vec3f;
-                    if (i < frame.light_count) {
-                        let lt = lights[i];
-                        let to_light = lt.position.xyz - offset;
-                        let d2 = dot(to_light, to_light);
-                        let d = sqrt(d2);
-                        wi = to_light / d;
-                        if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
-                            continue;
+                    if (up_b && !occ.y) {
+                        let e = throughput * lb.intensity.xyz / d2b;
+                        if (got == 0u) {
+                            wa = wib;
+                            ea = e;
+                        } else {
+                            wb = wib;
+                            eb = e;
                         }
-                        let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true,
-                            frame.node_count);
-                        n_shadow += 1u;
-                        if (shadow.triangle != NO_HIT) {
-                            continue;
-                        }
-                        e = throughput * lt.intensity.xyz / d2;
-                    } else {
-                        // Cosine-distributed direction about n (Malley's method).
-                        let r = sqrt(ao_u.x);
-                        let phi = 2.0 * PI * ao_u.y;
-                        let local = vec3f(r * cos(phi), r * sin(phi), sqrt(max(0.0, 1.0 - ao_u.x)));
-                        wi = normalize(local.x * t + local.y * b + local.z * n);
-                        if (dot(wi, ng) <= 0.0) {
-                            continue;
-                        }
-                        let occl = traverse(Ray(offset, wi, 0.0, frame.ambient.w), true,
-                            frame.node_count);
-                        n_ao += 1u;
-                        if (occl.triangle != NO_HIT) {
-                            continue;
-                        }
-                        // Estimator of the ambient integral with pdf cos / pi: pi B / cos (for a
-                        // Lambertian surface exactly its albedo; elsewhere the cosine is kept
-                        // above 0.05 against the variance of grazing samples).
-                        let amb = throughput * frame.ambient.xyz;
-                        let ml = materials[sh.mat];
-                        if (ml.kind == KIND_LAMBERT) {
-                            radiance = radiance + amb * ml.albedo.xyz;
-                            continue;
-                        }
-                        e = amb * (PI / max(local.z, 0.05));
+                        got += 1u;
                     }
-                    n_evals += 1u;
-                    if (got == 0u) {
-                        wa = wi;
-                        ea = e;
-                    } else {
-                        wb = wi;
-                        eb = e;
+                    n_evals += got;
+                } else {
+                    for (var k = 0u; k < group; k++) {
+                        let i = first + k;
+                        if (i >= dirs) {
+                            break;
+                        }
+                        var wi: vec3f;
+                        var e: vec3f;
+                        if (i < frame.light_count) {
+                            let lt = lights[i];
+                            let to_light = lt.position.xyz - offset;
+                            let d2 = dot(to_light, to_light);
+                            let d = sqrt(d2);
+                            wi = to_light / d;
+                            if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
+                                continue;
+                            }
+                            let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true,
+                                frame.node_count);
+                            n_shadow += 1u;
+                            if (shadow.triangle != NO_HIT) {
+                                continue;
+                            }
+                            e = throughput * lt.intensity.xyz / d2;
+                        } else {
+                            // Cosine-distributed direction about n (Malley's method).
+                            let r = sqrt(ao_u.x);
+                            let phi = 2.0 * PI * ao_u.y;
+                            let local = vec3f(r * cos(phi), r * sin(phi),
+                                sqrt(max(0.0, 1.0 - ao_u.x)));
+                            wi = normalize(local.x * t + local.y * b + local.z * n);
+                            if (dot(wi, ng) <= 0.0) {
+                                continue;
+                            }
+                            let occl = traverse(Ray(offset, wi, 0.0, frame.ambient.w), true,
+                                frame.node_count);
+                            n_ao += 1u;
+                            if (occl.triangle != NO_HIT) {
+                                continue;
+                            }
+                            // Estimator of the ambient integral with pdf cos / pi: pi B / cos
+                            // (for a Lambertian surface exactly its albedo; elsewhere the
+                            // cosine is kept above 0.05 against the variance of grazing
+                            // samples).
+                            let amb = throughput * frame.ambient.xyz;
+                            let ml = materials[sh.mat];
+                            if (ml.kind == KIND_LAMBERT) {
+                                radiance = radiance + amb * ml.albedo.xyz;
+                                continue;
+                            }
+                            e = amb * (PI / max(local.z, 0.05));
+                        }
+                        n_evals += 1u;
+                        if (got == 0u) {
+                            wa = wi;
+                            ea = e;
+                        } else {
+                            wb = wi;
+                            eb = e;
+                        }
+                        got += 1u;
                     }
-                    got += 1u;
                 }
                 if (got == 0u) {
                     continue;

@@ -158,3 +158,99 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
     }
     return best;
 }
+
+// Whether anything lies on (t_min, t_max_a) along `dir_a` and on (t_min, t_max_b) along
+// `dir_b`, both rays from `origin` (the shadow rays of two lights at one hit): one traversal
+// for the two, which visits every node either ray enters, reads each node and triangle once
+// for both and stops testing a ray once it is occluded. A stack entry is a node index times 4
+// plus the mask of the rays that entered it (1 = a, 2 = b). A ray with t_max below t_min is
+// not traced (false). Each answer is what `traverse(ray, true, ...)` gives for that ray.
+fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: vec3f, t_max_b: f32, node_count: u32) -> vec2<bool> {
+    var occ = vec2<bool>(false, false);
+    if (node_count == 0u) {
+        return occ;
+    }
+    let inv_a = safe_inverse(dir_a);
+    let inv_b = safe_inverse(dir_b);
+    let ray_a = Ray(origin, dir_a, t_min, t_max_a);
+    let ray_b = Ray(origin, dir_b, t_min, t_max_b);
+    let root = nodes[0];
+    var mask = select(0u, 1u, slab(root, origin, inv_a, t_min, t_max_a) >= 0.0)
+        | select(0u, 2u, slab(root, origin, inv_b, t_min, t_max_b) >= 0.0);
+    var stack: array<u32, BVH_MAX_DEPTH>;
+    var sp = 0u;
+    var node_index = 0u;
+    loop {
+        // The rays that entered this node and are not occluded yet.
+        mask &= select(0u, 1u, !occ.x) | select(0u, 2u, !occ.y);
+        if (mask != 0u) {
+            let node = nodes[node_index];
+            let index = bitcast<u32>(node.min.w);
+            let count = bitcast<u32>(node.max.w);
+            if (count > 0u) {
+                for (var i = index; i < index + count; i++) {
+                    let tri = triangles[i];
+                    if ((mask & 1u) != 0u && !occ.x) {
+                        let h = intersect(tri, ray_a, t_max_a);
+                        occ.x = h.x >= 0.0 && h.x > t_min;
+                    }
+                    if ((mask & 2u) != 0u && !occ.y) {
+                        let h = intersect(tri, ray_b, t_max_b);
+                        occ.y = h.x >= 0.0 && h.x > t_min;
+                    }
+                }
+                if (occ.x && occ.y) {
+                    return occ;
+                }
+            } else {
+                let left = index;
+                let right = index + 1u;
+                let nl = nodes[left];
+                let nr = nodes[right];
+                var tla = -1.0;
+                var tra = -1.0;
+                var tlb = -1.0;
+                var trb = -1.0;
+                if ((mask & 1u) != 0u) {
+                    tla = slab(nl, origin, inv_a, t_min, t_max_a);
+                    tra = slab(nr, origin, inv_a, t_min, t_max_a);
+                }
+                if ((mask & 2u) != 0u) {
+                    tlb = slab(nl, origin, inv_b, t_min, t_max_b);
+                    trb = slab(nr, origin, inv_b, t_min, t_max_b);
+                }
+                let ml = select(0u, 1u, tla >= 0.0) | select(0u, 2u, tlb >= 0.0);
+                let mr = select(0u, 1u, tra >= 0.0) | select(0u, 2u, trb >= 0.0);
+                if (ml != 0u && mr != 0u) {
+                    // The child ray a enters first (ray b's where a enters only one), then the
+                    // other from the stack.
+                    let left_first = select(tlb <= trb, tla <= tra, (ml & mr & 1u) != 0u);
+                    let near = select(right, left, left_first);
+                    let far = select(left, right, left_first);
+                    stack[sp] = (far << 2u) | select(ml, mr, left_first);
+                    sp += 1u;
+                    node_index = near;
+                    mask = select(mr, ml, left_first);
+                    continue;
+                }
+                if (ml != 0u) {
+                    node_index = left;
+                    mask = ml;
+                    continue;
+                }
+                if (mr != 0u) {
+                    node_index = right;
+                    mask = mr;
+                    continue;
+                }
+            }
+        }
+        if (sp == 0u) {
+            break;
+        }
+        sp -= 1u;
+        node_index = stack[sp] >> 2u;
+        mask = stack[sp] & 3u;
+    }
+    return occ;
+}
