@@ -561,25 +561,44 @@ fn lights_add_up_for(
         &scene,
         RendererOptions { jitter: false, ..Default::default() },
     );
+    let (all, sum, _) = each_light_alone(&mut r, &lights);
+    let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
+    assert!(peak > 0.01, "{name}: the plane is lit (peak {peak})");
+    assert_sum(name, &all, &sum);
+}
+
+/// One frame of `r` with all of `lights`, the sum of its frames with each light alone, and the
+/// number of pixels each light alone leaves black, summed over the lights.
+fn each_light_alone(
+    r: &mut Renderer,
+    lights: &[PointLight],
+) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, usize) {
     let mut render = |lights: &[PointLight]| {
         r.set_lights(lights);
         r.render(1, false).unwrap();
         r.read_linear().unwrap()
     };
-    let all = render(&lights);
+    let all = render(lights);
     let mut sum = vec![[0.0f32; 3]; all.len()];
-    for l in &lights {
-        for (s, v) in sum.iter_mut().zip(render(std::slice::from_ref(l))) {
+    let mut dark = 0;
+    for l in lights {
+        let one = render(std::slice::from_ref(l));
+        dark += one.iter().filter(|v| v.iter().all(|&c| c == 0.0)).count();
+        for (s, v) in sum.iter_mut().zip(one) {
             for c in 0..3 {
                 s[c] += v[c];
             }
         }
     }
+    (all, sum, dark)
+}
+
+/// `all` is `sum` within 1e-5 of its peak.
+fn assert_sum(name: &str, all: &[[f32; 3]], sum: &[[f32; 3]]) {
     let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
-    assert!(peak > 0.01, "{name}: the plane is lit (peak {peak})");
-    let d = max_diff(&all, &sum);
+    let d = max_diff(all, sum);
     eprintln!(
-        "{name}: five lights against the sum of each alone: max difference {d:e} (peak {peak})"
+        "{name}: the lights against the sum of each alone: max difference {d:e} (peak {peak})"
     );
     assert!(d <= 1e-5 * peak, "{name}: {d:e} from the sum of single-light renders (peak {peak})");
 }
@@ -607,26 +626,7 @@ fn shadowed_lights_add_up() {
         at(0.3, 0.95, 0.7, Vec3::new(1.0, 0.8, 0.6)),
     ];
     let (mut r, _) = renderer(&ctx, &scene, false);
-    let mut render = |lights: &[PointLight]| {
-        r.set_lights(lights);
-        r.render(1, false).unwrap();
-        r.read_linear().unwrap()
-    };
-    let all = render(&lights);
-    let mut sum = vec![[0.0f32; 3]; all.len()];
-    let mut dark = 0;
-    for l in &lights {
-        let one = render(std::slice::from_ref(l));
-        dark += one.iter().filter(|v| v.iter().all(|&c| c == 0.0)).count();
-        for (s, v) in sum.iter_mut().zip(one) {
-            for c in 0..3 {
-                s[c] += v[c];
-            }
-        }
-    }
+    let (all, sum, dark) = each_light_alone(&mut r, &lights);
     assert!(dark > all.len() / 20, "the lights cast shadows ({dark} unlit pixels over five)");
-    let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
-    let d = max_diff(&all, &sum);
-    eprintln!("five shadowed lights against the sum of each alone: max difference {d:e}");
-    assert!(d <= 1e-5 * peak, "{d:e} from the sum of single-light renders (peak {peak})");
+    assert_sum("shadowed", &all, &sum);
 }

@@ -169,6 +169,30 @@ fn shade_eval_dir(m: Material, sh: Shade, wi: vec3f) -> vec3f {
     }
 }
 
+// The incoming directions of a group that reach the hit (`got`, at most 2), each with its
+// irradiance factor.
+struct Gathered {
+    got: u32,
+    wa: vec3f,
+    ea: vec3f,
+    wb: vec3f,
+    eb: vec3f,
+}
+
+// `g` with direction `wi` of factor `e` added.
+fn gather(g: Gathered, wi: vec3f, e: vec3f) -> Gathered {
+    var o = g;
+    if (g.got == 0u) {
+        o.wa = wi;
+        o.ea = e;
+    } else {
+        o.wb = wi;
+        o.eb = e;
+    }
+    o.got = g.got + 1u;
+    return o;
+}
+
 // "Reflectance times cosine" of the hit for light directions `wia_world` and, where `two`,
 // `wib_world` (unit; `b` = 0 otherwise). An SPMM evaluates both at once (`spmm_eval_pair`);
 // a direction below the surface gives 0.
@@ -276,11 +300,7 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
             let dirs = frame.light_count + select(0u, 1u, ao_on);
             let group = select(1u, 2u, PAIR_LIGHTS);
             for (var first = 0u; first < dirs; first += group) {
-                var got = 0u;
-                var wa = vec3f(0.0);
-                var wb = vec3f(0.0);
-                var ea = vec3f(0.0);
-                var eb = vec3f(0.0);
+                var g = Gathered(0u, vec3f(0.0), vec3f(0.0), vec3f(0.0), vec3f(0.0));
                 if (PAIR_LIGHTS && first + 1u < frame.light_count) {
                     // Two point lights: their shadow rays in one traversal (`occluded_pair`).
                     let la = lights[first];
@@ -299,22 +319,12 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                     let occ = occluded_pair(offset, 0.0, wia, select(-1.0, da * (1.0 - 1e-4), up_a),
                         wib, select(-1.0, db * (1.0 - 1e-4), up_b), frame.node_count);
                     if (up_a && !occ.x) {
-                        wa = wia;
-                        ea = throughput * la.intensity.xyz / d2a;
-                        got = 1u;
+                        g = gather(g, wia, throughput * la.intensity.xyz / d2a);
                     }
                     if (up_b && !occ.y) {
-                        let e = throughput * lb.intensity.xyz / d2b;
-                        if (got == 0u) {
-                            wa = wib;
-                            ea = e;
-                        } else {
-                            wb = wib;
-                            eb = e;
-                        }
-                        got += 1u;
+                        g = gather(g, wib, throughput * lb.intensity.xyz / d2b);
                     }
-                    n_evals += got;
+                    n_evals += g.got;
                 } else {
                     for (var k = 0u; k < group; k++) {
                         let i = first + k;
@@ -368,21 +378,14 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                             e = amb * (PI / max(local.z, 0.05));
                         }
                         n_evals += 1u;
-                        if (got == 0u) {
-                            wa = wi;
-                            ea = e;
-                        } else {
-                            wb = wi;
-                            eb = e;
-                        }
-                        got += 1u;
+                        g = gather(g, wi, e);
                     }
                 }
-                if (got == 0u) {
+                if (g.got == 0u) {
                     continue;
                 }
-                let f = shade_eval_pair(sh, wa, wb, PAIR_LIGHTS && got == 2u);
-                radiance = radiance + ea * f.a + eb * f.b;
+                let f = shade_eval_pair(sh, g.wa, g.wb, PAIR_LIGHTS && g.got == 2u);
+                radiance = radiance + g.ea * f.a + g.eb * f.b;
             }
         }
         // The record again after the light loop, rather than held across it.
