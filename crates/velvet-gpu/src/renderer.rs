@@ -42,10 +42,11 @@ const SLOT: u64 = 256;
 /// The output texture's format.
 pub const OUTPUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 
-/// Point lights from which the frame kernel shades the incoming directions two at a time
-/// (`PAIR_LIGHTS`): a pair reads each lobe record and the scalar coefficient words once, but
-/// holds two lights' residual sums, which costs a single light more than it saves (H100,
-/// BENCHMARKS.md).
+/// Point lights from which the frame kernel takes the incoming directions two at a time
+/// (`PAIR_LIGHTS`): a pair traces its two shadow rays in one traversal and reads each lobe
+/// record, the scalar coefficient words and every residual tap its directions share once, but
+/// holds two lights' residual sums; with one to three lights those registers cost the AO and
+/// specular rays more than the pairs save (H100, BENCHMARKS.md).
 pub const PAIR_LIGHTS_FROM: usize = 4;
 
 /// The order in which the frame kernel receives `lights` (which it shades in pairs 0 + 1, 2 +
