@@ -169,6 +169,24 @@ fn shade_eval_dir(m: Material, sh: Shade, wi: vec3f) -> vec3f {
     }
 }
 
+// A point light seen from a hit's ray origin `offset` (geometric normal `ng`): the unit
+// direction, the squared distance, and the shadow ray's extent (short of the light by 1e-4 of
+// the distance), -1 where the light is behind the surface or at the point.
+struct LightSample {
+    wi: vec3f,
+    d2: f32,
+    t_max: f32,
+}
+
+fn light_sample(lt: Light, offset: vec3f, ng: vec3f) -> LightSample {
+    let to_light = lt.position.xyz - offset;
+    let d2 = dot(to_light, to_light);
+    let d = sqrt(d2);
+    let wi = to_light / d;
+    let up = dot(wi, ng) > 0.0 && d2 > 0.0;
+    return LightSample(wi, d2, select(-1.0, d * (1.0 - 1e-4), up));
+}
+
 // The incoming directions of a group that reach the hit (`got`, at most 2), each with its
 // irradiance factor.
 struct Gathered {
@@ -305,24 +323,18 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                     // Two point lights: their shadow rays in one traversal (`occluded_pair`).
                     let la = lights[first];
                     let lb = lights[first + 1u];
-                    let to_a = la.position.xyz - offset;
-                    let to_b = lb.position.xyz - offset;
-                    let d2a = dot(to_a, to_a);
-                    let d2b = dot(to_b, to_b);
-                    let da = sqrt(d2a);
-                    let db = sqrt(d2b);
-                    let wia = to_a / da;
-                    let wib = to_b / db;
-                    let up_a = dot(wia, ng) > 0.0 && d2a > 0.0;
-                    let up_b = dot(wib, ng) > 0.0 && d2b > 0.0;
+                    let sa = light_sample(la, offset, ng);
+                    let sb = light_sample(lb, offset, ng);
+                    let up_a = sa.t_max >= 0.0;
+                    let up_b = sb.t_max >= 0.0;
                     n_shadow += select(0u, 1u, up_a) + select(0u, 1u, up_b);
-                    let occ = occluded_pair(offset, 0.0, wia, select(-1.0, da * (1.0 - 1e-4), up_a),
-                        wib, select(-1.0, db * (1.0 - 1e-4), up_b), frame.node_count);
+                    let occ = occluded_pair(offset, 0.0, sa.wi, sa.t_max, sb.wi, sb.t_max,
+                        frame.node_count);
                     if (up_a && !occ.x) {
-                        g = gather(g, wia, throughput * la.intensity.xyz / d2a);
+                        g = gather(g, sa.wi, throughput * la.intensity.xyz / sa.d2);
                     }
                     if (up_b && !occ.y) {
-                        g = gather(g, wib, throughput * lb.intensity.xyz / d2b);
+                        g = gather(g, sb.wi, throughput * lb.intensity.xyz / sb.d2);
                     }
                     n_evals += g.got;
                 } else {
@@ -335,20 +347,18 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                         var e: vec3f;
                         if (i < frame.light_count) {
                             let lt = lights[i];
-                            let to_light = lt.position.xyz - offset;
-                            let d2 = dot(to_light, to_light);
-                            let d = sqrt(d2);
-                            wi = to_light / d;
-                            if (dot(wi, ng) <= 0.0 || d2 <= 0.0) {
+                            let ls = light_sample(lt, offset, ng);
+                            if (ls.t_max < 0.0) {
                                 continue;
                             }
-                            let shadow = traverse(Ray(offset, wi, 0.0, d * (1.0 - 1e-4)), true,
+                            wi = ls.wi;
+                            let shadow = traverse(Ray(offset, wi, 0.0, ls.t_max), true,
                                 frame.node_count);
                             n_shadow += 1u;
                             if (shadow.triangle != NO_HIT) {
                                 continue;
                             }
-                            e = throughput * lt.intensity.xyz / d2;
+                            e = throughput * lt.intensity.xyz / ls.d2;
                         } else {
                             // Cosine-distributed direction about n (Malley's method).
                             let r = sqrt(ao_u.x);
