@@ -627,6 +627,8 @@ fn shadowed_lights_add_up() {
     ];
     let (mut r, _) = renderer(&ctx, &scene, false);
     let (all, sum, dark) = each_light_alone(&mut r, &lights);
-    assert!(dark > all.len() / 20, "the lights cast shadows ({dark} unlit pixels over five)");
+    // Some pixels are left black by some light alone (shadowed or facing away), so that the
+    // sum is not of five everywhere-lit images.
+    assert!(dark > all.len() / 20, "{dark} pixels left black by a light alone, over five");
     assert_sum("shadowed", &all, &sum);
 }
