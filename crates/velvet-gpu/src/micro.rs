@@ -505,18 +505,15 @@ impl OpCount {
 /// `scalar_sums_pair`, `scalar_bytewise` and `spmm_residual_scalar_pair`.
 ///
 /// The evaluation is split as in `spmm.wgsl`: `spmm_hit` reads once per hit what every light
-/// needs (texel, up to [`SHARED_LOBES`] lobe records and weights, up to [`SHARED_COEFFS`]
-/// residual coefficients, the view direction's weights);
-/// `spmm_eval_pair` is the per-light part, for one light direction or two at once. Texels with
-/// more lobes, or models with more components, read the rest from the heap per light (the
-/// `_HEAP` blocks). The blocks count one direction; the `_SECOND` blocks what a second
-/// direction evaluated with it adds (the lobe records, the view direction in each lobe's
-/// frame and the scalar coefficient words come from the first).
+/// needs (texel, up to [`SHARED_COEFFS`] residual coefficients, the view direction's weights);
+/// `spmm_eval_pair` is the per-light part, for one light direction or two at once: it reads
+/// the texel's lobes (indices, weights, dictionary records), and models with more components
+/// the rest of their coefficients (the `_HEAP` blocks). The blocks count one direction; the
+/// `_SECOND` blocks what a second direction evaluated with it adds (the lobe records, the view
+/// direction in each lobe's frame and the scalar coefficient words come from the first).
 pub mod costs {
     use super::OpCount;
 
-    /// Lobes `spmm_hit` keeps per hit (`SHARED_LOBES` in `spmm.wgsl`).
-    pub const SHARED_LOBES: u32 = 4;
     /// Residual coefficients `spmm_hit` keeps per hit (`SHARED_COEFFS` in `spmm.wgsl`).
     pub const SHARED_COEFFS: u32 = 8;
 
@@ -540,16 +537,11 @@ pub mod costs {
     /// What a second light direction adds to `lobe_eval_pair`: its rotation (3 dots) and its
     /// cosine factor.
     pub const LOBE_EVAL_SECOND: OpCount = OpCount::new(16, 0);
-    /// `spmm_analytic_pair` per lobe of a texel with at most [`SHARED_LOBES`] lobes, one
-    /// direction: `out.a += w * p.x` with the weight from the hit.
-    pub const ANALYTIC_PER_LOBE: OpCount = OpCount::new(6, 0);
-    /// `spmm_analytic_pair` per lobe of a texel with more lobes, one direction: index (u16),
-    /// RGB weight, `out.a +=`.
-    pub const ANALYTIC_PER_LOBE_HEAP: OpCount = OpCount::new(6, 4);
-    /// What a second direction adds per lobe, on either path: `out.b += w * p.y`.
+    /// `spmm_analytic_pair` per lobe, one direction: index (u16), RGB weight, `out.a +=`.
+    pub const ANALYTIC_PER_LOBE: OpCount = OpCount::new(6, 4);
+    /// What a second direction adds per lobe: `out.b += w * p.y`.
     pub const ANALYTIC_PER_LOBE_SECOND: OpCount = OpCount::new(6, 0);
-    /// `spmm_analytic_pair` outside its loops: the cluster's first dictionary lobe (texels
-    /// with more than [`SHARED_LOBES`] lobes only).
+    /// `spmm_analytic_pair` outside its loop: the cluster's first dictionary lobe.
     pub const ANALYTIC_HEAP_SETUP: OpCount = OpCount::new(0, 1);
     /// `load_table`: the 10 words of a direction table's 12-word header the lookup uses.
     pub const LOAD_TABLE: OpCount = OpCount::new(0, 10);
@@ -611,11 +603,8 @@ pub mod costs {
     pub const TAP_F32_PER_VECTOR: OpCount = OpCount::new(6, 4);
     /// `spmm_eval_pair` itself, per direction: analytic + residual (`pair_add`).
     pub const EVAL: OpCount = OpCount::new(3, 0);
-    /// `spmm_hit` outside its loops: the texel's cluster and lobe count, the cluster's first
-    /// dictionary lobe.
-    pub const HIT_SETUP: OpCount = OpCount::new(0, 3);
-    /// `spmm_hit` per kept lobe: dictionary index (u16) and RGB weight.
-    pub const HIT_PER_LOBE: OpCount = OpCount::new(0, 4);
+    /// `spmm_hit` outside its loop: the texel's cluster and lobe count.
+    pub const HIT_SETUP: OpCount = OpCount::new(0, 2);
     /// `spmm_hit` per kept residual coefficient.
     pub const HIT_PER_COEFF: OpCount = OpCount::new(0, 1);
     /// `spmm_hit`: the mean's scale of an RGB-layout snorm8 basis (one coefficient word).
@@ -686,12 +675,6 @@ pub struct SpmmStats {
     pub lobes_per_texel: f64,
     /// Mean lobes per texel of each model (by id; sums to `lobes_per_texel`).
     pub lobe_mix: [f64; 7],
-    /// The part of `lobe_mix` from texels with more than [`costs::SHARED_LOBES`] lobes.
-    pub heap_lobe_mix: [f64; 7],
-    /// Fraction of texels with more than [`costs::SHARED_LOBES`] lobes.
-    pub heap_texels: f64,
-    /// Mean lobes per texel `spmm_hit` keeps (at most [`costs::SHARED_LOBES`] each).
-    pub hit_lobes: f64,
     /// Residual components K stored.
     pub components: u32,
     /// How the residual basis is stored on the GPU.
@@ -746,21 +729,10 @@ impl SpmmStats {
     /// When a direction table cannot be built from the model's samplings.
     pub fn of(model: &Spmm, basis: GpuBasis) -> Result<SpmmStats> {
         let n = model.texel_count().max(1) as f64;
-        let shared = costs::SHARED_LOBES as usize;
-        let (mut mix, mut heap_mix) = ([0f64; 7], [0f64; 7]);
-        let (mut heap_texels, mut hit_lobes) = (0usize, 0usize);
+        let mut mix = [0f64; 7];
         for t in 0..model.texel_count() {
-            let count = model.lobe_count(t);
-            hit_lobes += count.min(shared);
-            if count > shared {
-                heap_texels += 1;
-            }
             for (lobe, _) in model.lobes_of(t) {
-                let m = (lobe.model.id() as usize).min(6);
-                mix[m] += 1.0;
-                if count > shared {
-                    heap_mix[m] += 1.0;
-                }
+                mix[(lobe.model.id() as usize).min(6)] += 1.0;
             }
         }
         let table = |s| {
@@ -770,9 +742,6 @@ impl SpmmStats {
         Ok(SpmmStats {
             lobes_per_texel: mix.iter().sum::<f64>() / n,
             lobe_mix: mix.map(|c| c / n),
-            heap_lobe_mix: heap_mix.map(|c| c / n),
-            heap_texels: heap_texels as f64 / n,
-            hit_lobes: hit_lobes as f64 / n,
             components: model.components() as u32,
             basis: crate::material::gpu_basis_format(model, basis),
             scalar: model.residual_layout() == ResidualLayout::Scalar,
@@ -788,17 +757,13 @@ impl SpmmStats {
         let n = all.len() as f64;
         let first = all.first()?;
         let avg = |f: &dyn Fn(&SpmmStats) -> f64| all.iter().map(f).sum::<f64>() / n;
-        let (mut mix, mut heap_mix) = ([0f64; 7], [0f64; 7]);
-        for m in 0..7 {
-            mix[m] = avg(&|s| s.lobe_mix[m]);
-            heap_mix[m] = avg(&|s| s.heap_lobe_mix[m]);
+        let mut mix = [0f64; 7];
+        for (m, x) in mix.iter_mut().enumerate() {
+            *x = avg(&|s| s.lobe_mix[m]);
         }
         Some(SpmmStats {
             lobes_per_texel: avg(&|s| s.lobes_per_texel),
             lobe_mix: mix,
-            heap_lobe_mix: heap_mix,
-            heap_texels: avg(&|s| s.heap_texels),
-            hit_lobes: avg(&|s| s.hit_lobes),
             components: (avg(&|s| s.components as f64)).round() as u32,
             basis: first.basis,
             scalar: first.scalar,
@@ -843,21 +808,16 @@ impl SpmmEvalCost {
         let k = components.map_or(stats.components, |c| c.min(stats.components)) as f64;
         let f = |c: OpCount| c.flops as f64;
         let w = |c: OpCount| c.words as f64;
-        // Analytic part: per lobe the lobe itself plus the loop of its path; a second direction
-        // its own rotation, lobe function and sum, no words.
-        let (mut analytic_flops, mut analytic_words) =
-            (0.0, w(ANALYTIC_HEAP_SETUP) * stats.heap_texels);
+        // Analytic part: per lobe the lobe itself plus the loop's index, weight and sum; a
+        // second direction its own rotation, lobe function and sum, no words.
+        let (mut analytic_flops, mut analytic_words) = (0.0, w(ANALYTIC_HEAP_SETUP));
         let mut second_analytic_flops = 0.0;
         for m in 0..7 {
-            let (all, heap) = (stats.lobe_mix[m], stats.heap_lobe_mix[m]);
-            let lobe = f(LOBE_EVAL) + f(LOBE_F[m]);
-            analytic_flops +=
-                all * lobe + (all - heap) * f(ANALYTIC_PER_LOBE) + heap * f(ANALYTIC_PER_LOBE_HEAP);
+            let all = stats.lobe_mix[m];
+            analytic_flops += all * (f(LOBE_EVAL) + f(LOBE_F[m]) + f(ANALYTIC_PER_LOBE));
             second_analytic_flops +=
                 all * (f(LOBE_EVAL_SECOND) + f(LOBE_F[m]) + f(ANALYTIC_PER_LOBE_SECOND));
-            analytic_words += all * w(LOBE_EVAL)
-                + (all - heap) * w(ANALYTIC_PER_LOBE)
-                + heap * w(ANALYTIC_PER_LOBE_HEAP);
+            analytic_words += all * (w(LOBE_EVAL) + w(ANALYTIC_PER_LOBE));
         }
         let dir = |cands: f64| {
             (
@@ -885,12 +845,8 @@ impl SpmmEvalCost {
         } else {
             0.0
         };
-        let hit_words = w(HIT_SETUP)
-            + mean_scale
-            + stats.hit_lobes * w(HIT_PER_LOBE)
-            + kept_coeffs * w(HIT_PER_COEFF)
-            + w(LOAD_TABLE)
-            + view_words;
+        let hit_words =
+            w(HIT_SETUP) + mean_scale + kept_coeffs * w(HIT_PER_COEFF) + w(LOAD_TABLE) + view_words;
         // The light table's header: read per evaluation (once for a pair), the view table's
         // per hit.
         let header = w(LOAD_TABLE);
@@ -1302,8 +1258,8 @@ mod tests {
         assert_eq!(c.total("load_table"), LOAD_TABLE);
 
         let hit = c.loops("spmm_hit");
-        assert_eq!(hit.len(), 2, "spmm_hit: lobe and coefficient loops");
-        assert_eq!((hit[0], hit[1]), (HIT_PER_LOBE, HIT_PER_COEFF), "spmm_hit loops");
+        assert_eq!(hit.len(), 1, "spmm_hit: the coefficient loop");
+        assert_eq!(hit[0], HIT_PER_COEFF, "spmm_hit loop");
         assert_eq!(
             sub(c.total("spmm_hit"), sum(&hit)),
             sum(&[HIT_SETUP, HIT_MEAN_SCALE, HIT_SCALAR_SCALES]),
@@ -1311,10 +1267,9 @@ mod tests {
         );
 
         let analytic = c.loops("spmm_analytic_pair");
-        assert_eq!(analytic.len(), 2, "spmm_analytic_pair: kept-lobe and heap loops");
+        assert_eq!(analytic.len(), 1, "spmm_analytic_pair: the lobe loop");
         let second = ANALYTIC_PER_LOBE_SECOND;
-        assert_eq!(analytic[0], sum(&[ANALYTIC_PER_LOBE, second]), "kept-lobe loop");
-        assert_eq!(analytic[1], sum(&[ANALYTIC_PER_LOBE_HEAP, second]), "heap loop");
+        assert_eq!(analytic[0], sum(&[ANALYTIC_PER_LOBE, second]), "lobe loop");
         assert_eq!(sub(c.total("spmm_analytic_pair"), sum(&analytic)), ANALYTIC_HEAP_SETUP);
 
         let dir = c.loops("dir_weights_t");
@@ -1428,7 +1383,6 @@ mod tests {
                 .parse()
                 .unwrap()
         };
-        assert_eq!(konst("SHARED_LOBES"), SHARED_LOBES);
         assert_eq!(konst("SHARED_COEFFS"), SHARED_COEFFS);
     }
 
@@ -1437,9 +1391,6 @@ mod tests {
         SpmmStats {
             lobes_per_texel: lobes,
             lobe_mix: mix,
-            heap_lobe_mix: [0.0; 7],
-            heap_texels: 0.0,
-            hit_lobes: lobes,
             components,
             basis: BasisFormat::F16,
             scalar: false,
@@ -1459,16 +1410,16 @@ mod tests {
         // snorm8 code scale, computed whatever the format) + 9 taps x (7 + one load's 8 halves
         // x 2).
         assert_eq!(c.flops, 3.0 + 37.0 + 26.0 + 9.0 + 9.0 * 23.0);
-        // words: analytic 16, the light table's header 10, light lookup 2 + 17, taps 9 x one
-        // 16-byte load.
-        assert_eq!(c.bytes, 4.0 * (16.0 + 10.0 + 19.0 + 36.0));
+        // words: analytic 1 + the lobe's index and weight 4 + its record 16, the light table's
+        // header 10, light lookup 2 + 17, taps 9 x one 16-byte load.
+        assert_eq!(c.bytes, 4.0 * (21.0 + 10.0 + 19.0 + 36.0));
         assert_eq!(c.table_bytes, 4.0 * (16.0 + 10.0 + 19.0));
-        // Per hit: view lookup (14 + 2 x 12) flops; texel 3 + lobe 4 + the view table's
-        // header 10 + view lookup 2 + 2 x 17 words.
+        // Per hit: view lookup (14 + 2 x 12) flops; texel 2 + the view table's header 10 + view
+        // lookup 2 + 2 x 17 words.
         assert_eq!(c.hit_flops, 14.0 + 24.0);
-        assert_eq!(c.hit_bytes, 4.0 * (3.0 + 4.0 + 10.0 + 36.0));
+        assert_eq!(c.hit_bytes, 4.0 * (2.0 + 10.0 + 36.0));
         // A second direction with it: the lobe's rotation of wi, its cosine and sum (16 + 6),
-        // its own light lookup and residual; no lobe record, no table header.
+        // its own light lookup and residual; no lobe index, weight or record, no table header.
         assert_eq!(c.second_flops, 3.0 + 22.0 + 26.0 + 9.0 + 9.0 * 23.0);
         assert_eq!(c.second_bytes, 4.0 * (19.0 + 36.0));
         // Twelve scalar components: per tap one load and four groups of codes (1 + 48 flops);
@@ -1478,7 +1429,7 @@ mod tests {
         let s12 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 12) };
         let c12 = SpmmEvalCost::of(&s12, None);
         assert_eq!(c12.flops, 3.0 + 37.0 + 26.0 + 111.0 + 9.0 * 49.0);
-        assert_eq!(c12.bytes, 4.0 * (16.0 + 10.0 + 19.0 + 24.0 + 9.0 * 4.0));
+        assert_eq!(c12.bytes, 4.0 * (21.0 + 10.0 + 19.0 + 24.0 + 9.0 * 4.0));
         assert_eq!(c12.tap_bytes, 16.0);
         // Eighteen: two loads and six groups of codes a tap (1 + 72 flops), five groups of
         // components (12 + 125 + 24 flops) and ten loads (the five groups' codes in the 20
@@ -1486,7 +1437,7 @@ mod tests {
         let s18 = SpmmStats { scalar: true, basis: BasisFormat::Snorm8Sq, ..stats(mix, 18) };
         let c18 = SpmmEvalCost::of(&s18, None);
         assert_eq!(c18.flops, 3.0 + 37.0 + 26.0 + 161.0 + 9.0 * 73.0);
-        assert_eq!(c18.bytes, 4.0 * (16.0 + 10.0 + 19.0 + 9.0 * 8.0 + 40.0));
+        assert_eq!(c18.bytes, 4.0 * (21.0 + 10.0 + 19.0 + 9.0 * 8.0 + 40.0));
         assert_eq!(c18.tap_bytes, 32.0);
         // Its second direction, sharing no tap with the first: its weights at the first's
         // three light slots (3 x 2 flops) and nine taps, the zero-weighted sums of their six
@@ -1537,15 +1488,12 @@ mod tests {
             assert_eq!(cu10.flops - c10.flops, 9.0 * 11.0 * 3.0);
             assert_eq!(cu10.hit_bytes - c10.hit_bytes, 4.0);
         }
-        // A texel with more lobes than the hit keeps reads them per light.
-        let mut six = stats([6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0);
-        six.heap_lobe_mix = six.lobe_mix;
-        six.heap_texels = 1.0;
-        six.hit_lobes = 4.0;
+        // Six lobes: five more records, indices and weights per light, nothing more per hit.
+        let six = stats([6.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0);
         let c6 = SpmmEvalCost::of(&six, None);
-        assert_eq!(c6.bytes - c.bytes, 4.0 * (1.0 + 5.0 * 16.0 + 6.0 * 4.0));
+        assert_eq!(c6.bytes - c.bytes, 4.0 * 5.0 * (16.0 + 4.0));
         assert_eq!(c6.flops - c.flops, 5.0 * 37.0);
-        assert_eq!(c6.hit_bytes - c.hit_bytes, 4.0 * 3.0 * 4.0);
+        assert_eq!(c6.hit_bytes, c.hit_bytes);
         // The mean of two statistics costs the mean of their costs.
         let mut mix6 = [0.0; 7];
         mix6[6] = 3.0;

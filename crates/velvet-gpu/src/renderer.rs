@@ -45,9 +45,36 @@ pub const OUTPUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 /// Point lights from which the frame kernel takes the incoming directions two at a time
 /// (`PAIR_LIGHTS`): a pair traces its two shadow rays in one traversal and reads each lobe
 /// record, the scalar coefficient words and every residual tap its directions share once, but
-/// holds two lights' residual sums; with one to three lights those registers cost the AO and
-/// specular rays more than the pairs save (H100, BENCHMARKS.md).
+/// holds two lights' residual sums. With two or three lights only a close pair pays (see
+/// [`PAIR_CLOSE_DEG`]); lights far apart share no taps and trace diverging shadow rays, and the
+/// pair's registers then cost the AO and specular rays more than the pair saves (H100,
+/// BENCHMARKS.md).
 pub const PAIR_LIGHTS_FROM: usize = 4;
+
+/// With two or three point lights the frame kernel pairs them where the first pair (in
+/// [`shading_order`]) is at most this far apart, in degrees, seen from the scene's centre: of
+/// the order of half the spacing of captured light directions (15 degrees in UBO2003), so
+/// that the two directions mostly share the residual's taps and their shadow rays take
+/// similar paths.
+pub const PAIR_CLOSE_DEG: f32 = 10.0;
+
+/// Whether the frame kernel shades `lights` two at a time (`PAIR_LIGHTS`), for a scene
+/// centred on `centre`: from [`PAIR_LIGHTS_FROM`] lights, or two or three whose first pair is
+/// within [`PAIR_CLOSE_DEG`] (a light at the centre is not close to any).
+pub fn pair_lights(lights: &[PointLight], centre: Vec3) -> bool {
+    if lights.len() >= PAIR_LIGHTS_FROM {
+        return true;
+    }
+    if lights.len() < 2 {
+        return false;
+    }
+    let order = shading_order(lights);
+    let (a, b) = (order[0].position - centre, order[1].position - centre);
+    if a.length_squared() == 0.0 || b.length_squared() == 0.0 {
+        return false;
+    }
+    a.angle_between(b).to_degrees() <= PAIR_CLOSE_DEG
+}
 
 /// The order in which the frame kernel receives `lights` (which it shades in pairs 0 + 1, 2 +
 /// 3, ...): each light in turn, of those not yet placed, followed by the nearest other one
@@ -77,15 +104,8 @@ pub fn shading_order(lights: &[PointLight]) -> Vec<PointLight> {
 }
 
 /// The frame kernel's pipeline constants for `materials` and `lights` point lights.
-fn frame_specialization(
-    materials: &[GpuMaterial],
-    split: HeapSplit,
-    lights: usize,
-) -> Specialization {
-    Specialization {
-        pair_lights: Some(lights >= PAIR_LIGHTS_FROM),
-        ..Specialization::of(materials, split)
-    }
+fn frame_specialization(materials: &[GpuMaterial], split: HeapSplit, pair: bool) -> Specialization {
+    Specialization { pair_lights: Some(pair), ..Specialization::of(materials, split) }
 }
 
 /// The frame kernel (`trace_frame`) compiled with `spec`; `layouts` are the heap, scene and
@@ -185,6 +205,8 @@ pub struct Renderer {
     ray_offset: f32,
     camera: Camera,
     lights: Vec<PointLight>,
+    /// The centre of the geometry's bounds (where [`pair_lights`] measures from).
+    centre: Vec3,
     ambient: AmbientLight,
     settings: RenderSettings,
     frame_index: u32,
@@ -254,6 +276,9 @@ impl Renderer {
             ],
         });
 
+        let (lo, hi) = geometry.bounds;
+        let finite = lo.is_finite() && hi.is_finite();
+        let centre = if finite { 0.5 * (lo + hi) } else { Vec3::ZERO };
         let packed = pack_materials(materials, opts.basis)?;
         let heap = Heap::upload(d, packed.heap.words(), max_binding)?;
         let materials_buf =
@@ -262,7 +287,7 @@ impl Renderer {
         let frame_pipeline = frame_pipeline(
             d,
             [&heap_layout, &scene_layout, &accum_layout],
-            frame_specialization(&packed.materials, heap.split(), lights.len()),
+            frame_specialization(&packed.materials, heap.split(), pair_lights(lights, centre)),
         );
         let tonemap_pipeline = compute_pipeline(
             d,
@@ -342,8 +367,7 @@ impl Renderer {
                 period_ns: ctx.queue.get_timestamp_period() as f64,
             }
         });
-        let (lo, hi) = geometry.bounds;
-        let extent = if lo.is_finite() && hi.is_finite() {
+        let extent = if finite {
             (hi - lo).max_element().max(lo.abs().max_element()).max(hi.abs().max_element())
         } else {
             1.0
@@ -382,6 +406,7 @@ impl Renderer {
             ray_offset: (extent * 1e-5).max(1e-7),
             camera,
             lights: lights.to_vec(),
+            centre,
             ambient,
             settings,
             frame_index: 0,
@@ -615,7 +640,12 @@ impl Renderer {
     /// The pipeline constants the frame kernel is compiled with for the current materials and
     /// number of lights.
     pub fn specialization(&self) -> Specialization {
-        frame_specialization(&self.packed.materials, self.heap.split(), self.lights.len())
+        frame_specialization(&self.packed.materials, self.heap.split(), self.pair())
+    }
+
+    /// Whether the frame kernel shades the current lights in pairs ([`pair_lights`]).
+    pub fn pair(&self) -> bool {
+        pair_lights(&self.lights, self.centre)
     }
 
     fn rebuild_frame_pipeline(&mut self) {
@@ -640,8 +670,7 @@ impl Renderer {
         let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
         let before = self.specialization();
-        let rebuild =
-            frame_specialization(&packed.materials, heap.split(), self.lights.len()) != before;
+        let rebuild = frame_specialization(&packed.materials, heap.split(), self.pair()) != before;
         self.materials_buf = storage_buffer(
             &self.device,
             "velvet materials",
@@ -1029,5 +1058,27 @@ mod tests {
         assert_eq!(tied, [0.0, 2.0, -2.0]);
         assert!(shading_order(&[]).is_empty());
         assert_eq!(shading_order(&[at(3.0)]).len(), 1);
+    }
+
+    #[test]
+    fn two_or_three_lights_pair_only_when_close() {
+        let light = |x: f32, z: f32| PointLight {
+            position: Vec3::new(x, 1.0, z),
+            color: Vec3::ONE,
+            intensity: 1.0,
+        };
+        let c = Vec3::ZERO;
+        assert!(!pair_lights(&[], c));
+        assert!(!pair_lights(&[light(0.0, 0.0)], c));
+        // 0.1 m apart 1 m from the centre: 5.7 degrees; 0.2 m: 11.3.
+        assert!(pair_lights(&[light(0.0, 0.0), light(0.1, 0.0)], c));
+        assert!(!pair_lights(&[light(0.0, 0.0), light(0.2, 0.0)], c));
+        // Three: the first pair in shading order (the first light and its nearest) decides.
+        assert!(pair_lights(&[light(0.0, 0.0), light(-3.0, 0.0), light(0.0, 0.1)], c));
+        assert!(!pair_lights(&[light(0.0, 0.0), light(-3.0, 0.0), light(3.0, 0.0)], c));
+        // A light at the centre is close to none; from four lights, always pairs.
+        assert!(!pair_lights(&[light(0.0, 0.0), light(0.0, 0.0)], Vec3::Y));
+        let far = [light(0.0, 0.0), light(-3.0, 0.0), light(3.0, 0.0), light(0.0, 3.0)];
+        assert!(pair_lights(&far, c));
     }
 }

@@ -507,8 +507,8 @@ fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
 }
 
 /// Lights are shaded two at a time (an SPMM reads what depends on the texel and the view once
-/// for both): five lights (two pairs and one alone) render as the sum of each light alone, for
-/// RGB and for scalar residual components.
+/// for both): five lights (two pairs and one alone), and two close lights (a pair), render as
+/// the sum of each light alone, for RGB and for scalar residual components.
 #[test]
 fn lights_add_up() {
     use velvet_spmm::model::BasisPrecision;
@@ -565,6 +565,13 @@ fn lights_add_up_for(
     let peak = sum.iter().flatten().fold(0.0f32, |m, &v| m.max(v.abs()));
     assert!(peak > 0.01, "{name}: the plane is lit (peak {peak})");
     assert_sum(name, &all, &sum);
+    // Two lights close together are shaded as a pair too; two far apart one at a time.
+    for (lights, pair) in [(&lights[..2], true), (&lights[1..3], false)] {
+        r.set_lights(lights);
+        assert_eq!(r.pair(), pair, "{name}: lights {lights:?} in pairs");
+        let (all, sum, _) = each_light_alone(&mut r, lights);
+        assert_sum(&format!("{name}, two lights (pair {pair})"), &all, &sum);
+    }
 }
 
 /// One frame of `r` with all of `lights`, the sum of its frames with each light alone, and the

@@ -5,12 +5,12 @@
 // documented on `layout::GpuMaterial` and in docs/FORMATS.md ("GPU material heap").
 //
 // Light-independent work is split from the per-light work: `spmm_hit` reads once per hit what
-// every light needs (the texel's cluster and lobes with their weights, its residual
-// coefficients, the view direction's three interpolation weights);
+// every light needs (the texel's cluster and lobe count, its RGB residual coefficients or
+// scalar scales, the view direction's three interpolation weights);
 // `spmm_eval_pair` is the per-light part, for two light directions at a time: what depends on
-// the texel and the view only (each lobe's record and the view direction in its frame, the
-// light table's header, the scalar layout's coefficient codes and scales) is read once for
-// both, and so is a residual tap the two directions share. `spmm_eval_hit` is one direction
+// the texel and the view only (each lobe's index, weight and record and the view direction in
+// its frame, the light table's header, the scalar layout's coefficient codes and scales) is
+// read once for both, and so is a residual tap the two directions share. `spmm_eval_hit` is one direction
 // alone. The frame kernel (its lights and AO ray) and the test kernel go through these; both
 // modules declare the pipeline constant PAIR_LIGHTS (whether `spmm_eval_pair` is ever called
 // with two directions), which picks the scalar layout's code sums.
@@ -28,14 +28,14 @@ fn spmm_texel(m: Material, t: u32) -> SpmmTexel {
     return SpmmTexel(t, hbyte(m.clusters, t), hbyte(m.counts, t));
 }
 
-// Lobes and coefficients kept in registers per hit (texels with more use the heap directly).
-const SHARED_LOBES: u32 = 4u;
+// RGB-layout residual coefficients kept in registers per hit (models with more read the heap
+// per light). The lobes are not kept: each light direction reads a texel's lobe indices,
+// weights and dictionary records again (from the cache), which holds fewer registers across
+// the light loop and measured faster than keeping four of them per hit (BENCHMARKS.md).
 const SHARED_COEFFS: u32 = 8u;
 
 struct SpmmHit {
     tx: SpmmTexel,
-    rec: array<u32, 4>,      // heap word of each lobe's dictionary record (count <= SHARED_LOBES)
-    w: array<vec3f, 4>,      // each lobe's RGB weight
     coeff: array<f32, 8>,    // residual coefficients (components <= SHARED_COEFFS)
     mean: f32,               // the mean's weight: 1, or the mean's scale of an snorm8 basis
     qscale: f32,             // scalar components: the texel's coefficient scale 2^e
@@ -70,15 +70,6 @@ fn scale_base(m: Material, cluster: u32) -> u32 {
 fn spmm_hit(m: Material, t: u32, wo: vec3f) -> SpmmHit {
     var h: SpmmHit;
     h.tx = spmm_texel(m, t);
-    let first = hw(m.dict_offsets + h.tx.cluster);
-    let slot0 = t * m.max_lobes;
-    for (var j = 0u; j < SHARED_LOBES; j++) {
-        if (j < h.tx.count) {
-            let slot = slot0 + j;
-            h.rec[j] = m.dict + (first + hu16(m.indices, slot)) * 16u;
-            h.w[j] = hvec3(m.weights + slot * 3u);
-        }
-    }
     let coeff_base = m.coeffs + t * coeff_stride(m);
     // Scalar components read their coefficients per light pair (`spmm_residual_scalar_pair`).
     let rgb = (m.flags & MAT_RESIDUAL_SCALAR) == 0u;
@@ -115,16 +106,6 @@ fn pair_add(x: SpmmPair, y: SpmmPair) -> SpmmPair {
 // p(wi, wo), in stored order.
 fn spmm_analytic_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, two: bool) -> SpmmPair {
     var out = SpmmPair(vec3f(0.0), vec3f(0.0));
-    if (h.tx.count <= SHARED_LOBES) {
-        for (var j = 0u; j < SHARED_LOBES; j++) {
-            if (j < h.tx.count) {
-                let p = lobe_eval_pair(h.rec[j], wia, wib, wo, two);
-                out.a += h.w[j] * p.x;
-                out.b += h.w[j] * p.y;
-            }
-        }
-        return out;
-    }
     let first = hw(m.dict_offsets + h.tx.cluster);
     let slot0 = h.tx.index * m.max_lobes;
     for (var j = 0u; j < h.tx.count; j++) {
@@ -675,8 +656,13 @@ fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirW
     } else {
         sums.a = scalar_sums(m, h, lwa, kk);
     }
-    let sa = sums.a;
-    let sb = sums.b;
+    return scalar_combine(m, h, sums.a, sums.b, kk, two);
+}
+
+// The scalar-layout residual from code sums `sa` (and `sb` where `two`): each component's sum
+// times its scale, weighted by the texel's RGB coefficient codes, times the texel's 2^e, plus
+// the mean by its scale, times the curve's 1 / 127 or 1 / 127^2.
+fn scalar_combine(m: Material, h: SpmmHit, sa: ScalarSums, sb: ScalarSums, kk: u32, two: bool) -> SpmmPair {
     let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
     let scales = scale_base(m, h.tx.cluster);
     var s = SpmmPair(vec3f(0.0), vec3f(0.0));

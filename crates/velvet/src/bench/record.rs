@@ -293,8 +293,6 @@ pub struct MaterialCost {
     /// Mean lobes per texel by model id (lambertian, oren-nayar, blinn-phong, ward,
     /// cook-torrance, lafortune, ashikhmin-shirley).
     pub lobe_mix: [f64; 7],
-    /// Fraction of texels with more lobes than a hit keeps (read per light instead).
-    pub heap_texels: f64,
     pub components: u32,
     pub light_candidates: f64,
     pub view_candidates: f64,
