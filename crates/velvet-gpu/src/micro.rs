@@ -795,7 +795,7 @@ pub struct SpmmEvalCost {
     pub second_bytes: f64,
     /// Flops per hit: the view-side `dir_weights`.
     pub hit_flops: f64,
-    /// Heap bytes per hit: texel, kept lobes and coefficients, both tables' headers, the
+    /// Heap bytes per hit: texel, kept coefficients, both tables' headers, the
     /// view-side lookup.
     pub hit_bytes: f64,
 }
