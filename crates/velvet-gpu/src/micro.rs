@@ -542,7 +542,7 @@ pub mod costs {
     /// What a second direction adds per lobe: `out.b += w * p.y`.
     pub const ANALYTIC_PER_LOBE_SECOND: OpCount = OpCount::new(6, 0);
     /// `spmm_analytic_pair` outside its loop: the cluster's first dictionary lobe.
-    pub const ANALYTIC_HEAP_SETUP: OpCount = OpCount::new(0, 1);
+    pub const ANALYTIC_SETUP: OpCount = OpCount::new(0, 1);
     /// `load_table`: the 10 words of a direction table's 12-word header the lookup uses.
     pub const LOAD_TABLE: OpCount = OpCount::new(0, 10);
     /// `dir_weights_t` before its loop for a direction above the horizon: projection, grid
@@ -757,13 +757,9 @@ impl SpmmStats {
         let n = all.len() as f64;
         let first = all.first()?;
         let avg = |f: &dyn Fn(&SpmmStats) -> f64| all.iter().map(f).sum::<f64>() / n;
-        let mut mix = [0f64; 7];
-        for (m, x) in mix.iter_mut().enumerate() {
-            *x = avg(&|s| s.lobe_mix[m]);
-        }
         Some(SpmmStats {
             lobes_per_texel: avg(&|s| s.lobes_per_texel),
-            lobe_mix: mix,
+            lobe_mix: std::array::from_fn(|m| avg(&|s| s.lobe_mix[m])),
             components: (avg(&|s| s.components as f64)).round() as u32,
             basis: first.basis,
             scalar: first.scalar,
@@ -795,8 +791,8 @@ pub struct SpmmEvalCost {
     pub second_bytes: f64,
     /// Flops per hit: the view-side `dir_weights`.
     pub hit_flops: f64,
-    /// Heap bytes per hit: texel, kept coefficients, both tables' headers, the
-    /// view-side lookup.
+    /// Heap bytes per hit: texel, kept coefficients, both tables' headers, the view-side
+    /// lookup.
     pub hit_bytes: f64,
 }
 
@@ -810,7 +806,7 @@ impl SpmmEvalCost {
         let w = |c: OpCount| c.words as f64;
         // Analytic part: per lobe the lobe itself plus the loop's index, weight and sum; a
         // second direction its own rotation, lobe function and sum, no words.
-        let (mut analytic_flops, mut analytic_words) = (0.0, w(ANALYTIC_HEAP_SETUP));
+        let (mut analytic_flops, mut analytic_words) = (0.0, w(ANALYTIC_SETUP));
         let mut second_analytic_flops = 0.0;
         for m in 0..7 {
             let all = stats.lobe_mix[m];
@@ -1270,7 +1266,7 @@ mod tests {
         assert_eq!(analytic.len(), 1, "spmm_analytic_pair: the lobe loop");
         let second = ANALYTIC_PER_LOBE_SECOND;
         assert_eq!(analytic[0], sum(&[ANALYTIC_PER_LOBE, second]), "lobe loop");
-        assert_eq!(sub(c.total("spmm_analytic_pair"), sum(&analytic)), ANALYTIC_HEAP_SETUP);
+        assert_eq!(sub(c.total("spmm_analytic_pair"), sum(&analytic)), ANALYTIC_SETUP);
 
         let dir = c.loops("dir_weights_t");
         assert_eq!(dir.len(), 1);

@@ -103,7 +103,8 @@ pub fn shading_order(lights: &[PointLight]) -> Vec<PointLight> {
     out
 }
 
-/// The frame kernel's pipeline constants for `materials` and `lights` point lights.
+/// The frame kernel's pipeline constants for `materials`, shading the lights in pairs where
+/// `pair` ([`pair_lights`]).
 fn frame_specialization(materials: &[GpuMaterial], split: HeapSplit, pair: bool) -> Specialization {
     Specialization { pair_lights: Some(pair), ..Specialization::of(materials, split) }
 }
@@ -638,7 +639,7 @@ impl Renderer {
     }
 
     /// The pipeline constants the frame kernel is compiled with for the current materials and
-    /// number of lights.
+    /// lights.
     pub fn specialization(&self) -> Specialization {
         frame_specialization(&self.packed.materials, self.heap.split(), self.pair())
     }

@@ -24,9 +24,10 @@ pub const METHOD: &str = "Flops and bytes of one SPMM evaluation (spmm_eval_hit:
 part, residual on, all components) and of one hit (spmm_hit: what every light at a hit shares) \
 in spmm.wgsl, lobes.wgsl and interp.wgsl: hand counts of each WGSL block \
 (velvet_gpu::micro::costs, checked against a naga recount of the parsed shaders by a unit test) \
-composed for the material's lobe-model mix per texel (read per light), its K, its GPU basis format (`--gpu-basis`: the stored f16 or f32, or \
-snorm8; whole 16-byte loads per tap), 9 residual taps, and the mean number of candidate triangles a grid lookup tests (measured on 4096 \
-hemisphere directions). Rules: f32 add/sub/mul/div 1 flop per component, dot 2n-1, length 2n, \
+composed for the material's lobe-model mix per texel (read per light), its K, its GPU basis \
+format (`--gpu-basis`: the stored f16 or f32, or snorm8; whole 16-byte loads per tap), 9 \
+residual taps, and the mean number of candidate triangles a grid lookup tests (measured on \
+4096 hemisphere directions). Rules: f32 add/sub/mul/div 1 flop per component, dot 2n-1, length 2n, \
 sqrt/exp2/log2 1, fma 2; min/max/clamp/select/conversions/integer ops 0; every heap word read \
 4 bytes, cached or not, so a bandwidth bound assumes every byte comes from memory. The frame \
 shader's own work (rotating the light direction, shadow rays) is not counted. Bounds: the \
