@@ -507,8 +507,9 @@ fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
 }
 
 /// Lights are shaded two at a time (an SPMM reads what depends on the texel and the view once
-/// for both): five lights (two pairs and one alone), and two close lights (a pair), render as
-/// the sum of each light alone, for RGB and for scalar residual components.
+/// for both): five lights (two pairs and one alone), two close lights (a pair), and 37 lights
+/// (two visibility masks) render as the sum of each light alone, for RGB and for scalar
+/// residual components; with AO, as the lights alone plus AO alone.
 #[test]
 fn lights_add_up() {
     use velvet_spmm::model::BasisPrecision;
@@ -572,6 +573,38 @@ fn lights_add_up_for(
         let (all, sum, _) = each_light_alone(&mut r, lights);
         assert_sum(&format!("{name}, two lights (pair {pair})"), &all, &sum);
     }
+    // More lights than one visibility mask holds (32 a chunk): 37 on a spiral, the second
+    // chunk's count odd.
+    let many: Vec<PointLight> = (0..37)
+        .map(|i| {
+            let (a, rr) = (i as f32 * 2.4, 0.01 + 0.005 * i as f32);
+            let color = Vec3::new(1.0, 0.3 + 0.02 * i as f32, 1.0 - 0.02 * i as f32);
+            PointLight { intensity: 0.02, ..light(rr * a.cos(), rr * a.sin(), color) }
+        })
+        .collect();
+    r.set_lights(&many);
+    assert!(r.pair(), "{name}: 37 lights in pairs");
+    let (all, sum, _) = each_light_alone(&mut r, &many);
+    assert_sum(&format!("{name}, 37 lights"), &all, &sum);
+    // The AO direction is shaded after the lights, the second of a pair where their count is
+    // odd (five lights), or alone (four): lights with AO render as the lights without it plus
+    // AO without lights.
+    for count in [5, 4] {
+        let mut render = |lights: &[PointLight], ambient: f32| {
+            r.set_lights(lights);
+            r.set_ambient(AmbientLight { color: Vec3::splat(ambient), ao_distance: 0.05 });
+            r.render(1, false).unwrap();
+            r.read_linear().unwrap()
+        };
+        let both = render(&lights[..count], 0.3);
+        let lit = render(&lights[..count], 0.0);
+        let ao = render(&[], 0.3);
+        let sum: Vec<[f32; 3]> =
+            lit.iter().zip(&ao).map(|(a, b)| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]).collect();
+        assert!(ao.iter().flatten().any(|&v| v > 0.01), "{name}: AO lights the plane");
+        assert_sum(&format!("{name}, {count} lights and AO"), &both, &sum);
+    }
+    r.set_ambient(AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 });
 }
 
 /// One frame of `r` with all of `lights`, the sum of its frames with each light alone, and the

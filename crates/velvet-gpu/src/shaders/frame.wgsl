@@ -8,15 +8,16 @@
 //            2 counters: RayCounters, read-write (Rust mirror: layout::GpuRayCounters); written
 //              only by the pipeline built with COUNT_RAYS = true (the benchmark's counting pass)
 //
-// Per pixel and frame: a jittered primary ray; at each hit the light-independent shading work
-// (surface frame, texel, view-side interpolation weights) once, then one shadow ray per point
-// light and one ambient-occlusion ray (cosine-distributed, stratified over frames by a
-// per-pixel rotated R2 sequence); with PAIR_LIGHTS the directions are taken two at a time
-// (lights 0 and 1, 2 and 3, ..., the AO direction last; the renderer sends the lights in
-// nearest-neighbour pairs), two point lights' shadow rays are traced together
-// (`occluded_pair`), and the directions of a pair that reach the hit are shaded together
-// (`shade_eval_pair`: an SPMM reads what depends on the texel and the view once for both),
-// else one at a time.
+// Per pixel and frame: a jittered primary ray; at each hit one shadow ray per point light and
+// one ambient-occlusion ray (cosine-distributed, stratified over frames by a per-pixel rotated
+// R2 sequence), all traced before the hit's light-independent shading work (surface frame,
+// texel, view-side interpolation weights), which then is done once, so that it does not hold
+// registers during the traversals; the directions that reach the hit (a mask per chunk of 32
+// lights) are then shaded. With PAIR_LIGHTS two point lights' shadow rays are traced together
+// (`occluded_pair`; lights 0 and 1, 2 and 3, ...; the renderer sends the lights in
+// nearest-neighbour pairs), and the unoccluded directions are shaded two at a time, the AO
+// direction last (`shade_eval_pair`: an SPMM reads what depends on the texel and the view once
+// for both), else one at a time.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 
@@ -52,6 +53,8 @@ struct FrameUniform {
 override COUNT_RAYS: bool = false;
 // Shade the incoming directions two at a time (`renderer::PAIR_LIGHTS_FROM`).
 override PAIR_LIGHTS: bool = true;
+// Point lights per visibility mask (bits of a u32).
+const LIGHT_CHUNK: u32 = 32u;
 
 struct RayCounters {
     primary: atomic<u32>,
@@ -187,6 +190,15 @@ fn light_sample(lt: Light, offset: vec3f, ng: vec3f) -> LightSample {
     return LightSample(wi, d2, select(-1.0, d * (1.0 - 1e-4), up));
 }
 
+// The AO ray's direction for the pair of uniforms `u`: cosine-distributed about `n` (Malley's
+// method) in the frame (`t`, `b`, `n`); w = its cosine to `n` in that frame.
+fn ao_direction(u: vec2f, t: vec3f, b: vec3f, n: vec3f) -> vec4f {
+    let r = sqrt(u.x);
+    let phi = 2.0 * PI * u.y;
+    let local = vec3f(r * cos(phi), r * sin(phi), sqrt(max(0.0, 1.0 - u.x)));
+    return vec4f(normalize(local.x * t + local.y * b + local.z * n), local.z);
+}
+
 // The incoming directions of a group that reach the hit (`got`, at most 2), each with its
 // irradiance factor.
 struct Gathered {
@@ -311,91 +323,80 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
             && max(frame.ambient.x, max(frame.ambient.y, frame.ambient.z)) > 0.0;
         // Shading work only where something consumes it (no lights and no AO: none).
         if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
-            let sh = make_shade(mat_id, n, t, b, uv, uv_scale, wo_world);
-            // Incoming directions: the point lights, then the AO ray's (index light_count), in
-            // fixed groups of one or two (so that the pixels of a warp trace the same lights'
-            // shadow rays together); those of a group that reach the hit are shaded together.
-            let dirs = frame.light_count + select(0u, 1u, ao_on);
+            // The point lights in chunks of LIGHT_CHUNK: first every shadow ray of the chunk
+            // (two point lights' in one traversal with PAIR_LIGHTS, `occluded_pair`), and the
+            // AO ray with the first chunk, into a mask of the directions that reach the hit;
+            // only then the hit's shading state (`make_shade`, not live during the traversals),
+            // and the directions of the mask shaded one or two at a time.
             let group = select(1u, 2u, PAIR_LIGHTS);
-            for (var first = 0u; first < dirs; first += group) {
-                var g = Gathered(0u, vec3f(0.0), vec3f(0.0), vec3f(0.0), vec3f(0.0));
-                if (PAIR_LIGHTS && first + 1u < frame.light_count) {
-                    // Two point lights: their shadow rays in one traversal (`occluded_pair`).
-                    let la = lights[first];
-                    let lb = lights[first + 1u];
-                    let sa = light_sample(la, offset, ng);
-                    let sb = light_sample(lb, offset, ng);
-                    let up_a = sa.t_max >= 0.0;
-                    let up_b = sb.t_max >= 0.0;
-                    n_shadow += select(0u, 1u, up_a) + select(0u, 1u, up_b);
-                    let occ = occluded_pair(offset, 0.0, sa.wi, sa.t_max, sb.wi, sb.t_max,
-                        frame.node_count);
-                    if (up_a && !occ.x) {
-                        g = gather(g, sa.wi, throughput * la.intensity.xyz / sa.d2);
-                    }
-                    if (up_b && !occ.y) {
-                        g = gather(g, sb.wi, throughput * lb.intensity.xyz / sb.d2);
-                    }
-                    n_evals += g.got;
-                } else {
-                    for (var k = 0u; k < group; k++) {
-                        let i = first + k;
-                        if (i >= dirs) {
-                            break;
-                        }
-                        var wi: vec3f;
-                        var e: vec3f;
-                        if (i < frame.light_count) {
-                            let lt = lights[i];
-                            let ls = light_sample(lt, offset, ng);
-                            if (ls.t_max < 0.0) {
-                                continue;
-                            }
-                            wi = ls.wi;
-                            let shadow = traverse(Ray(offset, wi, 0.0, ls.t_max), true,
-                                frame.node_count);
-                            n_shadow += 1u;
-                            if (shadow.triangle != NO_HIT) {
-                                continue;
-                            }
-                            e = throughput * lt.intensity.xyz / ls.d2;
-                        } else {
-                            // Cosine-distributed direction about n (Malley's method).
-                            let r = sqrt(ao_u.x);
-                            let phi = 2.0 * PI * ao_u.y;
-                            let local = vec3f(r * cos(phi), r * sin(phi),
-                                sqrt(max(0.0, 1.0 - ao_u.x)));
-                            wi = normalize(local.x * t + local.y * b + local.z * n);
-                            if (dot(wi, ng) <= 0.0) {
-                                continue;
-                            }
-                            let occl = traverse(Ray(offset, wi, 0.0, frame.ambient.w), true,
-                                frame.node_count);
-                            n_ao += 1u;
-                            if (occl.triangle != NO_HIT) {
-                                continue;
-                            }
-                            // Estimator of the ambient integral with pdf cos / pi: pi B / cos
-                            // (for a Lambertian surface exactly its albedo; elsewhere the
-                            // cosine is kept above 0.05 against the variance of grazing
-                            // samples).
-                            let amb = throughput * frame.ambient.xyz;
-                            let ml = materials[sh.mat];
-                            if (ml.kind == KIND_LAMBERT) {
-                                radiance = radiance + amb * ml.albedo.xyz;
-                                continue;
-                            }
-                            e = amb * (PI / max(local.z, 0.05));
-                        }
-                        n_evals += 1u;
-                        g = gather(g, wi, e);
+            for (var chunk = 0u; chunk == 0u || chunk < frame.light_count; chunk += LIGHT_CHUNK) {
+                let end = min(chunk + LIGHT_CHUNK, frame.light_count);
+                var vis = 0u;
+                for (var i = chunk; i < end; i += group) {
+                    let sa = light_sample(lights[i], offset, ng);
+                    if (PAIR_LIGHTS && i + 1u < end) {
+                        let sb = light_sample(lights[i + 1u], offset, ng);
+                        let up_a = sa.t_max >= 0.0;
+                        let up_b = sb.t_max >= 0.0;
+                        n_shadow += select(0u, 1u, up_a) + select(0u, 1u, up_b);
+                        let occ = occluded_pair(offset, 0.0, sa.wi, sa.t_max, sb.wi, sb.t_max,
+                            frame.node_count);
+                        vis |= select(0u, 1u << (i - chunk), up_a && !occ.x)
+                            | select(0u, 2u << (i - chunk), up_b && !occ.y);
+                    } else if (sa.t_max >= 0.0) {
+                        n_shadow += 1u;
+                        let shadow = traverse(Ray(offset, sa.wi, 0.0, sa.t_max), true,
+                            frame.node_count);
+                        vis |= select(0u, 1u << (i - chunk), shadow.triangle == NO_HIT);
                     }
                 }
-                if (g.got == 0u) {
+                // The AO ray with the first chunk.
+                var ao_dir = false;
+                let ao = ao_direction(ao_u, t, b, n);
+                if (ao_on && chunk == 0u && dot(ao.xyz, ng) > 0.0) {
+                    let occl = traverse(Ray(offset, ao.xyz, 0.0, frame.ambient.w), true,
+                        frame.node_count);
+                    n_ao += 1u;
+                    if (occl.triangle == NO_HIT) {
+                        // Estimator of the ambient integral with pdf cos / pi: pi B / cos (for
+                        // a Lambertian surface exactly its albedo, added here; elsewhere the
+                        // cosine is kept above 0.05 against the variance of grazing samples).
+                        let ml = materials[mat_id];
+                        if (ml.kind == KIND_LAMBERT) {
+                            radiance = radiance + throughput * frame.ambient.xyz * ml.albedo.xyz;
+                        } else {
+                            ao_dir = true;
+                        }
+                    }
+                }
+                if (vis == 0u && !ao_dir) {
                     continue;
                 }
-                let f = shade_eval_pair(sh, g.wa, g.wb, PAIR_LIGHTS && g.got == 2u);
-                radiance = radiance + g.ea * f.a + g.eb * f.b;
+                let sh = make_shade(mat_id, n, t, b, uv, uv_scale, wo_world);
+                var rest = vis;
+                loop {
+                    // The next one or two directions of the mask, lights first, then AO's.
+                    var g = Gathered(0u, vec3f(0.0), vec3f(0.0), vec3f(0.0), vec3f(0.0));
+                    for (var k = 0u; k < group; k++) {
+                        if (rest != 0u) {
+                            let lt = lights[chunk + firstTrailingBit(rest)];
+                            rest &= rest - 1u;
+                            let ls = light_sample(lt, offset, ng);
+                            g = gather(g, ls.wi, throughput * lt.intensity.xyz / ls.d2);
+                        } else if (ao_dir) {
+                            ao_dir = false;
+                            let d = ao_direction(ao_u, t, b, n);
+                            g = gather(g, d.xyz,
+                                throughput * frame.ambient.xyz * (PI / max(d.w, 0.05)));
+                        }
+                    }
+                    if (g.got == 0u) {
+                        break;
+                    }
+                    n_evals += g.got;
+                    let f = shade_eval_pair(sh, g.wa, g.wb, PAIR_LIGHTS && g.got == 2u);
+                    radiance = radiance + g.ea * f.a + g.eb * f.b;
+                }
             }
         }
         // The record again after the light loop, rather than held across it.
