@@ -10,14 +10,15 @@
 //
 // Per pixel and frame: a jittered primary ray; at each hit one shadow ray per point light and
 // one ambient-occlusion ray (cosine-distributed, stratified over frames by a per-pixel rotated
-// R2 sequence), all traced before the hit's light-independent shading work (surface frame,
-// texel, view-side interpolation weights), which then is done once, so that it does not hold
-// registers during the traversals; the directions that reach the hit (a mask per chunk of 32
-// lights) are then shaded. With PAIR_LIGHTS two point lights' shadow rays are traced together
-// (`occluded_pair`; lights 0 and 1, 2 and 3, ...; the renderer sends the lights in
-// nearest-neighbour pairs), and the unoccluded directions are shaded two at a time, the AO
-// direction last (`shade_eval_pair`: an SPMM reads what depends on the texel and the view once
-// for both), else one at a time.
+// R2 sequence), and the light-independent shading work (surface frame, texel, view-side
+// interpolation weights) once. With PAIR_LIGHTS every shadow ray of a chunk of 32 lights is
+// traced first, two point lights' in one traversal (`occluded_pair`; lights 0 and 1, 2 and 3,
+// ...; the renderer sends the lights in nearest-neighbour pairs), with the AO ray, into a mask
+// of the directions that reach the hit; only then the light-independent work, so that it holds
+// no registers during the traversals; the directions of the mask are then shaded two at a time,
+// the AO direction last (`shade_eval_pair`: an SPMM reads what depends on the texel and the
+// view once for both). Without it the light-independent work comes first and each direction
+// is traced and shaded in turn.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 
@@ -322,19 +323,20 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         let ao_on = (frame.flags & FRAME_AO) != 0u
             && max(frame.ambient.x, max(frame.ambient.y, frame.ambient.z)) > 0.0;
         // Shading work only where something consumes it (no lights and no AO: none).
-        if (mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on)) {
+        let shaded = mat.kind != KIND_MIRROR && (frame.light_count > 0u || ao_on);
+        if (PAIR_LIGHTS && shaded) {
             // The point lights in chunks of LIGHT_CHUNK: first every shadow ray of the chunk
-            // (two point lights' in one traversal with PAIR_LIGHTS, `occluded_pair`), and the
-            // AO ray with the first chunk, into a mask of the directions that reach the hit;
-            // only then the hit's shading state (`make_shade`, not live during the traversals),
-            // and the directions of the mask shaded one or two at a time.
-            let group = select(1u, 2u, PAIR_LIGHTS);
+            // (two point lights' in one traversal, `occluded_pair`; an odd last one alone), and
+            // the AO ray with the first chunk, into a mask of the directions that reach the
+            // hit; only then the hit's shading state (`make_shade`, not live during the
+            // traversals), and the directions of the mask shaded two at a time.
+            let group = 2u;
             for (var chunk = 0u; chunk == 0u || chunk < frame.light_count; chunk += LIGHT_CHUNK) {
                 let end = min(chunk + LIGHT_CHUNK, frame.light_count);
                 var vis = 0u;
                 for (var i = chunk; i < end; i += group) {
                     let sa = light_sample(lights[i], offset, ng);
-                    if (PAIR_LIGHTS && i + 1u < end) {
+                    if (i + 1u < end) {
                         let sb = light_sample(lights[i + 1u], offset, ng);
                         let up_a = sa.t_max >= 0.0;
                         let up_b = sb.t_max >= 0.0;
@@ -394,9 +396,57 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                         break;
                     }
                     n_evals += g.got;
-                    let f = shade_eval_pair(sh, g.wa, g.wb, PAIR_LIGHTS && g.got == 2u);
+                    let f = shade_eval_pair(sh, g.wa, g.wb, g.got == 2u);
                     radiance = radiance + g.ea * f.a + g.eb * f.b;
                 }
+            }
+        }
+        if (!PAIR_LIGHTS && shaded) {
+            // One direction at a time: the hit's shading state first, then the point lights
+            // (each its shadow ray, then its shading), then the AO ray's. (Shadow rays first,
+            // as above, measured no faster here: BENCHMARKS.md.)
+            let sh = make_shade(mat_id, n, t, b, uv, uv_scale, wo_world);
+            let dirs = frame.light_count + select(0u, 1u, ao_on);
+            for (var i = 0u; i < dirs; i++) {
+                var wi: vec3f;
+                var e: vec3f;
+                if (i < frame.light_count) {
+                    let lt = lights[i];
+                    let ls = light_sample(lt, offset, ng);
+                    if (ls.t_max < 0.0) {
+                        continue;
+                    }
+                    wi = ls.wi;
+                    let shadow = traverse(Ray(offset, wi, 0.0, ls.t_max), true, frame.node_count);
+                    n_shadow += 1u;
+                    if (shadow.triangle != NO_HIT) {
+                        continue;
+                    }
+                    e = throughput * lt.intensity.xyz / ls.d2;
+                } else {
+                    let ao = ao_direction(ao_u, t, b, n);
+                    wi = ao.xyz;
+                    if (dot(wi, ng) <= 0.0) {
+                        continue;
+                    }
+                    let occl = traverse(Ray(offset, wi, 0.0, frame.ambient.w), true,
+                        frame.node_count);
+                    n_ao += 1u;
+                    if (occl.triangle != NO_HIT) {
+                        continue;
+                    }
+                    // The ambient estimator as above.
+                    let amb = throughput * frame.ambient.xyz;
+                    let ml = materials[sh.mat];
+                    if (ml.kind == KIND_LAMBERT) {
+                        radiance = radiance + amb * ml.albedo.xyz;
+                        continue;
+                    }
+                    e = amb * (PI / max(ao.w, 0.05));
+                }
+                n_evals += 1u;
+                let f = shade_eval_pair(sh, wi, wi, false);
+                radiance = radiance + e * f.a;
             }
         }
         // The record again after the light loop, rather than held across it.
