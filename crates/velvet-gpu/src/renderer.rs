@@ -76,12 +76,13 @@ pub fn pair_lights(lights: &[PointLight], centre: Vec3) -> bool {
     a.angle_between(b).to_degrees() <= PAIR_CLOSE_DEG
 }
 
-/// The order in which the frame kernel receives `lights` (which it shades in pairs 0 + 1, 2 +
-/// 3, ...): each light in turn, of those not yet placed, followed by the nearest other one
-/// (ties to the first in the list). Lights close together reach a hit from close directions,
-/// which often share the captured light directions of the residual's interpolation: an SPMM
-/// reads such a tap once for both lights of a pair, and their shadow rays take similar paths.
-/// The sum over the lights is the same in any order.
+/// The order in which the frame kernel receives `lights` (which it traces in pairs 0 + 1, 2 + 3,
+/// ..., and shades in pairs of the unoccluded ones in this order): each light in turn, of those
+/// not yet placed, followed by the nearest other one (ties to the first in the list). Lights
+/// close together reach a hit from close directions, which often share the captured light
+/// directions of the residual's interpolation: an SPMM reads such a tap once for both lights of
+/// a pair, and their shadow rays take similar paths. The sum over the lights is the same in any
+/// order.
 pub fn shading_order(lights: &[PointLight]) -> Vec<PointLight> {
     let mut left: Vec<PointLight> = lights.to_vec();
     let mut out = Vec::with_capacity(left.len());

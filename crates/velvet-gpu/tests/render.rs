@@ -586,9 +586,9 @@ fn lights_add_up_for(
     assert!(r.pair(), "{name}: 37 lights in pairs");
     let (all, sum, _) = each_light_alone(&mut r, &many);
     assert_sum(&format!("{name}, 37 lights"), &all, &sum);
-    // The AO direction is shaded after the lights, the second of a pair where their count is
-    // odd (five lights), or alone (four): lights with AO render as the lights without it plus
-    // AO without lights.
+    // The AO direction is shaded after the lights that reach a hit, the second of a pair where
+    // their count is odd, else alone (five and four lights; the fifth is below part of the
+    // plane's horizon): lights with AO render as the lights without it plus AO without lights.
     for count in [5, 4] {
         let mut render = |lights: &[PointLight], ambient: f32| {
             r.set_lights(lights);
@@ -645,8 +645,9 @@ fn assert_sum(name: &str, all: &[[f32; 3]], sum: &[[f32; 3]]) {
 
 /// Two point lights trace their shadow rays in one traversal (`occluded_pair`): in the Cornell
 /// box (Lambertian placeholders; its blocks cast shadows on the floor and walls) five lights,
-/// two pairs and one alone (a pair a centimetre apart, a pair across the box), render as the
-/// sum of each light alone.
+/// two pairs and one alone (a pair a centimetre apart, a pair across the box), and 35 lights
+/// (two visibility masks) render as the sum of each light alone; with AO, as the lights alone
+/// plus AO alone.
 #[test]
 fn shadowed_lights_add_up() {
     let Some(ctx) = context(&ContextOptions::default()) else { return };
@@ -671,4 +672,35 @@ fn shadowed_lights_add_up() {
     // sum is not of five everywhere-lit images.
     assert!(dark > all.len() / 20, "{dark} pixels left black by a light alone, over five");
     assert_sum("shadowed", &all, &sum);
+    // 35 lights, two visibility masks (the second of three lights), all over the box, so that
+    // the blocks shadow lights of both masks.
+    let many: Vec<PointLight> = (0..35)
+        .map(|i| {
+            let f = i as f32;
+            let color = Vec3::new(1.0, 0.4 + 0.015 * f, 0.9 - 0.02 * f);
+            let x = 0.1 + 0.8 * (0.618 * f).fract();
+            let z = 0.1 + 0.8 * (0.382 * f + 0.2).fract();
+            PointLight { intensity: 0.05, ..at(x, 0.3 + 0.6 * (0.271 * f).fract(), z, color) }
+        })
+        .collect();
+    r.set_lights(&many);
+    assert!(r.pair(), "35 lights in pairs");
+    let (all, sum, dark) = each_light_alone(&mut r, &many);
+    assert!(dark > 0, "some pixels left black by a light alone, over 35");
+    assert_sum("shadowed, 35 lights", &all, &sum);
+    // With AO over the Lambertian box (added where the AO ray is traced, with the first mask):
+    // the lights and AO render as the lights alone plus AO alone.
+    let mut render = |lights: &[PointLight], ambient: f32| {
+        r.set_lights(lights);
+        r.set_ambient(AmbientLight { color: Vec3::splat(ambient), ao_distance: 0.05 });
+        r.render(1, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let both = render(&many, 0.3);
+    let lit = render(&many, 0.0);
+    let ao = render(&[], 0.3);
+    assert!(ao.iter().flatten().any(|&v| v > 0.01), "AO lights the box");
+    let sum: Vec<[f32; 3]> =
+        lit.iter().zip(&ao).map(|(a, b)| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]).collect();
+    assert_sum("shadowed, 35 lights and AO", &both, &sum);
 }
