@@ -590,21 +590,31 @@ fn lights_add_up_for(
     // their count is odd, else alone (five and four lights; the fifth is below part of the
     // plane's horizon): lights with AO render as the lights without it plus AO without lights.
     for count in [5, 4] {
-        let mut render = |lights: &[PointLight], ambient: f32| {
-            r.set_lights(lights);
-            r.set_ambient(AmbientLight { color: Vec3::splat(ambient), ao_distance: 0.05 });
-            r.render(1, false).unwrap();
-            r.read_linear().unwrap()
-        };
-        let both = render(&lights[..count], 0.3);
-        let lit = render(&lights[..count], 0.0);
-        let ao = render(&[], 0.3);
-        let sum: Vec<[f32; 3]> =
-            lit.iter().zip(&ao).map(|(a, b)| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]).collect();
-        assert!(ao.iter().flatten().any(|&v| v > 0.01), "{name}: AO lights the plane");
+        let (both, sum) = with_and_without_ao(&mut r, &lights[..count], 0.05);
         assert_sum(&format!("{name}, {count} lights and AO"), &both, &sum);
     }
     r.set_ambient(AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 });
+}
+
+/// One frame of `r` with `lights` and AO (ambient 0.3, `ao_distance`), and the sum of one
+/// frame with the lights alone and one with AO alone (asserted to light something).
+fn with_and_without_ao(
+    r: &mut Renderer,
+    lights: &[PointLight],
+    ao_distance: f32,
+) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+    let mut render = |lights: &[PointLight], ambient: f32| {
+        r.set_lights(lights);
+        r.set_ambient(AmbientLight { color: Vec3::splat(ambient), ao_distance });
+        r.render(1, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let both = render(lights, 0.3);
+    let lit = render(lights, 0.0);
+    let ao = render(&[], 0.3);
+    assert!(ao.iter().flatten().any(|&v| v > 0.01), "AO alone lights something");
+    let sum = lit.iter().zip(&ao).map(|(a, b)| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]).collect();
+    (both, sum)
 }
 
 /// One frame of `r` with all of `lights`, the sum of its frames with each light alone, and the
@@ -690,17 +700,6 @@ fn shadowed_lights_add_up() {
     assert_sum("shadowed, 35 lights", &all, &sum);
     // With AO over the Lambertian box (added where the AO ray is traced, with the first mask):
     // the lights and AO render as the lights alone plus AO alone.
-    let mut render = |lights: &[PointLight], ambient: f32| {
-        r.set_lights(lights);
-        r.set_ambient(AmbientLight { color: Vec3::splat(ambient), ao_distance: 0.05 });
-        r.render(1, false).unwrap();
-        r.read_linear().unwrap()
-    };
-    let both = render(&many, 0.3);
-    let lit = render(&many, 0.0);
-    let ao = render(&[], 0.3);
-    assert!(ao.iter().flatten().any(|&v| v > 0.01), "AO lights the box");
-    let sum: Vec<[f32; 3]> =
-        lit.iter().zip(&ao).map(|(a, b)| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]).collect();
+    let (both, sum) = with_and_without_ao(&mut r, &many, 0.05);
     assert_sum("shadowed, 35 lights and AO", &both, &sum);
 }

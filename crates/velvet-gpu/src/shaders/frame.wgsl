@@ -352,22 +352,25 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                         vis |= select(0u, 1u << (i - chunk), shadow.triangle == NO_HIT);
                     }
                 }
-                // The AO ray with the first chunk.
+                // The AO ray with the first chunk (its direction computed again where shaded).
                 var ao_dir = false;
-                let ao = ao_direction(ao_u, t, b, n);
-                if (ao_on && chunk == 0u && dot(ao.xyz, ng) > 0.0) {
-                    let occl = traverse(Ray(offset, ao.xyz, 0.0, frame.ambient.w), true,
-                        frame.node_count);
-                    n_ao += 1u;
-                    if (occl.triangle == NO_HIT) {
+                if (ao_on && chunk == 0u) {
+                    let ao = ao_direction(ao_u, t, b, n);
+                    if (dot(ao.xyz, ng) > 0.0) {
+                        let occl = traverse(Ray(offset, ao.xyz, 0.0, frame.ambient.w), true,
+                            frame.node_count);
+                        n_ao += 1u;
                         // Estimator of the ambient integral with pdf cos / pi: pi B / cos (for
                         // a Lambertian surface exactly its albedo, added here; elsewhere the
                         // cosine is kept above 0.05 against the variance of grazing samples).
-                        let ml = materials[mat_id];
-                        if (ml.kind == KIND_LAMBERT) {
-                            radiance = radiance + throughput * frame.ambient.xyz * ml.albedo.xyz;
-                        } else {
-                            ao_dir = true;
+                        if (occl.triangle == NO_HIT) {
+                            let ml = materials[mat_id];
+                            if (ml.kind == KIND_LAMBERT) {
+                                radiance = radiance
+                                    + throughput * frame.ambient.xyz * ml.albedo.xyz;
+                            } else {
+                                ao_dir = true;
+                            }
                         }
                     }
                 }

@@ -11,9 +11,9 @@
 // the texel and the view only (each lobe's index, weight and record and the view direction in
 // its frame, the light table's header, the scalar layout's coefficient codes and scales) is
 // read once for both, and so is a residual tap the two directions share. `spmm_eval_hit` is
-// one direction alone. The frame kernel (its lights and AO ray) and the test kernel go through these; both
-// modules declare the pipeline constant PAIR_LIGHTS (whether `spmm_eval_pair` is ever called
-// with two directions), which picks the scalar layout's code sums.
+// one direction alone. The frame kernel (its lights and AO ray) and the test kernel go through
+// these; both modules declare the pipeline constant PAIR_LIGHTS (whether `spmm_eval_pair` is
+// ever called with two directions), which picks the scalar layout's code sums.
 
 // Residual components: all of them.
 const ALL_COMPONENTS: u32 = 0xffffffffu;
