@@ -593,7 +593,6 @@ fn lights_add_up_for(
         let (both, sum) = with_and_without_ao(&mut r, &lights[..count], 0.05);
         assert_sum(&format!("{name}, {count} lights and AO"), &both, &sum);
     }
-    r.set_ambient(AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 });
 }
 
 /// One frame of `r` with `lights` and AO (ambient 0.3, `ao_distance`), and the sum of one
