@@ -97,6 +97,10 @@ pub struct Specialization {
     /// `PAIR_LIGHTS` of the frame kernel (`frame.wgsl`; `None` for the other kernels): shade
     /// the incoming directions two at a time.
     pub pair_lights: Option<bool>,
+    /// `FOLD_LIGHTS` of the frame kernel (with `pair_lights`; `None` for the other kernels):
+    /// the lights and the ambient light share a colour, so an SPMM's scalar residual is summed
+    /// over a hit's directions before its colours weight it.
+    pub fold_lights: Option<bool>,
 }
 
 impl Specialization {
@@ -109,6 +113,7 @@ impl Specialization {
             wide_components: false,
             scalar_components: 0,
             pair_lights: None,
+            fold_lights: None,
         };
         for m in materials {
             s.kinds |= 1 << m.kind.min(31);
@@ -136,6 +141,9 @@ impl Specialization {
         ];
         if let Some(pair) = self.pair_lights {
             c.push(("PAIR_LIGHTS", if pair { 1.0 } else { 0.0 }));
+        }
+        if let Some(fold) = self.fold_lights {
+            c.push(("FOLD_LIGHTS", if fold { 1.0 } else { 0.0 }));
         }
         c
     }

@@ -288,7 +288,8 @@ pub struct GpuMaterial {
 pub struct GpuLight {
     /// Position, metres; w unused.
     pub position: [f32; 4],
-    /// Radiant intensity per channel, W/sr; w unused.
+    /// Radiant intensity per channel, W/sr; w = its largest channel (where the lights share a
+    /// colour, the multiple of the frame's tint, [`GpuFrame::tint_r`] to `tint_b`, it is).
     pub intensity: [f32; 4],
 }
 
@@ -305,7 +306,8 @@ pub struct GpuFrame {
     pub origin: [f32; 4],
     /// Unit view direction; w = width / height.
     pub forward: [f32; 4],
-    /// Unit image-right direction; w unused.
+    /// Unit image-right direction; w = the ambient radiance's largest channel (where it shares
+    /// the lights' colour, the multiple of the tint, `tint_r` to `tint_b`, it is).
     pub right: [f32; 4],
     /// Unit image-up direction; w = ray offset along the geometric normal, metres.
     pub up: [f32; 4],
@@ -326,9 +328,12 @@ pub struct GpuFrame {
     pub node_count: u32,
     /// Random seed of the image.
     pub seed: u32,
-    pub _pad0: u32,
-    pub _pad1: u32,
-    pub _pad2: u32,
+    /// The colour the lights and the ambient light share, largest channel 1, where they share
+    /// one (the frame kernel built with `FOLD_LIGHTS`; [`crate::renderer::shared_colour`]):
+    /// red, green, blue.
+    pub tint_r: f32,
+    pub tint_g: f32,
+    pub tint_b: f32,
 }
 
 /// Ray and evaluation counts of one frame (32 bytes; WGSL `RayCounters` in `frame.wgsl`),

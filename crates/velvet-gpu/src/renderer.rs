@@ -104,10 +104,49 @@ pub fn shading_order(lights: &[PointLight]) -> Vec<PointLight> {
     out
 }
 
+/// Largest-channel tolerance, relative, within which a colour is a multiple of another
+/// ([`shared_colour`]): float rounding of the colours themselves.
+pub const SHARED_COLOUR_TOLERANCE: f32 = 1e-6;
+
+/// The colour that every one of `colours` (radiant intensities, radiances; each channel >= 0)
+/// is a multiple of, largest channel 1, if there is one: each colour is then its largest
+/// channel times it, to within [`SHARED_COLOUR_TOLERANCE`] of that channel (black is a multiple
+/// of any colour; all black gives white). With the lights and the ambient light sharing a
+/// colour, the frame kernel sums an SPMM's scalar-layout residual over a hit's directions, each
+/// weighted by its scalar, and weights the sum by the texel's colours once (`FOLD_LIGHTS`):
+/// the same sum, fewer operations.
+pub fn shared_colour(colours: &[Vec3]) -> Option<Vec3> {
+    let tint =
+        colours.iter().find(|c| c.max_element() > 0.0).map_or(Vec3::ONE, |c| *c / c.max_element());
+    colours
+        .iter()
+        .all(|c| {
+            let s = c.max_element();
+            (*c - s * tint).abs().max_element() <= SHARED_COLOUR_TOLERANCE * s
+        })
+        .then_some(tint)
+}
+
+/// The colours [`shared_colour`] is asked about for `lights` and `ambient`: the lights' radiant
+/// intensities, and the ambient radiance.
+fn light_colours(lights: &[PointLight], ambient: AmbientLight) -> Vec<Vec3> {
+    lights.iter().map(PointLight::radiant_intensity).chain([ambient.color]).collect()
+}
+
 /// The frame kernel's pipeline constants for `materials`, shading the lights in pairs where
-/// `pair` ([`pair_lights`]).
-fn frame_specialization(materials: &[GpuMaterial], split: HeapSplit, pair: bool) -> Specialization {
-    Specialization { pair_lights: Some(pair), ..Specialization::of(materials, split) }
+/// `pair` ([`pair_lights`]), and summing the residual over them where they also share a colour
+/// (`shared`, [`shared_colour`]).
+fn frame_specialization(
+    materials: &[GpuMaterial],
+    split: HeapSplit,
+    pair: bool,
+    shared: bool,
+) -> Specialization {
+    Specialization {
+        pair_lights: Some(pair),
+        fold_lights: Some(pair && shared),
+        ..Specialization::of(materials, split)
+    }
 }
 
 /// The frame kernel (`trace_frame`) compiled with `spec`; `layouts` are the heap, scene and
@@ -289,7 +328,12 @@ impl Renderer {
         let frame_pipeline = frame_pipeline(
             d,
             [&heap_layout, &scene_layout, &accum_layout],
-            frame_specialization(&packed.materials, heap.split(), pair_lights(lights, centre)),
+            frame_specialization(
+                &packed.materials,
+                heap.split(),
+                pair_lights(lights, centre),
+                shared_colour(&light_colours(lights, ambient)).is_some(),
+            ),
         );
         let tonemap_pipeline = compute_pipeline(
             d,
@@ -420,7 +464,10 @@ impl Renderer {
             .iter()
             .map(|l| GpuLight {
                 position: l.position.extend(1.0).to_array(),
-                intensity: l.radiant_intensity().extend(0.0).to_array(),
+                intensity: {
+                    let i = l.radiant_intensity();
+                    i.extend(i.max_element()).to_array()
+                },
             })
             .collect();
         storage_buffer(d, "velvet lights", bytemuck::cast_slice(&l))
@@ -603,7 +650,11 @@ impl Renderer {
 
     /// Changes the ambient light; restarts.
     pub fn set_ambient(&mut self, ambient: AmbientLight) {
+        let before = self.specialization();
         self.ambient = ambient;
+        if self.specialization() != before {
+            self.rebuild_frame_pipeline();
+        }
         self.restart();
     }
 
@@ -642,7 +693,17 @@ impl Renderer {
     /// The pipeline constants the frame kernel is compiled with for the current materials and
     /// lights.
     pub fn specialization(&self) -> Specialization {
-        frame_specialization(&self.packed.materials, self.heap.split(), self.pair())
+        frame_specialization(&self.packed.materials, self.heap.split(), self.pair(), self.shared())
+    }
+
+    /// Whether the current lights and ambient light share a colour ([`shared_colour`]).
+    fn shared(&self) -> bool {
+        self.tint().is_some()
+    }
+
+    /// The colour the current lights and ambient light share ([`shared_colour`]).
+    fn tint(&self) -> Option<Vec3> {
+        shared_colour(&light_colours(&self.lights, self.ambient))
     }
 
     /// Whether the frame kernel shades the current lights in pairs ([`pair_lights`]).
@@ -672,7 +733,9 @@ impl Renderer {
         let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
         let before = self.specialization();
-        let rebuild = frame_specialization(&packed.materials, heap.split(), self.pair()) != before;
+        let rebuild =
+            frame_specialization(&packed.materials, heap.split(), self.pair(), self.shared())
+                != before;
         self.materials_buf = storage_buffer(
             &self.device,
             "velvet materials",
@@ -774,10 +837,11 @@ impl Renderer {
         if self.opts.jitter {
             flags |= FRAME_JITTER;
         }
+        let tint = self.tint().unwrap_or(Vec3::ONE);
         GpuFrame {
             origin: ext(f.origin, f.tan_half_fov_y),
             forward: ext(f.forward, f.aspect),
-            right: ext(f.right, 0.0),
+            right: ext(f.right, self.ambient.color.max_element()),
             up: ext(f.up, self.ray_offset),
             ambient: ext(self.ambient.color, self.ambient.ao_distance),
             width: s.width,
@@ -789,7 +853,9 @@ impl Renderer {
             components: s.residual_components.unwrap_or(ALL_COMPONENTS),
             node_count: self.node_count,
             seed: self.opts.seed,
-            ..Default::default()
+            tint_r: tint.x,
+            tint_g: tint.y,
+            tint_b: tint.z,
         }
     }
 
@@ -1040,6 +1106,29 @@ mod tests {
 
     fn at(x: f32) -> PointLight {
         PointLight { position: Vec3::new(x, 1.0, 0.0), color: Vec3::ONE, intensity: x + 1.0 }
+    }
+
+    #[test]
+    fn shared_colour_is_the_colour_every_one_is_a_multiple_of() {
+        let tint = Vec3::new(1.0, 0.5, 0.25);
+        let got = shared_colour(&[Vec3::ZERO, 2.0 * tint, 0.3 * tint, Vec3::ZERO]);
+        assert_eq!(got, Some(tint));
+        // White by default; black is a multiple of anything.
+        assert_eq!(shared_colour(&[]), Some(Vec3::ONE));
+        assert_eq!(shared_colour(&[Vec3::ZERO, Vec3::ZERO]), Some(Vec3::ONE));
+        assert_eq!(shared_colour(&[Vec3::splat(0.12), Vec3::splat(0.04)]), Some(Vec3::ONE));
+        // A channel off by more than the tolerance of the largest, or another hue: none.
+        let off = 2.0 * tint + Vec3::new(0.0, 0.0, 4.0 * SHARED_COLOUR_TOLERANCE);
+        assert_eq!(shared_colour(&[tint, off]), None);
+        let near = 2.0 * tint + Vec3::new(0.0, 0.0, 0.5 * SHARED_COLOUR_TOLERANCE);
+        assert_eq!(shared_colour(&[tint, near]), Some(tint));
+        assert_eq!(shared_colour(&[tint, Vec3::new(0.25, 0.5, 1.0)]), None);
+        // The ambient light counts like the lights.
+        let white = [at(0.0), at(1.0)];
+        let grey = AmbientLight { color: Vec3::splat(0.03), ao_distance: 0.1 };
+        assert!(shared_colour(&light_colours(&white, grey)).is_some());
+        let blue = AmbientLight { color: Vec3::new(0.0, 0.0, 0.1), ..grey };
+        assert!(shared_colour(&light_colours(&white, blue)).is_none());
     }
 
     #[test]

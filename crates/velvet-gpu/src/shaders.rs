@@ -120,8 +120,8 @@ mod tests {
             ambient => "ambient", width => "width", height => "height",
             frame_index => "frame_index", light_count => "light_count",
             specular_depth => "specular_depth", flags => "flags", components => "components",
-            node_count => "node_count", seed => "seed", _pad0 => "pad0", _pad1 => "pad1",
-            _pad2 => "pad2",
+            node_count => "node_count", seed => "seed", tint_r => "tint_r", tint_g => "tint_g",
+            tint_b => "tint_b",
         ]);
         use velvet_scene::{GpuBvhNode, GpuTriangle, GpuVertex};
         check_layout!(&frame, "Triangle", GpuTriangle, [

@@ -509,7 +509,10 @@ fn slots_bound_to_one_spmm_share_its_data_and_are_edited_apart() {
 /// Lights are shaded two at a time (an SPMM reads what depends on the texel and the view once
 /// for both): five lights (two pairs and one alone), two close lights (a pair), and 37 lights
 /// (two visibility masks) render as the sum of each light alone, for RGB and for scalar
-/// residual components; with AO, as the lights alone plus AO alone.
+/// residual components; with AO, as the lights alone plus AO alone. Both with lights of
+/// different colours and with lights (and an ambient light) of one colour, whose scalar
+/// residual is summed over a hit's directions before the texel's colours weight it
+/// (`FOLD_LIGHTS`).
 #[test]
 fn lights_add_up() {
     use velvet_spmm::model::BasisPrecision;
@@ -584,33 +587,53 @@ fn lights_add_up_for(
         .collect();
     r.set_lights(&many);
     assert!(r.pair(), "{name}: 37 lights in pairs");
+    assert_eq!(r.specialization().fold_lights, Some(false), "{name}: colours differ");
     let (all, sum, _) = each_light_alone(&mut r, &many);
     assert_sum(&format!("{name}, 37 lights"), &all, &sum);
     // The AO direction is shaded after the lights that reach a hit, the second of a pair where
     // their count is odd, else alone (five and four lights; the fifth is below part of the
     // plane's horizon): lights with AO render as the lights without it plus AO without lights.
     for count in [5, 4] {
-        let (both, sum) = with_and_without_ao(&mut r, &lights[..count], 0.05);
+        let (both, sum) = with_and_without_ao(&mut r, &lights[..count], 0.05, Vec3::splat(0.3));
         assert_sum(&format!("{name}, {count} lights and AO"), &both, &sum);
+    }
+    // The same lights in one colour, at different intensities; the AO's ambient light in it too.
+    let tint = Vec3::new(1.0, 0.7, 0.4);
+    let one_colour = |ls: &[PointLight]| -> Vec<PointLight> {
+        let scale = |i: usize| 0.5 + 0.3 * (i % 4) as f32;
+        ls.iter().enumerate().map(|(i, l)| PointLight { color: tint * scale(i), ..*l }).collect()
+    };
+    r.set_ambient(AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 });
+    for (ls, label) in [(one_colour(&lights), "5"), (one_colour(&many), "37")] {
+        r.set_lights(&ls);
+        assert_eq!(r.specialization().fold_lights, Some(true), "{name}: one colour");
+        let (all, sum, _) = each_light_alone(&mut r, &ls);
+        assert_sum(&format!("{name}, {label} lights of one colour"), &all, &sum);
+    }
+    for count in [5, 4] {
+        let ls = one_colour(&lights[..count]);
+        let (both, sum) = with_and_without_ao(&mut r, &ls, 0.05, 0.3 * tint);
+        assert_sum(&format!("{name}, {count} lights of one colour and AO"), &both, &sum);
     }
 }
 
-/// One frame of `r` with `lights` and AO (ambient 0.3, `ao_distance`), and the sum of one
-/// frame with the lights alone and one with AO alone (asserted to light something).
+/// One frame of `r` with `lights` and AO (ambient radiance `ambient`, `ao_distance`), and the
+/// sum of one frame with the lights alone and one with AO alone (asserted to light something).
 fn with_and_without_ao(
     r: &mut Renderer,
     lights: &[PointLight],
     ao_distance: f32,
+    ambient: Vec3,
 ) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
-    let mut render = |lights: &[PointLight], ambient: f32| {
+    let mut render = |lights: &[PointLight], color: Vec3| {
         r.set_lights(lights);
-        r.set_ambient(AmbientLight { color: Vec3::splat(ambient), ao_distance });
+        r.set_ambient(AmbientLight { color, ao_distance });
         r.render(1, false).unwrap();
         r.read_linear().unwrap()
     };
-    let both = render(lights, 0.3);
-    let lit = render(lights, 0.0);
-    let ao = render(&[], 0.3);
+    let both = render(lights, ambient);
+    let lit = render(lights, Vec3::ZERO);
+    let ao = render(&[], ambient);
     assert!(ao.iter().flatten().any(|&v| v > 0.01), "AO alone lights something");
     let sum = lit.iter().zip(&ao).map(|(a, b)| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]).collect();
     (both, sum)
@@ -699,6 +722,6 @@ fn shadowed_lights_add_up() {
     assert_sum("shadowed, 35 lights", &all, &sum);
     // With AO over the Lambertian box (added where the AO ray is traced, with the first mask):
     // the lights and AO render as the lights alone plus AO alone.
-    let (both, sum) = with_and_without_ao(&mut r, &many, 0.05);
+    let (both, sum) = with_and_without_ao(&mut r, &many, 0.05, Vec3::splat(0.3));
     assert_sum("shadowed, 35 lights and AO", &both, &sum);
 }

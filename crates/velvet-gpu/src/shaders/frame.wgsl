@@ -17,14 +17,17 @@
 // of the directions that reach the hit; only then the light-independent work, so that it holds
 // no registers during the traversals; the directions of the mask are then shaded two at a time,
 // the AO direction last (`shade_eval_pair`: an SPMM reads what depends on the texel and the
-// view once for both). Without it the light-independent work comes first and each direction
+// view once for both). Where the lights and the ambient light share a colour (FOLD_LIGHTS), an
+// SPMM's scalar-layout residual is not evaluated per direction: its code sums, each direction's
+// weighted by its irradiance over that colour, are summed over the chunk's directions and
+// weighted by the texel's coefficients once. Without it the light-independent work comes first and each direction
 // is traced and shaded in turn.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 
 struct Light {
     position: vec4f,   // metres; w unused
-    intensity: vec4f,  // radiant intensity per channel, W/sr; w unused
+    intensity: vec4f,  // radiant intensity per channel, W/sr; w = its largest channel
 }
 
 const FRAME_AO: u32 = 1u;
@@ -34,7 +37,7 @@ const NO_HIT: u32 = 0xffffffffu;
 struct FrameUniform {
     origin: vec4f,     // camera position; w = tan(fov_y / 2)
     forward: vec4f,    // w = width / height
-    right: vec4f,      // w unused
+    right: vec4f,      // w = the ambient radiance's largest channel
     up: vec4f,         // w = ray offset, metres
     ambient: vec4f,    // ambient radiance (rgb); w = AO distance, metres
     width: u32,
@@ -46,14 +49,18 @@ struct FrameUniform {
     components: u32,   // residual component limit (ALL_COMPONENTS for all)
     node_count: u32,
     seed: u32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
+    tint_r: f32,       // with FOLD_LIGHTS the colour every light and the ambient light share,
+    tint_g: f32,       // largest channel 1: their radiant intensity and radiance are
+    tint_b: f32,       // `intensity.w` and `right.w` times it
 }
 
 override COUNT_RAYS: bool = false;
 // Shade the incoming directions two at a time (`renderer::PAIR_LIGHTS_FROM`).
 override PAIR_LIGHTS: bool = true;
+// With PAIR_LIGHTS: the lights (and the ambient light) share a colour (`renderer::shared_colour`),
+// so an SPMM's scalar-layout residual is summed over the hit's directions before the texel's
+// colours weight it (`spmm_eval_pair_fold`), once per chunk of lights instead of per pair.
+override FOLD_LIGHTS: bool = false;
 // Point lights per visibility mask (bits of a u32).
 const LIGHT_CHUNK: u32 = 32u;
 
@@ -206,19 +213,24 @@ struct Gathered {
     got: u32,
     wa: vec3f,
     ea: vec3f,
+    xa: f32,
     wb: vec3f,
     eb: vec3f,
+    xb: f32,
 }
 
-// `g` with direction `wi` of factor `e` added.
-fn gather(g: Gathered, wi: vec3f, e: vec3f) -> Gathered {
+// `g` with direction `wi` of factor `e` added, `x` its factor over the throughput times the
+// shared colour (FOLD_LIGHTS).
+fn gather(g: Gathered, wi: vec3f, e: vec3f, x: f32) -> Gathered {
     var o = g;
     if (g.got == 0u) {
         o.wa = wi;
         o.ea = e;
+        o.xa = x;
     } else {
         o.wb = wi;
         o.eb = e;
+        o.xb = x;
     }
     o.got = g.got + 1u;
     return o;
@@ -226,8 +238,9 @@ fn gather(g: Gathered, wi: vec3f, e: vec3f) -> Gathered {
 
 // "Reflectance times cosine" of the hit for light directions `wia_world` and, where `two`,
 // `wib_world` (unit; `b` = 0 otherwise). An SPMM evaluates both at once (`spmm_eval_pair`);
-// a direction below the surface gives 0.
-fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool) -> SpmmPair {
+// a direction below the surface gives 0. With FOLD_LIGHTS an SPMM's scalar residual is left
+// out and its code sums, times `xa` and `xb`, added to `acc` (`spmm_eval_pair_fold`).
+fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool, xa: f32, xb: f32, acc: ptr<function, ScalarSums>) -> SpmmPair {
     let wia = vec3f(dot(wia_world, sh.x), dot(wia_world, sh.y), dot(wia_world, sh.n));
     let wib = vec3f(dot(wib_world, sh.x), dot(wib_world, sh.y), dot(wib_world, sh.n));
     let m = materials[sh.mat];
@@ -238,8 +251,14 @@ fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool) -> 
             return SpmmPair(vec3f(0.0), vec3f(0.0));
         }
         // One direction below: the other alone, in `a`, then where it belongs.
-        let r = spmm_eval_pair(m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
-            frame.components, a_up && b_up);
+        var r: SpmmPair;
+        if (FOLD_LIGHTS) {
+            r = spmm_eval_pair_fold(m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
+                frame.components, a_up && b_up, select(xb, xa, a_up), xb, acc);
+        } else {
+            r = spmm_eval_pair(m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
+                frame.components, a_up && b_up);
+        }
         if (a_up) {
             return r;
         }
@@ -379,28 +398,40 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                 }
                 let sh = make_shade(mat_id, n, t, b, uv, uv_scale, wo_world);
                 var rest = vis;
+                var acc: ScalarSums;
                 loop {
                     // The next one or two directions of the mask, lights first, then AO's.
-                    var g = Gathered(0u, vec3f(0.0), vec3f(0.0), vec3f(0.0), vec3f(0.0));
+                    var g = Gathered(0u, vec3f(0.0), vec3f(0.0), 0.0, vec3f(0.0), vec3f(0.0),
+                        0.0);
                     for (var k = 0u; k < group; k++) {
                         if (rest != 0u) {
                             let lt = lights[chunk + firstTrailingBit(rest)];
                             rest &= rest - 1u;
                             let ls = light_sample(lt, offset, ng);
-                            g = gather(g, ls.wi, throughput * lt.intensity.xyz / ls.d2);
+                            g = gather(g, ls.wi, throughput * lt.intensity.xyz / ls.d2,
+                                lt.intensity.w / ls.d2);
                         } else if (ao_dir) {
                             ao_dir = false;
                             let d = ao_direction(ao_u, t, b, n);
-                            g = gather(g, d.xyz,
-                                throughput * frame.ambient.xyz * (PI / max(d.w, 0.05)));
+                            let ae = PI / max(d.w, 0.05);
+                            g = gather(g, d.xyz, throughput * frame.ambient.xyz * ae,
+                                frame.right.w * ae);
                         }
                     }
                     if (g.got == 0u) {
                         break;
                     }
                     n_evals += g.got;
-                    let f = shade_eval_pair(sh, g.wa, g.wb, g.got == 2u);
+                    let f = shade_eval_pair(sh, g.wa, g.wb, g.got == 2u, g.xa, g.xb, &acc);
                     radiance = radiance + g.ea * f.a + g.eb * f.b;
+                }
+                if (FOLD_LIGHTS) {
+                    let ms = materials[mat_id];
+                    if (spmm_folds(ms)) {
+                        let tint = vec3f(frame.tint_r, frame.tint_g, frame.tint_b);
+                        radiance = radiance + throughput * tint
+                            * spmm_fold_residual(ms, sh.spmm, acc, frame.components);
+                    }
                 }
             }
         }
@@ -448,7 +479,8 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                     e = amb * (PI / max(ao.w, 0.05));
                 }
                 n_evals += 1u;
-                let f = shade_eval_pair(sh, wi, wi, false);
+                var unused: ScalarSums;
+                let f = shade_eval_pair(sh, wi, wi, false, 0.0, 0.0, &unused);
                 radiance = radiance + e * f.a;
             }
         }

@@ -708,6 +708,111 @@ fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_
     return out;
 }
 
+// Scalar-layout residuals summed over a hit's light directions before the texel's colours
+// (the frame kernel's FOLD_LIGHTS, where every direction's irradiance is one colour times a
+// scalar): the residual is linear in the code sums, and the code sums are linear in the taps'
+// weights, so the sum over directions of (scalar x residual) is one `scalar_combine` of the
+// directions' code sums, each weighted by its scalar. `acc` holds the sums between the
+// directions; `spmm_fold_residual` turns them into the residual once per hit.
+
+// `acc` plus `xa` times the code sums of light direction `lwa` and, where `two`, `xb` times
+// those of `lwb`, each tap that the two share read once (as `scalar_sums_pair`, one set of
+// sums); a tap of weight 0 is skipped.
+fn scalar_sums_fold(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, xa: f32, xb: f32, kk: u32, two: bool, acc: ScalarSums) -> ScalarSums {
+    let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
+    let per_pair = scalar_pair_words(m);
+    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
+    let into_a = vec3<u32>(
+        first_slot(lwa.ids, lwb.ids.x),
+        first_slot(lwa.ids, lwb.ids.y),
+        first_slot(lwa.ids, lwb.ids.z),
+    );
+    var s = acc;
+    for (var lb = 0u; lb < 3u; lb++) {
+        var wl = xa * lwa.w[lb];
+        if (two) {
+            wl += xb * (select(0.0, lwb.w.x, into_a.x == lb) + select(0.0, lwb.w.y, into_a.y == lb)
+                + select(0.0, lwb.w.z, into_a.z == lb));
+        }
+        let light = lwa.ids[lb];
+        for (var va = 0u; va < 3u; va++) {
+            let x = h.vw.w[va] * wl;
+            if (x == 0.0) {
+                continue;
+            }
+            s = tap_fma(s, cluster_base + (h.vw.ids[va] * m.n_lights + light) * per_pair, x, kk,
+                square);
+        }
+    }
+    if (two) {
+        for (var lb = 0u; lb < 3u; lb++) {
+            if (into_a[lb] != 3u) {
+                continue;
+            }
+            let wl = xb * lwb.w[lb];
+            let light = lwb.ids[lb];
+            for (var va = 0u; va < 3u; va++) {
+                let x = h.vw.w[va] * wl;
+                if (x == 0.0) {
+                    continue;
+                }
+                s = tap_fma(s, cluster_base + (h.vw.ids[va] * m.n_lights + light) * per_pair, x,
+                    kk, square);
+            }
+        }
+    }
+    return s;
+}
+
+// Whether `spmm_eval_pair_fold` sums material `m`'s residual into its `acc` (a scalar layout
+// read in 16-byte loads, residual on) rather than returning it.
+fn spmm_folds(m: Material) -> bool {
+    return (BASIS_FORMATS & 8u) != 0u && (MATERIAL_KINDS & (1u << KIND_SPMM)) != 0u
+        && m.kind == KIND_SPMM
+        && (m.flags & MAT_RESIDUAL_SCALAR) != 0u && (m.flags & MAT_RESIDUAL_OFF) == 0u
+        && !(SCALAR_COMPONENTS > SCALAR_FAST_COMPONENTS && m.components > SCALAR_FAST_COMPONENTS);
+}
+
+// As `spmm_eval_pair`, but where `spmm_folds(m)` the residual is not in the result: its code
+// sums, times `xa` (and `xb` for `wib` where `two`), are added to `acc` instead. Other
+// residual layouts are in the result as in `spmm_eval_pair` (and never read the pair's sums).
+fn spmm_eval_pair_fold(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool, xa: f32, xb: f32, acc: ptr<function, ScalarSums>) -> SpmmPair {
+    var out = spmm_analytic_pair(m, h, wia, wib, wo, two);
+    if ((m.flags & MAT_RESIDUAL_OFF) != 0u) {
+        return out;
+    }
+    let lt = load_table(m.light_table);
+    let lwa = dir_weights_t(lt, wia);
+    var lwb = lwa;
+    if (two) {
+        lwb = dir_weights_t(lt, wib);
+    }
+    if (spmm_folds(m)) {
+        *acc = scalar_sums_fold(m, h, lwa, lwb, xa, xb, min(k_limit, m.components), two, *acc);
+        return out;
+    }
+    if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
+        let kk = min(k_limit, m.components);
+        out.a += scalar_bytewise(m, h, lwa, kk);
+        if (two) {
+            out.b += scalar_bytewise(m, h, lwb, kk);
+        }
+        return out;
+    }
+    out.a += spmm_residual(m, h, lwa, k_limit);
+    if (two) {
+        out.b += spmm_residual(m, h, lwb, k_limit);
+    }
+    return out;
+}
+
+// The residual of the code sums `acc` that `spmm_eval_pair_fold` summed at a hit of material
+// `m` (where `spmm_folds(m)`), first `k_limit` components.
+fn spmm_fold_residual(m: Material, h: SpmmHit, acc: ScalarSums, k_limit: u32) -> vec3f {
+    var none: ScalarSums;
+    return scalar_combine(m, h, acc, none, min(k_limit, m.components), false).a;
+}
+
 // An SPMM at (wi, wo), one light direction alone.
 fn spmm_eval_hit(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f, k_limit: u32) -> vec3f {
     if (wi.z <= 0.0 || wo.z <= 0.0) {
