@@ -166,6 +166,11 @@ fn frame_pipeline(
     )
 }
 
+/// Frame pipelines a renderer keeps (one per specialization: the material paths, the heap's
+/// split, lights in pairs or not, one colour or not), so that switching between a few scenes'
+/// worth of lights or materials compiles each kernel once.
+const FRAME_PIPELINES_KEPT: usize = 6;
+
 /// Renderer options that are not scene settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RendererOptions {
@@ -220,6 +225,11 @@ pub struct Renderer {
     accum_layout: wgpu::BindGroupLayout,
     tonemap_layout: wgpu::BindGroupLayout,
     frame_pipeline: wgpu::ComputePipeline,
+    /// Frame pipelines built before, most recent last (at most [`FRAME_PIPELINES_KEPT`]), so
+    /// that going back to earlier lights or materials does not compile the kernel again.
+    frame_pipelines: Vec<(Specialization, wgpu::ComputePipeline)>,
+    /// Frame pipelines compiled so far.
+    frame_pipelines_compiled: usize,
     count_pipeline: Option<wgpu::ComputePipeline>,
     counters: wgpu::Buffer,
     tonemap_pipeline: wgpu::ComputePipeline,
@@ -325,16 +335,13 @@ impl Renderer {
         let materials_buf =
             storage_buffer(d, "velvet materials", bytemuck::cast_slice(&packed.materials));
         let heap_group = heap_bind_group(d, &heap_layout, &heap, &materials_buf);
-        let frame_pipeline = frame_pipeline(
-            d,
-            [&heap_layout, &scene_layout, &accum_layout],
-            frame_specialization(
-                &packed.materials,
-                heap.split(),
-                pair_lights(lights, centre),
-                shared_colour(&light_colours(lights, ambient)).is_some(),
-            ),
+        let spec = frame_specialization(
+            &packed.materials,
+            heap.split(),
+            pair_lights(lights, centre),
+            shared_colour(&light_colours(lights, ambient)).is_some(),
         );
+        let frame_pipeline = frame_pipeline(d, [&heap_layout, &scene_layout, &accum_layout], spec);
         let tonemap_pipeline = compute_pipeline(
             d,
             "tonemap",
@@ -427,6 +434,8 @@ impl Renderer {
             scene_layout,
             accum_layout,
             tonemap_layout,
+            frame_pipelines: vec![(spec, frame_pipeline.clone())],
+            frame_pipelines_compiled: 1,
             frame_pipeline,
             count_pipeline: None,
             counters,
@@ -706,17 +715,38 @@ impl Renderer {
         shared_colour(&light_colours(&self.lights, self.ambient))
     }
 
+    /// How many frame pipelines this renderer has compiled (a specialization it had before
+    /// reuses its pipeline; for statistics and tests).
+    pub fn frame_pipelines_compiled(&self) -> usize {
+        self.frame_pipelines_compiled
+    }
+
     /// Whether the frame kernel shades the current lights in pairs ([`pair_lights`]).
     pub fn pair(&self) -> bool {
         pair_lights(&self.lights, self.centre)
     }
 
+    /// The frame pipeline for the current specialization: one built before where there is
+    /// one, else compiled (and kept, the least recently used dropped past
+    /// [`FRAME_PIPELINES_KEPT`]).
     fn rebuild_frame_pipeline(&mut self) {
-        self.frame_pipeline = frame_pipeline(
-            &self.device,
-            [&self.heap_layout, &self.scene_layout, &self.accum_layout],
-            self.specialization(),
-        );
+        let spec = self.specialization();
+        let pipeline = match self.frame_pipelines.iter().position(|(s, _)| *s == spec) {
+            Some(i) => self.frame_pipelines.remove(i).1,
+            None => {
+                self.frame_pipelines_compiled += 1;
+                frame_pipeline(
+                    &self.device,
+                    [&self.heap_layout, &self.scene_layout, &self.accum_layout],
+                    spec,
+                )
+            }
+        };
+        if self.frame_pipelines.len() >= FRAME_PIPELINES_KEPT {
+            self.frame_pipelines.remove(0);
+        }
+        self.frame_pipelines.push((spec, pipeline.clone()));
+        self.frame_pipeline = pipeline;
         self.count_pipeline = None;
     }
 

@@ -675,6 +675,32 @@ fn assert_sum(name: &str, all: &[[f32; 3]], sum: &[[f32; 3]]) {
     assert!(d <= 1e-5 * peak, "{name}: {d:e} from the sum of single-light renders (peak {peak})");
 }
 
+/// Going back to lights the renderer had before takes the frame pipeline it compiled for them,
+/// and renders what it rendered then.
+#[test]
+fn earlier_lights_reuse_their_frame_pipeline() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let scene = BuiltinScene::Cornell.scene(settings(24, 1)).unwrap();
+    let (mut r, _) = renderer(&ctx, &scene, false);
+    let two = scene.lights.clone();
+    let five: Vec<PointLight> = (0..5)
+        .map(|i| PointLight { position: two[0].position + 0.02 * i as f32 * Vec3::X, ..two[0] })
+        .collect();
+    let image = |r: &mut Renderer, lights: &[PointLight]| {
+        r.set_lights(lights);
+        r.render(1, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let first = image(&mut r, &two);
+    let pair_before = r.pair();
+    let many = image(&mut r, &five);
+    assert!(r.pair() && !pair_before, "five lights in pairs, the scene's two far apart");
+    assert_eq!(r.frame_pipelines_compiled(), 2);
+    assert_eq!(max_diff(&image(&mut r, &two), &first), 0.0, "the two lights again");
+    assert_eq!(max_diff(&image(&mut r, &five), &many), 0.0, "the five lights again");
+    assert_eq!(r.frame_pipelines_compiled(), 2, "no pipeline compiled again");
+}
+
 /// Two point lights trace their shadow rays in one traversal (`occluded_pair`): in the Cornell
 /// box (Lambertian placeholders; its blocks cast shadows on the floor and walls) five lights,
 /// two pairs and one alone (a pair a centimetre apart, a pair across the box), and 35 lights
