@@ -20,8 +20,8 @@
 // view once for both). Where the lights and the ambient light share a colour (FOLD_LIGHTS), an
 // SPMM's scalar-layout residual is not evaluated per direction: its code sums, each direction's
 // weighted by its irradiance over that colour, are summed over the chunk's directions and
-// weighted by the texel's coefficients once. Without it the light-independent work comes first and each direction
-// is traced and shaded in turn.
+// weighted by the texel's coefficients once. Without PAIR_LIGHTS the light-independent work
+// comes first and each direction is traced and shaded in turn.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 
