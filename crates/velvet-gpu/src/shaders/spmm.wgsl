@@ -368,6 +368,11 @@ fn scalar_pair_words(m: Material) -> u32 {
     return (((3u + m.components + 3u) / 4u) + 3u) & ~3u;
 }
 
+// Heap word of the scalar-layout basis of the hit's cluster.
+fn scalar_cluster_base(m: Material, h: SpmmHit) -> u32 {
+    return m.basis + h.tx.cluster * m.n_views * m.n_lights * scalar_pair_words(m);
+}
+
 // Components the scalar taps read in at most two 16-byte loads a pair
 // (`layout::SCALAR_FAST_COMPONENTS`).
 const SCALAR_FAST_COMPONENTS: u32 = 29u;
@@ -466,7 +471,7 @@ fn tap_fma(s: ScalarSums, pair_base: u32, x: f32, kk: u32, square: bool) -> Scal
 fn scalar_sums(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> ScalarSums {
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
     let per_pair = scalar_pair_words(m);
-    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
+    let cluster_base = scalar_cluster_base(m, h);
     var s: ScalarSums;
     for (var va = 0u; va < 3u; va++) {
         for (var lb = 0u; lb < 3u; lb++) {
@@ -538,6 +543,23 @@ fn first_slot(ids: vec3<u32>, id: u32) -> u32 {
     return select(select(select(3u, 2u, ids.z == id), 1u, ids.y == id), 0u, ids.x == id);
 }
 
+// Where each of `lwb`'s light slots goes among `lwa`'s: the first of a's slots with its
+// direction, or none (3).
+fn slots_in_a(lwa: DirWeights, lwb: DirWeights) -> vec3<u32> {
+    return vec3<u32>(
+        first_slot(lwa.ids, lwb.ids.x),
+        first_slot(lwa.ids, lwb.ids.y),
+        first_slot(lwa.ids, lwb.ids.z),
+    );
+}
+
+// `lwb`'s weight on `lwa`'s light slot `lb`: the sum of its slots that go there (`into_a`,
+// `slots_in_a`).
+fn weight_in_a(lwb: DirWeights, into_a: vec3<u32>, lb: u32) -> f32 {
+    return select(0.0, lwb.w.x, into_a.x == lb) + select(0.0, lwb.w.y, into_a.y == lb)
+        + select(0.0, lwb.w.z, into_a.z == lb);
+}
+
 // The code sums of light directions `lwa` and, where `two`, `lwb` (zero otherwise), in a
 // pipeline built with PAIR_LIGHTS. The two share the view taps, and often light taps too
 // (nearby lights fall in the same triangle of captured directions, or share a corner of it):
@@ -548,19 +570,13 @@ fn first_slot(ids: vec3<u32>, id: u32) -> u32 {
 fn scalar_sums_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, kk: u32, two: bool) -> ScalarSumsPair {
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
     let per_pair = scalar_pair_words(m);
-    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
-    // Each of b's light slots goes to the first of a's slots with its direction, or none (3).
-    let into_a = vec3<u32>(
-        first_slot(lwa.ids, lwb.ids.x),
-        first_slot(lwa.ids, lwb.ids.y),
-        first_slot(lwa.ids, lwb.ids.z),
-    );
+    let cluster_base = scalar_cluster_base(m, h);
+    let into_a = slots_in_a(lwa, lwb);
     var s: ScalarSumsPair;
     for (var lb = 0u; lb < 3u; lb++) {
         var wb = 0.0;
         if (two) {
-            wb = select(0.0, lwb.w.x, into_a.x == lb) + select(0.0, lwb.w.y, into_a.y == lb)
-                + select(0.0, lwb.w.z, into_a.z == lb);
+            wb = weight_in_a(lwb, into_a, lb);
         }
         let wa = lwa.w[lb];
         let light = lwa.ids[lb];
@@ -606,7 +622,7 @@ fn coeff_code(coeff_base: u32, j: u32, ch: u32) -> f32 {
 fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
     let per_pair = scalar_pair_words(m);
-    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
+    let cluster_base = scalar_cluster_base(m, h);
     let coeff_base = m.coeffs + h.tx.index * coeff_stride(m);
     let scales = scale_base(m, h.tx.cluster);
     var s = vec3f(0.0);
@@ -721,18 +737,13 @@ fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_
 fn scalar_sums_fold(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, xa: f32, xb: f32, kk: u32, two: bool, acc: ScalarSums) -> ScalarSums {
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
     let per_pair = scalar_pair_words(m);
-    let cluster_base = m.basis + h.tx.cluster * m.n_views * m.n_lights * per_pair;
-    let into_a = vec3<u32>(
-        first_slot(lwa.ids, lwb.ids.x),
-        first_slot(lwa.ids, lwb.ids.y),
-        first_slot(lwa.ids, lwb.ids.z),
-    );
+    let cluster_base = scalar_cluster_base(m, h);
+    let into_a = slots_in_a(lwa, lwb);
     var s = acc;
     for (var lb = 0u; lb < 3u; lb++) {
         var wl = xa * lwa.w[lb];
         if (two) {
-            wl += xb * (select(0.0, lwb.w.x, into_a.x == lb) + select(0.0, lwb.w.y, into_a.y == lb)
-                + select(0.0, lwb.w.z, into_a.z == lb));
+            wl += xb * weight_in_a(lwb, into_a, lb);
         }
         let light = lwa.ids[lb];
         for (var va = 0u; va < 3u; va++) {
