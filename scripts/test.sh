@@ -11,6 +11,13 @@ if ! command -v cargo >/dev/null; then
 fi
 scripts/deps.sh
 
+# A clean checkout gains nothing from incremental compilation of the workspace crates and pays
+# for writing its state (a clean build of the tests took 11.5 instead of 12.6 to 13 minutes on
+# the 2-core CI machine without it); a developer's tree keeps the profile's setting.
+if [ -n "${CI:-}" ]; then
+    export CARGO_INCREMENTAL=0
+fi
+
 echo "== cargo fmt --check"
 cargo fmt --all --check
 
