@@ -12,9 +12,9 @@ fi
 scripts/deps.sh
 
 # A clean checkout gains nothing from incremental compilation of the workspace crates and pays
-# for writing its state (without it a clean build of the tests took 11.5 instead of 12.6 to 13
-# minutes on a 2-core machine of the CI machine's kind); a developer's tree keeps the profile's
-# setting.
+# for writing its state (on a 2-core machine of the CI machine's kind, clean builds of the tests
+# took 11.5 and 12.0 minutes without it, 12.6 and 13.0 with it); a developer's tree keeps the
+# profile's setting.
 if [ -n "${CI:-}" ]; then
     export CARGO_INCREMENTAL=0
 fi
