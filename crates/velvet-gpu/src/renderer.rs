@@ -171,6 +171,14 @@ fn frame_pipeline(
 /// worth of lights or materials compiles each kernel once.
 const FRAME_PIPELINES_KEPT: usize = 6;
 
+/// The frame kernel compiled for one specialization, and its ray-counting twin once a counting
+/// pass needed it.
+struct FramePipelines {
+    spec: Specialization,
+    frame: wgpu::ComputePipeline,
+    count: Option<wgpu::ComputePipeline>,
+}
+
 /// Renderer options that are not scene settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RendererOptions {
@@ -224,13 +232,12 @@ pub struct Renderer {
     scene_layout: wgpu::BindGroupLayout,
     accum_layout: wgpu::BindGroupLayout,
     tonemap_layout: wgpu::BindGroupLayout,
-    frame_pipeline: wgpu::ComputePipeline,
-    /// Frame pipelines built before, most recent last (at most [`FRAME_PIPELINES_KEPT`]), so
-    /// that going back to earlier lights or materials does not compile the kernel again.
-    frame_pipelines: Vec<(Specialization, wgpu::ComputePipeline)>,
+    /// The frame pipelines built so far, the current specialization's last (at most
+    /// [`FRAME_PIPELINES_KEPT`]), so that going back to earlier lights or materials does not
+    /// compile the kernel again.
+    frame_pipelines: Vec<FramePipelines>,
     /// Frame pipelines compiled so far.
     frame_pipelines_compiled: usize,
-    count_pipeline: Option<wgpu::ComputePipeline>,
     counters: wgpu::Buffer,
     tonemap_pipeline: wgpu::ComputePipeline,
     heap: Heap,
@@ -434,10 +441,8 @@ impl Renderer {
             scene_layout,
             accum_layout,
             tonemap_layout,
-            frame_pipelines: vec![(spec, frame_pipeline.clone())],
+            frame_pipelines: vec![FramePipelines { spec, frame: frame_pipeline, count: None }],
             frame_pipelines_compiled: 1,
-            frame_pipeline,
-            count_pipeline: None,
             counters,
             tonemap_pipeline,
             heap,
@@ -731,23 +736,31 @@ impl Renderer {
     /// [`FRAME_PIPELINES_KEPT`]).
     fn rebuild_frame_pipeline(&mut self) {
         let spec = self.specialization();
-        let pipeline = match self.frame_pipelines.iter().position(|(s, _)| *s == spec) {
-            Some(i) => self.frame_pipelines.remove(i).1,
+        let current = match self.frame_pipelines.iter().position(|p| p.spec == spec) {
+            Some(i) => self.frame_pipelines.remove(i),
             None => {
                 self.frame_pipelines_compiled += 1;
-                frame_pipeline(
+                let frame = frame_pipeline(
                     &self.device,
                     [&self.heap_layout, &self.scene_layout, &self.accum_layout],
                     spec,
-                )
+                );
+                FramePipelines { spec, frame, count: None }
             }
         };
         if self.frame_pipelines.len() >= FRAME_PIPELINES_KEPT {
             self.frame_pipelines.remove(0);
         }
-        self.frame_pipelines.push((spec, pipeline.clone()));
-        self.frame_pipeline = pipeline;
-        self.count_pipeline = None;
+        self.frame_pipelines.push(current);
+    }
+
+    /// The current specialization's pipelines (the last kept).
+    fn current(&self) -> &FramePipelines {
+        self.frame_pipelines.last().expect("a renderer keeps its current frame pipeline")
+    }
+
+    fn current_mut(&mut self) -> &mut FramePipelines {
+        self.frame_pipelines.last_mut().expect("a renderer keeps its current frame pipeline")
     }
 
     /// Changes the tone-mapping operator (no restart: it is applied after accumulation).
@@ -908,7 +921,7 @@ impl Renderer {
                     end_of_pass_write_index: Some(2 * i + 1),
                 }),
             });
-            pass.set_pipeline(&self.frame_pipeline);
+            pass.set_pipeline(&self.current().frame);
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &self.scene_group, &[]);
             pass.set_bind_group(2, &self.accum_group, &[(i as u64 * SLOT) as u32]);
@@ -985,17 +998,18 @@ impl Renderer {
     /// # Errors
     /// On a device failure.
     pub fn count_rays(&mut self) -> Result<GpuRayCounters> {
-        if self.count_pipeline.is_none() {
+        if self.current().count.is_none() {
             let module = shaders::frame_module()
                 .replace("override COUNT_RAYS: bool = false;", "override COUNT_RAYS: bool = true;");
-            self.count_pipeline = Some(compute_pipeline(
+            let count = compute_pipeline(
                 &self.device,
                 "trace_frame_count",
                 &module,
                 "trace_frame",
                 &[&self.heap_layout, &self.scene_layout, &self.accum_layout],
                 Some(self.specialization()),
-            ));
+            );
+            self.current_mut().count = Some(count);
         }
         self.queue.write_buffer(&self.counters, 0, bytemuck::bytes_of(&GpuRayCounters::default()));
         let u = self.frame_uniform(0);
@@ -1008,7 +1022,7 @@ impl Renderer {
                 label: Some("trace_frame_count"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(self.count_pipeline.as_ref().expect("built above"));
+            pass.set_pipeline(self.current().count.as_ref().expect("built above"));
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &self.scene_group, &[]);
             pass.set_bind_group(2, &self.accum_group, &[0]);

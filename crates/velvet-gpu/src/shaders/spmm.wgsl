@@ -543,6 +543,22 @@ fn first_slot(ids: vec3<u32>, id: u32) -> u32 {
     return select(select(select(3u, 2u, ids.z == id), 1u, ids.y == id), 0u, ids.x == id);
 }
 
+// `s` plus the view taps of captured light direction `light`, each at its view weight times
+// `wl` (a tap of weight 0 skipped), the cluster's basis at heap word `cluster_base`.
+fn light_taps(s: ScalarSums, m: Material, h: SpmmHit, cluster_base: u32, light: u32, wl: f32, kk: u32, square: bool) -> ScalarSums {
+    let per_pair = scalar_pair_words(m);
+    var o = s;
+    for (var va = 0u; va < 3u; va++) {
+        let x = h.vw.w[va] * wl;
+        if (x == 0.0) {
+            continue;
+        }
+        o = tap_fma(o, cluster_base + (h.vw.ids[va] * m.n_lights + light) * per_pair, x, kk,
+            square);
+    }
+    return o;
+}
+
 // Where each of `lwb`'s light slots goes among `lwa`'s: the first of a's slots with its
 // direction, or none (3).
 fn slots_in_a(lwa: DirWeights, lwb: DirWeights) -> vec3<u32> {
@@ -648,6 +664,43 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
     return s;
 }
 
+// `scalar_bytewise` at `lwa` and, where `two`, at `lwb` (`b` = 0 otherwise).
+fn scalar_bytewise_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, kk: u32, two: bool) -> SpmmPair {
+    var r = SpmmPair(scalar_bytewise(m, h, lwa, kk), vec3f(0.0));
+    if (two) {
+        r.b = scalar_bytewise(m, h, lwb, kk);
+    }
+    return r;
+}
+
+// The RGB-layout residual (`spmm_residual`) at `lwa` and, where `two`, at `lwb` (`b` = 0
+// otherwise).
+fn spmm_residual_rgb_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, k_limit: u32, two: bool) -> SpmmPair {
+    var r = SpmmPair(spmm_residual(m, h, lwa, k_limit), vec3f(0.0));
+    if (two) {
+        r.b = spmm_residual(m, h, lwb, k_limit);
+    }
+    return r;
+}
+
+// Light-side interpolation weights of two directions (`b` = `a` where only one is evaluated).
+struct LightWeightsPair {
+    a: DirWeights,
+    b: DirWeights,
+}
+
+// The light-side weights of `wia` and, where `two`, `wib`. The light table's header is read
+// here, once for both directions, rather than held in registers across the light loop.
+fn light_weights_pair(m: Material, wia: vec3f, wib: vec3f, two: bool) -> LightWeightsPair {
+    let lt = load_table(m.light_table);
+    let a = dir_weights_t(lt, wia);
+    var b = a;
+    if (two) {
+        b = dir_weights_t(lt, wib);
+    }
+    return LightWeightsPair(a, b);
+}
+
 // The scalar-layout residual interpolated with the 9 taps at light weights `lwa` and, where
 // `two`, `lwb`, first `k_limit` components (clamped to K). Linear in the taps: each
 // component's code is summed over the taps with the taps' weights first (`scalar_sums_pair`,
@@ -658,11 +711,7 @@ fn scalar_bytewise(m: Material, h: SpmmHit, lw: DirWeights, kk: u32) -> vec3f {
 fn spmm_residual_scalar_pair(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, k_limit: u32, two: bool) -> SpmmPair {
     let kk = min(k_limit, m.components);
     if (SCALAR_COMPONENTS > SCALAR_FAST_COMPONENTS && m.components > SCALAR_FAST_COMPONENTS) {
-        var r = SpmmPair(scalar_bytewise(m, h, lwa, kk), vec3f(0.0));
-        if (two) {
-            r.b = scalar_bytewise(m, h, lwb, kk);
-        }
-        return r;
+        return scalar_bytewise_pair(m, h, lwa, lwb, kk, two);
     }
     // A pipeline that shades one direction at a time keeps the one-direction sums (and their
     // registers).
@@ -702,22 +751,12 @@ fn scalar_combine(m: Material, h: SpmmHit, sa: ScalarSums, sb: ScalarSums, kk: u
 fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool) -> SpmmPair {
     var out = spmm_analytic_pair(m, h, wia, wib, wo, two);
     if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
-        // The light table's header is read here, once for both directions, rather than held
-        // in registers across the light loop.
-        let lt = load_table(m.light_table);
-        let lwa = dir_weights_t(lt, wia);
-        var lwb = lwa;
-        if (two) {
-            lwb = dir_weights_t(lt, wib);
-        }
-        var r = SpmmPair(vec3f(0.0), vec3f(0.0));
+        let lw = light_weights_pair(m, wia, wib, two);
+        var r: SpmmPair;
         if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
-            r = spmm_residual_scalar_pair(m, h, lwa, lwb, k_limit, two);
+            r = spmm_residual_scalar_pair(m, h, lw.a, lw.b, k_limit, two);
         } else {
-            r.a = spmm_residual(m, h, lwa, k_limit);
-            if (two) {
-                r.b = spmm_residual(m, h, lwb, k_limit);
-            }
+            r = spmm_residual_rgb_pair(m, h, lw.a, lw.b, k_limit, two);
         }
         out = pair_add(out, r);
     }
@@ -736,7 +775,6 @@ fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_
 // sums); a tap of weight 0 is skipped.
 fn scalar_sums_fold(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, xa: f32, xb: f32, kk: u32, two: bool, acc: ScalarSums) -> ScalarSums {
     let square = (m.flags & MAT_BASIS_SQUARE) != 0u;
-    let per_pair = scalar_pair_words(m);
     let cluster_base = scalar_cluster_base(m, h);
     let into_a = slots_in_a(lwa, lwb);
     var s = acc;
@@ -745,30 +783,12 @@ fn scalar_sums_fold(m: Material, h: SpmmHit, lwa: DirWeights, lwb: DirWeights, x
         if (two) {
             wl += xb * weight_in_a(lwb, into_a, lb);
         }
-        let light = lwa.ids[lb];
-        for (var va = 0u; va < 3u; va++) {
-            let x = h.vw.w[va] * wl;
-            if (x == 0.0) {
-                continue;
-            }
-            s = tap_fma(s, cluster_base + (h.vw.ids[va] * m.n_lights + light) * per_pair, x, kk,
-                square);
-        }
+        s = light_taps(s, m, h, cluster_base, lwa.ids[lb], wl, kk, square);
     }
     if (two) {
         for (var lb = 0u; lb < 3u; lb++) {
-            if (into_a[lb] != 3u) {
-                continue;
-            }
-            let wl = xb * lwb.w[lb];
-            let light = lwb.ids[lb];
-            for (var va = 0u; va < 3u; va++) {
-                let x = h.vw.w[va] * wl;
-                if (x == 0.0) {
-                    continue;
-                }
-                s = tap_fma(s, cluster_base + (h.vw.ids[va] * m.n_lights + light) * per_pair, x,
-                    kk, square);
+            if (into_a[lb] == 3u) {
+                s = light_taps(s, m, h, cluster_base, lwb.ids[lb], xb * lwb.w[lb], kk, square);
             }
         }
     }
@@ -788,33 +808,20 @@ fn spmm_folds(m: Material) -> bool {
 // sums, times `xa` (and `xb` for `wib` where `two`), are added to `acc` instead. Other
 // residual layouts are in the result as in `spmm_eval_pair` (and never read the pair's sums).
 fn spmm_eval_pair_fold(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool, xa: f32, xb: f32, acc: ptr<function, ScalarSums>) -> SpmmPair {
-    var out = spmm_analytic_pair(m, h, wia, wib, wo, two);
+    let out = spmm_analytic_pair(m, h, wia, wib, wo, two);
     if ((m.flags & MAT_RESIDUAL_OFF) != 0u) {
         return out;
     }
-    let lt = load_table(m.light_table);
-    let lwa = dir_weights_t(lt, wia);
-    var lwb = lwa;
-    if (two) {
-        lwb = dir_weights_t(lt, wib);
-    }
+    let lw = light_weights_pair(m, wia, wib, two);
+    let kk = min(k_limit, m.components);
     if (spmm_folds(m)) {
-        *acc = scalar_sums_fold(m, h, lwa, lwb, xa, xb, min(k_limit, m.components), two, *acc);
+        *acc = scalar_sums_fold(m, h, lw.a, lw.b, xa, xb, kk, two, *acc);
         return out;
     }
     if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
-        let kk = min(k_limit, m.components);
-        out.a += scalar_bytewise(m, h, lwa, kk);
-        if (two) {
-            out.b += scalar_bytewise(m, h, lwb, kk);
-        }
-        return out;
+        return pair_add(out, scalar_bytewise_pair(m, h, lw.a, lw.b, kk, two));
     }
-    out.a += spmm_residual(m, h, lwa, k_limit);
-    if (two) {
-        out.b += spmm_residual(m, h, lwb, k_limit);
-    }
-    return out;
+    return pair_add(out, spmm_residual_rgb_pair(m, h, lw.a, lw.b, k_limit, two));
 }
 
 // The residual of the code sums `acc` that `spmm_eval_pair_fold` summed at a hit of material
