@@ -403,6 +403,90 @@ fn shadow_ray_pairs_match_brute_force() {
     assert!(misses as f64 > 0.1 * rays.len() as f64, "{misses} unoccluded shadow rays");
 }
 
+/// A point's shadow rays to a cluster of lights traced as one cone (`occluded_cone`), as the
+/// frame does where the lights look close together from the hit: from points just off the
+/// surfaces of the Cornell box (walls and tessellated spheres, either side) and of four
+/// spheres, toward 2 to 32 lights in a ball of radius 0.2 % to 8 % of the scene (some bits of
+/// `up` left out); each bit against brute force of its own ray.
+#[test]
+fn shadow_cones_match_brute_force() {
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let mut rng = Pcg64Mcg::seed_from_u64(13);
+    for name in ["cornell", "spheres:4"] {
+        let scene = name.parse::<BuiltinScene>().unwrap().scene(RenderSettings::default()).unwrap();
+        let g = SceneGeometry::build(&scene).unwrap();
+        let tracer = GpuTracer::new(&ctx, &g);
+        let (lo, hi) = g.bounds;
+        let extent = (hi - lo).max_element();
+        let v = |q: &[f32; 4]| Vec3::from_slice(&q[..3]);
+        let mut queries = Vec::new();
+        while queries.len() < 1200 {
+            let t = &g.triangles[rng.random_range(0..g.triangles.len())];
+            let (a, b) = (rng.random::<f32>(), rng.random::<f32>());
+            let (a, b) = if a + b > 1.0 { (1.0 - a, 1.0 - b) } else { (a, b) };
+            let p = v(&t.p0) * (1.0 - a - b) + v(&t.p1) * a + v(&t.p2) * b;
+            let ng = (v(&t.p1) - v(&t.p0)).cross(v(&t.p2) - v(&t.p0)).normalize_or(Vec3::Y);
+            let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let origin = p + ng * side * (extent * 1e-5);
+            let centre = lo + (hi - lo) * Vec3::new(rng.random(), rng.random(), rng.random());
+            let radius = extent * [0.002, 0.02, 0.08][rng.random_range(0..3)];
+            let count = rng.random_range(2..=32usize);
+            let lights: Vec<Vec3> = (0..count)
+                .map(|_| {
+                    let u = Vec3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    );
+                    centre + radius * u.clamp_length_max(1.0)
+                })
+                .collect();
+            let bound = velvet_gpu::renderer::light_bound(&lights);
+            let dist = origin.distance(Vec3::from_slice(&bound[..3]));
+            if bound[3] >= 0.9 * dist {
+                continue;
+            }
+            // The lights above the surface on the origin's side, as the frame takes them, and
+            // now and then a random subset.
+            let mut up = 0u32;
+            for (j, l) in lights.iter().enumerate() {
+                if (*l - origin).dot(ng * side) > 0.0 && rng.random::<f32>() < 0.9 {
+                    up |= 1 << j;
+                }
+            }
+            queries.push(velvet_gpu::ConeQuery { origin, lights, up });
+        }
+        let got = tracer.occluded_cones(&queries).unwrap();
+        let (mut occluded, mut open, mut mixed) = (0, 0, 0);
+        for (q, &occ) in queries.iter().zip(&got) {
+            let mut want = 0u32;
+            for (j, l) in q.lights.iter().enumerate() {
+                if q.up & (1 << j) == 0 {
+                    continue;
+                }
+                let to = *l - q.origin;
+                let d = to.dot(to).sqrt();
+                let mut r = Ray::new(q.origin, to / d);
+                r.t_min = 0.0;
+                r.t_max = d * (1.0 - 1e-4);
+                if brute_force(&g, &r).is_some() {
+                    want |= 1 << j;
+                }
+            }
+            assert_eq!(
+                occ, want,
+                "{name}: cone from {:?} to {:?} (up {:#x})",
+                q.origin, q.lights, q.up
+            );
+            occluded += (want.count_ones()) as usize;
+            open += (q.up & !want).count_ones() as usize;
+            mixed += usize::from(want != 0 && want != q.up);
+        }
+        assert!(occluded > 500 && open > 500, "{name}: {occluded} occluded, {open} open rays");
+        assert!(mixed > 20, "{name}: {mixed} cones partly occluded");
+    }
+}
+
 #[test]
 fn traversal_matches_brute_force_on_random_rays() {
     let scene = BuiltinScene::Cornell.scene(RenderSettings::default()).unwrap();
