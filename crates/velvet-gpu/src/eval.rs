@@ -222,21 +222,7 @@ pub struct GpuTracer {
     pipeline: wgpu::ComputePipeline,
     ray_layout: wgpu::BindGroupLayout,
     scene_group: wgpu::BindGroup,
-    cone_pipeline: wgpu::ComputePipeline,
-    cone_layout: wgpu::BindGroupLayout,
-    cone_scene_layout: wgpu::BindGroupLayout,
-    buffers: [wgpu::Buffer; 3],
     node_count: u32,
-}
-
-/// One query of [`GpuTracer::occluded_cones`]: the shadow rays from `origin` to each of
-/// `lights` (at most 32) whose bit is set in `up`, traced as one cone around the lights
-/// (`occluded_cone` in `trace.wgsl`, about [`crate::renderer::light_bound`] of them).
-#[derive(Clone, Debug, PartialEq)]
-pub struct ConeQuery {
-    pub origin: Vec3,
-    pub lights: Vec<Vec3>,
-    pub up: u32,
 }
 
 /// A GPU hit: `triangle` is `u32::MAX` for a miss.
@@ -291,132 +277,14 @@ impl GpuTracer {
                 wgpu::BindGroupEntry { binding: 2, resource: n.as_entire_binding() },
             ],
         });
-        let cone_layout = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("velvet cone test queries"),
-            entries: &[uniform_entry(3, false), storage_entry(4, true), storage_entry(5, false)],
-        });
-        let cone_scene_layout = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("velvet cone test scene"),
-            entries: &[
-                storage_entry(0, true),
-                storage_entry(1, true),
-                storage_entry(2, true),
-                storage_entry(3, true),
-            ],
-        });
-        let cone_pipeline = compute_pipeline(
-            d,
-            "cone_test",
-            &shaders::trace_test_module(),
-            "cone_test_main",
-            &[&cone_layout, &cone_scene_layout],
-            None,
-        );
         GpuTracer {
             device: d.clone(),
             queue: ctx.queue.clone(),
             pipeline,
             ray_layout,
             scene_group,
-            cone_pipeline,
-            cone_layout,
-            cone_scene_layout,
-            buffers: [t, v, n],
             node_count: geometry.bvh.nodes.len() as u32,
         }
-    }
-
-    /// Traces each query's shadow rays as one cone: per query, bit j set where the ray to
-    /// light j is occluded (what [`velvet_scene::Bvh::any_hit`] answers for the ray from
-    /// `origin` toward the light with t_min 0 and t_max its distance less 1e-4 of it).
-    ///
-    /// # Errors
-    /// On a device failure, a query with more than 32 lights, an `up` bit without a light, or an
-    /// origin inside the lights' bound; at most 4194240 queries.
-    pub fn occluded_cones(&self, queries: &[ConeQuery]) -> Result<Vec<u32>> {
-        if queries.is_empty() {
-            return Ok(Vec::new());
-        }
-        let n =
-            u32::try_from(queries.len()).ok().filter(|&n| n <= 65_535 * 64).ok_or_else(|| {
-                GpuError::Invalid(format!("{} queries: at most 4194240", queries.len()))
-            })?;
-        let mut lights = Vec::new();
-        let mut gpu = Vec::with_capacity(queries.len());
-        for (i, q) in queries.iter().enumerate() {
-            let count = q.lights.len();
-            if count > 32 || (count < 32 && q.up >> count != 0) {
-                return Err(GpuError::Invalid(format!(
-                    "cone query {i}: {count} lights (at most 32), up mask {:#x}",
-                    q.up
-                )));
-            }
-            let bound = crate::renderer::light_bound(&q.lights);
-            if q.origin.distance(Vec3::from_slice(&bound[..3])) <= bound[3] {
-                return Err(GpuError::Invalid(format!(
-                    "cone query {i}: the origin lies inside the lights' bound"
-                )));
-            }
-            gpu.push(crate::layout::GpuConeQuery {
-                origin: q.origin.extend(0.0).to_array(),
-                bound,
-                first: lights.len() as u32,
-                up: q.up,
-                ..Default::default()
-            });
-            lights.extend(q.lights.iter().map(|p| crate::layout::GpuLight {
-                position: p.extend(1.0).to_array(),
-                intensity: [1.0; 4],
-            }));
-        }
-        let d = &self.device;
-        let qbuf = storage_buffer(d, "cone queries", bytemuck::cast_slice(&gpu));
-        let lbuf = storage_buffer(d, "cone lights", bytemuck::cast_slice(&lights));
-        let out = d.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("velvet cone test out"),
-            size: queries.len() as u64 * 4,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
-        let params = d.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("velvet cone test params"),
-            contents: bytemuck::cast_slice(&[n, self.node_count, 0, 0]),
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
-        let group = d.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("velvet cone test queries"),
-            layout: &self.cone_layout,
-            entries: &[
-                wgpu::BindGroupEntry { binding: 3, resource: params.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: qbuf.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 5, resource: out.as_entire_binding() },
-            ],
-        });
-        let [t, v, nodes] = &self.buffers;
-        let scene = d.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("velvet cone test scene"),
-            layout: &self.cone_scene_layout,
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: t.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: v.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: nodes.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: lbuf.as_entire_binding() },
-            ],
-        });
-        let mut enc = d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("cone_test"),
-                timestamp_writes: None,
-            });
-            pass.set_pipeline(&self.cone_pipeline);
-            pass.set_bind_group(0, &group, &[]);
-            pass.set_bind_group(1, &scene, &[]);
-            pass.dispatch_workgroups(n.div_ceil(64), 1, 1);
-        }
-        self.queue.submit([enc.finish()]);
-        let bytes = read_buffer(d, &self.queue, &out, out.size())?;
-        Ok(bytemuck::cast_slice::<u8, u32>(&bytes).to_vec())
     }
 
     /// Traces `rays` (at most 4194240).

@@ -401,23 +401,6 @@ pub struct GpuTestRay {
     pub dir: [f32; 4],
 }
 
-/// One query of the cone traversal test kernel (48 bytes; WGSL `ConeQuery` in
-/// `trace_test.wgsl`).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
-pub struct GpuConeQuery {
-    /// Origin (metres); w unused.
-    pub origin: [f32; 4],
-    /// A sphere holding the query's lights: centre, w = radius.
-    pub bound: [f32; 4],
-    /// Index of the query's first light.
-    pub first: u32,
-    /// The lights `first + j` traced, bit j.
-    pub up: u32,
-    pub _pad0: u32,
-    pub _pad1: u32,
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

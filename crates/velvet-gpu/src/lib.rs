@@ -26,7 +26,7 @@ pub mod tonemap;
 pub use basis::GpuBasis;
 pub use context::{ContextOptions, GpuContext, NO_ADAPTER_HELP, context_or_skip, list_adapters};
 pub use error::{GpuError, Result};
-pub use eval::{ConeQuery, EvalQuery, GpuEvaluator, GpuHit, GpuTracer};
+pub use eval::{EvalQuery, GpuEvaluator, GpuHit, GpuTracer};
 pub use gpu_util::{Specialization, map_read};
 pub use layout::{ALL_COMPONENTS, GpuMaterial, GpuRayCounters};
 pub use material::{

@@ -104,45 +104,6 @@ pub fn shading_order(lights: &[PointLight]) -> Vec<PointLight> {
     out
 }
 
-/// Point lights per chunk of the frame kernel's pair path (`LIGHT_CHUNK` in `frame.wgsl`): one
-/// visibility mask, one bound ([`light_bound`]).
-pub const LIGHT_CHUNK: usize = 32;
-
-/// A sphere holding every one of `positions` (xyz its centre, w its radius; the centre of their
-/// box, and the farthest of them from it, grown by a little more than the rounding of either):
-/// the frame kernel traces the shadow rays of a chunk of lights as one cone around it
-/// (`occluded_cone` in `trace.wgsl`) where it looks small from the hit. `[0, 0, 0, -1]` for
-/// no positions (the kernel then takes no cone).
-pub fn light_bound(positions: &[Vec3]) -> [f32; 4] {
-    let Some(&first) = positions.first() else { return [0.0, 0.0, 0.0, -1.0] };
-    let (lo, hi) = positions.iter().fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p)));
-    let centre = 0.5 * (lo + hi);
-    let r = positions.iter().map(|p| p.distance(centre)).fold(0.0f32, f32::max);
-    let scale = centre.abs().max_element() + r;
-    centre.extend(r * (1.0 + 1e-5) + 1e-6 * scale).to_array()
-}
-
-/// The frame kernel's light records for `lights`: the lights in [`shading_order`], then one
-/// record per chunk of [`LIGHT_CHUNK`] of them whose position is the chunk's [`light_bound`].
-pub fn gpu_lights(lights: &[PointLight]) -> Vec<GpuLight> {
-    let order = shading_order(lights);
-    let mut out: Vec<GpuLight> = order
-        .iter()
-        .map(|l| GpuLight {
-            position: l.position.extend(1.0).to_array(),
-            intensity: {
-                let i = l.radiant_intensity();
-                i.extend(i.max_element()).to_array()
-            },
-        })
-        .collect();
-    for chunk in order.chunks(LIGHT_CHUNK) {
-        let positions: Vec<Vec3> = chunk.iter().map(|l| l.position).collect();
-        out.push(GpuLight { position: light_bound(&positions), intensity: [0.0; 4] });
-    }
-    out
-}
-
 /// Largest-channel tolerance, relative, within which a colour is a multiple of another
 /// ([`shared_colour`]): float rounding of the colours themselves.
 pub const SHARED_COLOUR_TOLERANCE: f32 = 1e-6;
@@ -513,7 +474,17 @@ impl Renderer {
     }
 
     fn make_lights(d: &wgpu::Device, lights: &[PointLight]) -> wgpu::Buffer {
-        storage_buffer(d, "velvet lights", bytemuck::cast_slice(&gpu_lights(lights)))
+        let l: Vec<GpuLight> = shading_order(lights)
+            .iter()
+            .map(|l| GpuLight {
+                position: l.position.extend(1.0).to_array(),
+                intensity: {
+                    let i = l.radiant_intensity();
+                    i.extend(i.max_element()).to_array()
+                },
+            })
+            .collect();
+        storage_buffer(d, "velvet lights", bytemuck::cast_slice(&l))
     }
 
     fn make_scene_group(
@@ -1176,7 +1147,6 @@ impl Renderer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
 
     fn at(x: f32) -> PointLight {
         PointLight { position: Vec3::new(x, 1.0, 0.0), color: Vec3::ONE, intensity: x + 1.0 }
@@ -1203,47 +1173,6 @@ mod tests {
         assert!(shared_colour(&light_colours(&white, grey)).is_some());
         let blue = AmbientLight { color: Vec3::new(0.0, 0.0, 0.1), ..grey };
         assert!(shared_colour(&light_colours(&white, blue)).is_none());
-    }
-
-    #[test]
-    fn every_light_lies_in_its_chunks_bound() {
-        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(4);
-        for n in [1usize, 2, 31, 32, 33, 70] {
-            let lights: Vec<PointLight> = (0..n)
-                .map(|_| PointLight {
-                    position: Vec3::new(rng.random(), rng.random(), rng.random()) * 1e3
-                        - Vec3::splat(500.0),
-                    color: Vec3::ONE,
-                    intensity: 1.0,
-                })
-                .collect();
-            let gpu = gpu_lights(&lights);
-            let chunks = n.div_ceil(LIGHT_CHUNK);
-            assert_eq!(gpu.len(), n + chunks, "{n} lights and their chunks' bounds");
-            for (k, l) in gpu[..n].iter().enumerate() {
-                let b = gpu[n + k / LIGHT_CHUNK].position;
-                let d = Vec3::from_slice(&l.position[..3]).distance(Vec3::from_slice(&b[..3]));
-                assert!(d < b[3], "light {k} of {n}: {d} from its bound's centre, radius {}", b[3]);
-            }
-            // The bound is about as small as the lights' spread allows: within the box's
-            // half-diagonal.
-            let b = gpu[n].position;
-            let half = (lo_hi(&gpu[..n.min(LIGHT_CHUNK)]).1 - lo_hi(&gpu[..n.min(LIGHT_CHUNK)]).0)
-                .length()
-                * 0.5;
-            assert!(b[3] <= half * 1.001 + 1e-2, "radius {} against half-diagonal {half}", b[3]);
-        }
-        // One light: a point bound (radius of the order of its rounding); none: no cone.
-        let one = light_bound(&[Vec3::new(1.0, 2.0, 3.0)]);
-        assert!(one[3] > 0.0 && one[3] < 1e-5, "{one:?}");
-        assert_eq!(light_bound(&[]), [0.0, 0.0, 0.0, -1.0]);
-    }
-
-    fn lo_hi(lights: &[GpuLight]) -> (Vec3, Vec3) {
-        let p = |l: &GpuLight| Vec3::from_slice(&l.position[..3]);
-        lights
-            .iter()
-            .fold((p(&lights[0]), p(&lights[0])), |(lo, hi), l| (lo.min(p(l)), hi.max(p(l))))
     }
 
     #[test]

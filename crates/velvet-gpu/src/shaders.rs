@@ -142,15 +142,6 @@ mod tests {
         check_layout!(&eval, "EvalQuery", GpuEvalQuery, [wi => "wi", wo => "wo"]);
         let tt = parse(&trace_test_module());
         check_layout!(&tt, "TestRay", GpuTestRay, [origin => "origin", dir => "dir"]);
-        check_layout!(
-            &tt,
-            "ConeQuery",
-            GpuConeQuery,
-            [
-                origin => "origin", bound => "bound", first => "first", up => "up",
-                _pad0 => "pad0", _pad1 => "pad1",
-            ]
-        );
     }
 
     /// Constants written in both languages agree.

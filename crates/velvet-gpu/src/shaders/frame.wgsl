@@ -2,7 +2,7 @@
 //
 // Bindings:
 //   group 0: the material heap and table (heap.wgsl)
-//   group 1: 0..=2 geometry, 3 the point lights and their chunks' bounds (trace.wgsl)
+//   group 1: 0..=2 geometry (trace.wgsl); 3 lights: array<Light> (Rust mirror: layout::GpuLight)
 //   group 2: 0 accum: array<vec4f>, read-write, one per pixel (rgb radiance sum, w = samples)
 //            1 frame: uniform FrameUniform with a dynamic offset (Rust mirror: layout::GpuFrame)
 //            2 counters: RayCounters, read-write (Rust mirror: layout::GpuRayCounters); written
@@ -24,6 +24,11 @@
 // comes first and each direction is traced and shaded in turn.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
+
+struct Light {
+    position: vec4f,   // metres; w unused
+    intensity: vec4f,  // radiant intensity per channel, W/sr; w = its largest channel
+}
 
 const FRAME_AO: u32 = 1u;
 const FRAME_JITTER: u32 = 2u;
@@ -58,10 +63,6 @@ override PAIR_LIGHTS: bool = true;
 override FOLD_LIGHTS: bool = false;
 // Point lights per visibility mask (bits of a u32).
 const LIGHT_CHUNK: u32 = 32u;
-// With PAIR_LIGHTS: a chunk's shadow rays are traced as one cone (`occluded_cone`) where its
-// lights' bounding sphere, seen from the hit, has a sine of its angular radius below this
-// (0: never; `renderer::CONE_MAX_SIN`).
-override CONE_MAX_SIN: f32 = 0.5;
 
 struct RayCounters {
     primary: atomic<u32>,
@@ -74,6 +75,7 @@ struct RayCounters {
     pad0: atomic<u32>,
 }
 
+@group(1) @binding(3) var<storage, read> lights: array<Light>;
 @group(2) @binding(2) var<storage, read_write> counters: RayCounters;
 @group(2) @binding(0) var<storage, read_write> accum: array<vec4f>;
 @group(2) @binding(1) var<uniform> frame: FrameUniform;
@@ -190,9 +192,10 @@ struct LightSample {
 fn light_sample(lt: Light, offset: vec3f, ng: vec3f) -> LightSample {
     let to_light = lt.position.xyz - offset;
     let d2 = dot(to_light, to_light);
-    let ray = shadow_ray_to(lt.position.xyz, offset);
-    let up = dot(ray.xyz, ng) > 0.0 && d2 > 0.0;
-    return LightSample(ray.xyz, d2, select(-1.0, ray.w, up));
+    let d = sqrt(d2);
+    let wi = to_light / d;
+    let up = dot(wi, ng) > 0.0 && d2 > 0.0;
+    return LightSample(wi, d2, select(-1.0, d * (1.0 - 1e-4), up));
 }
 
 // The AO ray's direction for the pair of uniforms `u`: cosine-distributed about `n` (Malley's
@@ -350,26 +353,7 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
             for (var chunk = 0u; chunk == 0u || chunk < frame.light_count; chunk += LIGHT_CHUNK) {
                 let end = min(chunk + LIGHT_CHUNK, frame.light_count);
                 var vis = 0u;
-                // Where the chunk's lights are close together seen from the hit (its bound
-                // within CONE_MAX_SIN of the hit's view of it), one traversal of the cone
-                // around them for every shadow ray of the chunk (`occluded_cone`).
-                var coned = false;
-                if (end > chunk + 1u) {
-                    let bound = lights[frame.light_count + chunk / LIGHT_CHUNK].position;
-                    let to_b = bound.xyz - offset;
-                    if (bound.w >= 0.0
-                        && bound.w * bound.w < CONE_MAX_SIN * CONE_MAX_SIN * dot(to_b, to_b)) {
-                        var up = 0u;
-                        for (var i = chunk; i < end; i++) {
-                            let s = light_sample(lights[i], offset, ng);
-                            up |= select(0u, 1u << (i - chunk), s.t_max >= 0.0);
-                        }
-                        n_shadow += countOneBits(up);
-                        vis = up & ~occluded_cone(offset, chunk, up, bound, frame.node_count);
-                        coned = true;
-                    }
-                }
-                for (var i = chunk; i < end && !coned; i += group) {
+                for (var i = chunk; i < end; i += group) {
                     let sa = light_sample(lights[i], offset, ng);
                     if (i + 1u < end) {
                         let sb = light_sample(lights[i + 1u], offset, ng);

@@ -6,10 +6,7 @@
 //   2 any: array<u32>, read-write: bit 0 when the ray hits anything in its interval; bits 1 and
 //     2 `occluded_pair` of this ray and its partner (ray i ^ 1, or i itself for the last of an
 //     odd count) taken from this ray's origin with this ray's t_min
-//   3 test_params: uniform vec4<u32> (x = number of rays or cone queries, y = BVH nodes)
-//   4 cone_queries: array<ConeQuery>, read (Rust mirror: layout::GpuConeQuery)
-//   5 cone_occluded: array<u32>, read-write: `occluded_cone` of each query (the cone entry
-//     point `cone_test_main`, whose group 1 also has the lights, binding 3)
+//   3 test_params: uniform vec4<u32> (x = number of rays, y = BVH nodes)
 
 struct TestRay {
     origin: vec4f,   // w = t_min
@@ -20,18 +17,6 @@ struct TestRay {
 @group(0) @binding(1) var<storage, read_write> closest: array<vec4f>;
 @group(0) @binding(2) var<storage, read_write> any: array<u32>;
 @group(0) @binding(3) var<uniform> test_params: vec4<u32>;
-
-struct ConeQuery {
-    origin: vec4f,   // w unused
-    bound: vec4f,    // a sphere holding the query's lights: xyz centre, w radius
-    first: u32,      // the query's lights: lights[first + j] for the bits j of `up`
-    up: u32,
-    pad0: u32,
-    pad1: u32,
-}
-
-@group(0) @binding(4) var<storage, read> cone_queries: array<ConeQuery>;
-@group(0) @binding(5) var<storage, read_write> cone_occluded: array<u32>;
 
 @compute @workgroup_size(64)
 fn trace_test_main(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -48,14 +33,4 @@ fn trace_test_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let pair = occluded_pair(r.origin.xyz, r.origin.w, r.dir.xyz, r.dir.w, p.dir.xyz, p.dir.w,
         test_params.y);
     any[i] = alone | select(0u, 2u, pair.x) | select(0u, 4u, pair.y);
-}
-
-@compute @workgroup_size(64)
-fn cone_test_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if (i >= test_params.x) {
-        return;
-    }
-    let q = cone_queries[i];
-    cone_occluded[i] = occluded_cone(q.origin.xyz, q.first, q.up, q.bound, test_params.y);
 }
