@@ -35,6 +35,15 @@ struct BvhNode {
 @group(1) @binding(2) var<storage, read> nodes: array<BvhNode>;
 
 const BVH_MAX_DEPTH: u32 = 64u;
+
+// The traversal stack, one per invocation, shared by every traversal an invocation runs (they
+// never nest). WGSL zero-initialises every variable (naga's SPIR-V gives each a null
+// initialiser), so a stack declared in the traversal functions was zeroed at every call, 256
+// bytes of stores per ray; a private variable is zeroed once per invocation (0.90 to 0.99
+// times the frame time with lights on an H200, BENCHMARKS.md). A traversal reads only the
+// entries it pushed.
+var<private> bvh_stack: array<u32, BVH_MAX_DEPTH>;
+
 const DET_EPS: f32 = 1e-6;
 // Ize 2013, eq. 8: 1 + 2 gamma(3).
 const SLAB_ROBUST: f32 = 1.0000003576;
@@ -111,7 +120,6 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
     if (slab(nodes[0], ray.origin, inv_dir, ray.t_min, best.t) < 0.0) {
         return best;
     }
-    var stack: array<u32, BVH_MAX_DEPTH>;
     var sp = 0u;
     var node_index = 0u;
     loop {
@@ -136,7 +144,7 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
             if (tl >= 0.0 && tr >= 0.0) {
                 let near = select(right, left, tl <= tr);
                 let far = select(left, right, tl <= tr);
-                stack[sp] = far;
+                bvh_stack[sp] = far;
                 sp += 1u;
                 node_index = near;
                 continue;
@@ -154,7 +162,7 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
             break;
         }
         sp -= 1u;
-        node_index = stack[sp];
+        node_index = bvh_stack[sp];
     }
     return best;
 }
@@ -177,7 +185,6 @@ fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: v
     let root = nodes[0];
     var mask = select(0u, 1u, slab(root, origin, inv_a, t_min, t_max_a) >= 0.0)
         | select(0u, 2u, slab(root, origin, inv_b, t_min, t_max_b) >= 0.0);
-    var stack: array<u32, BVH_MAX_DEPTH>;
     var sp = 0u;
     var node_index = 0u;
     loop {
@@ -227,7 +234,7 @@ fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: v
                     let left_first = select(tlb <= trb, tla <= tra, (ml & mr & 1u) != 0u);
                     let near = select(right, left, left_first);
                     let far = select(left, right, left_first);
-                    stack[sp] = (far << 2u) | select(ml, mr, left_first);
+                    bvh_stack[sp] = (far << 2u) | select(ml, mr, left_first);
                     sp += 1u;
                     node_index = near;
                     mask = select(mr, ml, left_first);
@@ -249,8 +256,8 @@ fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: v
             break;
         }
         sp -= 1u;
-        node_index = stack[sp] >> 2u;
-        mask = stack[sp] & 3u;
+        node_index = bvh_stack[sp] >> 2u;
+        mask = bvh_stack[sp] & 3u;
     }
     return occ;
 }
