@@ -151,6 +151,14 @@ impl Specialization {
 
 /// A compute pipeline from WGSL source; `spec` gives the heap's pipeline constants (None for
 /// a kernel without the heap).
+///
+/// The module is created with every runtime check wgpu makes but one: naga's loop bounding,
+/// which adds a 64-bit iteration counter to every loop (so that a driver may not assume an
+/// endless loop unreachable). Our kernels have no endless loop: the `for` loops run to bounds
+/// that are counts, the two BVH traversal loops (`trace.wgsl`) visit each node of a tree at most
+/// once (a node's children have higher indices, `velvet_scene::bvh`), and the frame kernel's
+/// light loop (`frame.wgsl`) clears a bit of a mask each turn until none is left.
+#[allow(unsafe_code)]
 pub(crate) fn compute_pipeline(
     device: &wgpu::Device,
     label: &str,
@@ -159,10 +167,21 @@ pub(crate) fn compute_pipeline(
     layouts: &[&wgpu::BindGroupLayout],
     spec: Option<Specialization>,
 ) -> wgpu::ComputePipeline {
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(source.into()),
-    });
+    let checks = wgpu::ShaderRuntimeChecks {
+        force_loop_bounding: false,
+        ..wgpu::ShaderRuntimeChecks::checked()
+    };
+    // SAFETY: the only check turned off is loop bounding, and no loop of our shaders is
+    // endless (above); bounds, division and the other checks stay on.
+    let module = unsafe {
+        device.create_shader_module_trusted(
+            wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            },
+            checks,
+        )
+    };
     let opts: Vec<Option<&wgpu::BindGroupLayout>> = layouts.iter().map(|l| Some(*l)).collect();
     let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
         label: Some(label),
