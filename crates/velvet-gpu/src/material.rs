@@ -89,6 +89,16 @@ impl MaterialCache {
         Ok(m)
     }
 
+    /// Whether the BTF in `file` is loaded.
+    pub fn has_btf(&self, file: &Path) -> bool {
+        self.btf.contains_key(file)
+    }
+
+    /// Takes `btf`, loaded elsewhere (another cache, on another thread), as the BTF in `file`.
+    pub fn insert_btf(&mut self, file: &Path, btf: Arc<Btf>) {
+        self.btf.insert(file.into(), btf);
+    }
+
     /// The BTF in `file` (`.vbtf`, or any Bonn format; loaded once, as f16).
     pub fn btf(&mut self, name: &str, file: &Path) -> Result<Arc<Btf>> {
         if let Some(b) = self.btf.get(file) {

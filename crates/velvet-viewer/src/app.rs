@@ -626,7 +626,7 @@ impl App {
         if g.ws.frames_wanted() > 0 || delay.is_zero() || scripted_waiting || stale {
             g.window.request_redraw();
             event_loop.set_control_flow(ControlFlow::Wait);
-        } else if self.loading.is_some() {
+        } else if self.loading.is_some() || g.ws.raw_loading().is_some() {
             event_loop.set_control_flow(ControlFlow::WaitUntil(
                 Instant::now() + Duration::from_millis(100),
             ));
@@ -638,10 +638,12 @@ impl App {
     }
 }
 
-/// Whether the scripted screenshot is due: enough frames, and with the interface, enough
-/// passes for every window to have been laid out.
+/// Whether the scripted screenshot is due: enough frames (with no raw BTF for compare mode
+/// still loading: the compare renderer restarts both halves when it comes), and with the
+/// interface, enough passes for every window to have been laid out.
 fn scripted_due(opts: &ViewerOptions, g: &Gfx) -> bool {
     opts.screenshot_after.is_some_and(|n| g.ws.frames_accumulated() >= n.max(1))
+        && g.ws.raw_loading().is_none()
         && (!opts.screenshot_ui || g.last_pass.is_some_and(|p| p.count >= redraw::WARMUP_PASSES))
 }
 
@@ -654,7 +656,7 @@ fn shown_now(g: &Gfx, panels: &Panels, loading: bool) -> Shown {
         panels: *panels,
         second_image: g.tex_second.is_some(),
         messages: g.ui.posted(),
-        loading,
+        loading: loading || g.ws.raw_loading().is_some(),
         hovering_files: g.ui.hovering_files,
         converged: g.ws.frames_wanted() == 0,
     }
@@ -921,7 +923,7 @@ impl ApplicationHandler for App {
 
     fn about_to_wait(&mut self, _event_loop: &ActiveEventLoop) {
         if let Some(g) = &self.gfx
-            && self.loading.is_some()
+            && (self.loading.is_some() || g.ws.raw_loading().is_some())
         {
             g.window.request_redraw();
         }

@@ -437,6 +437,10 @@ fn overlay(ctx: &egui::Context, full: Rect, v: &View<'_>, st: &mut UiState) {
     if let Some(spec) = v.loading {
         lines.push((format!("loading {spec} ..."), Color32::LIGHT_BLUE));
     }
+    if let Some(n) = v.ws.raw_loading() {
+        let what = if n == 1 { "the raw BTF".to_string() } else { format!("{n} raw BTFs") };
+        lines.push((format!("loading {what} to compare ..."), Color32::LIGHT_BLUE));
+    }
     if st.hovering_files {
         lines.push((
             "drop: .obj/.gltf/.glb (mesh), .spmm/.vbtf (selected slot), .toml (scene)".into(),
@@ -861,6 +865,12 @@ fn compare_panel(ui: &mut Ui, v: &mut View<'_>) {
     if c.mode != CompareMode::Off {
         ui.add(Slider::new(&mut c.divider, 0.0..=1.0).text("divider"));
         ui.weak("or drag the divider in the view");
+    }
+    if let Some(n) = ws.raw_loading() {
+        ui.horizontal(|ui| {
+            ui.spinner();
+            ui.label(format!("loading {n} raw BTF{} ...", if n == 1 { "" } else { "s" }));
+        });
     }
     if !raw {
         ui.weak("raw BTF compare needs SPMMs whose source BTF is known");

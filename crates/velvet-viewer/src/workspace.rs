@@ -5,7 +5,7 @@
 //! through their setters (which restart the accumulation). No window code lives here.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, mpsc};
 
 use glam::{Vec2, Vec3};
 use velvet_brdf::LobeModel;
@@ -156,6 +156,17 @@ fn source_btf(model: &Spmm, spmm_file: &Path) -> Option<PathBuf> {
     p.is_file().then_some(p)
 }
 
+/// What the raw BTF loader sends: each file and its BTF, or the first error.
+type RawLoaded = std::result::Result<Vec<(PathBuf, Arc<Btf>)>, velvet_gpu::GpuError>;
+
+/// The raw BTFs of compare mode, loading on a thread of their own (a measured BTF takes seconds).
+struct RawLoading {
+    /// How many files.
+    files: usize,
+    /// The loader's answer, when done.
+    rx: mpsc::Receiver<RawLoaded>,
+}
+
 /// A loaded material file that can be assigned to slots.
 #[derive(Clone, Debug)]
 pub enum LibraryItem {
@@ -237,6 +248,7 @@ pub struct Workspace {
     /// Loaded material files.
     pub library: Vec<LibraryItem>,
     cache: MaterialCache,
+    raw_loading: Option<RawLoading>,
     /// The camera.
     pub controller: CameraController,
     /// The point lights.
@@ -325,6 +337,7 @@ impl Workspace {
             slots,
             library: Vec::new(),
             cache: MaterialCache::new(),
+            raw_loading: None,
             controller,
             settings,
             tone_map: ToneMap::PbrNeutral,
@@ -716,6 +729,59 @@ impl Workspace {
         }
     }
 
+    /// How many raw BTFs for compare mode are loading, if any are.
+    pub fn raw_loading(&self) -> Option<usize> {
+        self.raw_loading.as_ref().map(|l| l.files)
+    }
+
+    /// Whether the raw BTF of every SPMM slot that has one is loaded. If not, starts loading
+    /// those missing on a thread of their own (once), and takes them in once they are loaded.
+    ///
+    /// # Errors
+    /// The first raw BTF that could not be loaded, naming its material and file.
+    fn raw_twins_loaded(&mut self) -> Result<bool> {
+        if let Some(l) = &self.raw_loading {
+            let loaded = match l.rx.try_recv() {
+                Ok(r) => r,
+                Err(mpsc::TryRecvError::Empty) => return Ok(false),
+                Err(mpsc::TryRecvError::Disconnected) => Err(velvet_gpu::GpuError::Material {
+                    name: "compare mode".into(),
+                    file: PathBuf::new(),
+                    message: "the raw BTF loader stopped".into(),
+                }),
+            };
+            self.raw_loading = None;
+            for (file, btf) in loaded? {
+                self.cache.insert_btf(&file, btf);
+            }
+        }
+        let mut missing: Vec<(String, PathBuf)> = Vec::new();
+        for s in &self.slots {
+            if let (MaterialData::Spmm { .. }, Some(twin)) = (&s.data, &s.twin)
+                && !self.cache.has_btf(twin)
+                && !missing.iter().any(|(_, f)| f == twin)
+            {
+                missing.push((s.name.clone(), twin.clone()));
+            }
+        }
+        if missing.is_empty() {
+            return Ok(true);
+        }
+        let (tx, rx) = mpsc::channel();
+        let files = missing.len();
+        std::thread::spawn(move || {
+            let mut cache = MaterialCache::new();
+            let loaded = missing
+                .iter()
+                .map(|(name, file)| cache.btf(name, file).map(|b| (file.clone(), b)))
+                .collect();
+            // The workspace may be gone meanwhile.
+            let _ = tx.send(loaded);
+        });
+        self.raw_loading = Some(RawLoading { files, rx });
+        Ok(false)
+    }
+
     fn second_materials(&mut self, mode: CompareMode) -> Result<Vec<ResolvedMaterial>> {
         let mut out = Vec::with_capacity(self.slots.len());
         for s in &self.slots {
@@ -756,7 +822,19 @@ impl Workspace {
         };
         if stale {
             self.second = None;
-            if want != CompareMode::Off {
+            // The raw BTFs load on a thread; until they are in, the view shows the SPMMs alone.
+            let ready = match want {
+                CompareMode::Off => false,
+                CompareMode::RawVsSpmm => match self.raw_twins_loaded() {
+                    Ok(ready) => ready,
+                    Err(e) => {
+                        self.compare.mode = CompareMode::Off;
+                        return Err(e);
+                    }
+                },
+                CompareMode::Components => true,
+            };
+            if ready {
                 let materials = match self.second_materials(want) {
                     Ok(m) => m,
                     Err(e) => {
@@ -1061,6 +1139,86 @@ mod tests {
         ws.sync().unwrap();
         assert!(ws.compare_renderer().is_none());
         assert_eq!(ws.divider_px(), 0);
+    }
+
+    /// Syncs until the compare renderer exists or `sync` fails, for at most a minute.
+    fn sync_until_compared(ws: &mut Workspace) -> Result<()> {
+        let start = std::time::Instant::now();
+        while ws.compare_renderer().is_none() {
+            ws.sync()?;
+            assert!(start.elapsed().as_secs() < 60, "the raw BTF never arrived");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn raw_btfs_for_compare_mode_load_off_the_interface_thread() {
+        let Some(ctx) = context() else { return };
+        let dir = tempfile::tempdir().unwrap();
+        // A small generated BTF, and an SPMM that names it as its source.
+        let sampling = |n: usize| {
+            let a: Vec<[f32; 2]> =
+                (0..n).map(|i| [(i as f32 * 11.0).to_radians(), i as f32 * 1.7]).collect();
+            velvet_btf::Sampling::from_angles(&a).unwrap()
+        };
+        let opts = velvet_btf::generate::GenerateOptions {
+            size: 8,
+            views: sampling(5),
+            lights: sampling(6),
+            spp: 1,
+            ..Default::default()
+        };
+        let btf = velvet_btf::generate::generate(
+            velvet_btf::generate::MaterialKind::Wool,
+            &opts,
+            &|_, _| {},
+        )
+        .unwrap();
+        velvet_btf::vbtf::write(&dir.path().join("m.vbtf"), &btf).unwrap();
+        let mut model = crate::edit::tests::test_spmm(9);
+        model.meta_mut().source = "m.vbtf".into();
+        let src = dir.path().join("m.spmm");
+        velvet_spmm::format::write(&src, &model).unwrap();
+        let plane = BuiltinScene::Plane { tilt_deg: 20.0 };
+        let setup = || {
+            let mut ws = workspace(&ctx, plane);
+            let lib = ws.load_material(&src).unwrap();
+            ws.assign(0, Assignment::Library(lib));
+            assert!(ws.has_raw_twins());
+            ws
+        };
+
+        let mut ws = setup();
+        ws.compare = Compare { mode: CompareMode::RawVsSpmm, divider: 0.5, k: 0 };
+        ws.sync().unwrap();
+        // The first sync starts the load and returns: the view shows the SPMM alone meanwhile.
+        assert_eq!(ws.raw_loading(), Some(1));
+        assert!(ws.compare_renderer().is_none());
+        sync_until_compared(&mut ws).unwrap();
+        assert_eq!(ws.raw_loading(), None);
+        assert_eq!(ws.compare.mode, CompareMode::RawVsSpmm);
+        let split = render(&mut ws, 2);
+        assert!(ws.divider_px() > 0);
+        // The loaded BTF stays: off and on again compares at once.
+        ws.compare.mode = CompareMode::Off;
+        ws.sync().unwrap();
+        ws.compare.mode = CompareMode::RawVsSpmm;
+        ws.sync().unwrap();
+        assert_eq!(ws.raw_loading(), None);
+        assert!(ws.compare_renderer().is_some());
+        assert_eq!(render(&mut ws, 2), split);
+
+        // A raw BTF that cannot be read: compare mode turns off, the error names the file.
+        std::fs::write(dir.path().join("m.vbtf"), b"not a BTF").unwrap();
+        let mut ws = setup();
+        ws.compare = Compare { mode: CompareMode::RawVsSpmm, divider: 0.5, k: 0 };
+        let err = sync_until_compared(&mut ws).unwrap_err().to_string();
+        assert!(err.contains("m.vbtf"), "{err}");
+        assert_eq!(ws.compare.mode, CompareMode::Off);
+        assert_eq!(ws.raw_loading(), None);
+        assert!(ws.compare_renderer().is_none());
+        ws.sync().unwrap();
     }
 
     #[test]
