@@ -627,6 +627,7 @@ impl App {
             g.window.request_redraw();
             event_loop.set_control_flow(ControlFlow::Wait);
         } else if self.loading.is_some() || g.ws.raw_loading().is_some() {
+            // A raw BTF for compare mode is polled at each wake-up (`new_events` redraws).
             event_loop.set_control_flow(ControlFlow::WaitUntil(
                 Instant::now() + Duration::from_millis(100),
             ));
@@ -923,7 +924,7 @@ impl ApplicationHandler for App {
 
     fn about_to_wait(&mut self, _event_loop: &ActiveEventLoop) {
         if let Some(g) = &self.gfx
-            && (self.loading.is_some() || g.ws.raw_loading().is_some())
+            && self.loading.is_some()
         {
             g.window.request_redraw();
         }

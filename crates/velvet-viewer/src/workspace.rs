@@ -161,8 +161,8 @@ type RawLoaded = std::result::Result<Vec<(PathBuf, Arc<Btf>)>, velvet_gpu::GpuEr
 
 /// The raw BTFs of compare mode, loading on a thread of their own (a measured BTF takes seconds).
 struct RawLoading {
-    /// How many files.
-    files: usize,
+    /// Each slot name and file being loaded.
+    files: Vec<(String, PathBuf)>,
     /// The loader's answer, when done.
     rx: mpsc::Receiver<RawLoaded>,
 }
@@ -731,7 +731,7 @@ impl Workspace {
 
     /// How many raw BTFs for compare mode are loading, if any are.
     pub fn raw_loading(&self) -> Option<usize> {
-        self.raw_loading.as_ref().map(|l| l.files)
+        self.raw_loading.as_ref().map(|l| l.files.len())
     }
 
     /// Whether the raw BTF of every SPMM slot that has one is loaded. If not, starts loading
@@ -744,11 +744,14 @@ impl Workspace {
             let loaded = match l.rx.try_recv() {
                 Ok(r) => r,
                 Err(mpsc::TryRecvError::Empty) => return Ok(false),
-                Err(mpsc::TryRecvError::Disconnected) => Err(velvet_gpu::GpuError::Material {
-                    name: "compare mode".into(),
-                    file: PathBuf::new(),
-                    message: "the raw BTF loader stopped".into(),
-                }),
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    let (name, file) = l.files[0].clone();
+                    Err(velvet_gpu::GpuError::Material {
+                        name,
+                        file,
+                        message: "the raw BTF loader stopped before loading it".into(),
+                    })
+                }
             };
             self.raw_loading = None;
             for (file, btf) in loaded? {
@@ -768,7 +771,7 @@ impl Workspace {
             return Ok(true);
         }
         let (tx, rx) = mpsc::channel();
-        let files = missing.len();
+        let files = missing.clone();
         std::thread::spawn(move || {
             let mut cache = MaterialCache::new();
             let loaded = missing
