@@ -132,7 +132,9 @@ mod tests {
             normal => "normal", tangent => "tangent", uv => "uv", uv_scale => "uv_scale",
             _pad0 => "pad0",
         ]);
-        check_layout!(&frame, "BvhNode", GpuBvhNode, [min => "min", max => "max"]);
+        check_layout!(&frame, "BvhNode", GpuBvhNode, [
+            a_min => "a_min", a_max => "a_max", b_min => "b_min", b_max => "b_max",
+        ]);
         let tm = parse(&tonemap_module());
         check_layout!(&tm, "TonemapUniform", GpuTonemap, [
             width => "width", height => "height", mode => "mode", _pad0 => "pad0",

@@ -2,23 +2,34 @@
 //! traversal, and the CPU traversal of that flattened array (the specification the WGSL
 //! traversal is tested against).
 //!
-//! # Node layout ([`GpuBvhNode`], 32 bytes, WGSL `struct BvhNode { min: vec4f, max: vec4f }`)
+//! # Node layout ([`GpuBvhNode`], 64 bytes, WGSL `struct BvhNode { a_min: vec4f, a_max: vec4f,
+//! b_min: vec4f, b_max: vec4f }`)
 //!
-//! - `min.xyz`, `max.xyz`: the node's axis-aligned bounding box, metres.
-//! - `min.w`: the bits of a `u32` `index` (read with `bitcast<u32>(node.min.w)`).
-//! - `max.w`: the bits of a `u32` `count`.
-//! - `count == 0`: an inner node; its children are nodes `index` and `index + 1`.
-//! - `count > 0`: a leaf holding triangles `index .. index + count` of the triangle array, which
-//!   is stored in BVH order (so a leaf needs no indirection).
-//! - Node 0 is the root. An empty scene has no nodes.
+//! A node is an inner node of the binary tree and holds the boxes of its two children (Aila &
+//! Laine 2009, "Understanding the Efficiency of Ray Traversal on GPUs"), so a visit reads one
+//! node and tests both children without reading them:
+//!
+//! - `a_min.xyz`, `a_max.xyz`: child a's axis-aligned bounding box, metres; `b_*` child b's.
+//! - `a_min.w`: the bits of child a's `u32` `index` (read with `bitcast<u32>(node.a_min.w)`);
+//!   `a_max.w`: the bits of its `u32` `count`; `b_min.w` and `b_max.w` likewise.
+//! - `count == 0`: the child is an inner node, node `index` of the array.
+//! - `count > 0`: the child is a leaf holding triangles `index .. index + count` of the triangle
+//!   array, which is stored in BVH order (so a leaf needs no indirection).
+//! - Node 0 holds the root's children. A tree whose root is a leaf (a scene of a few triangles)
+//!   is stored as one node with that leaf in both slots (its triangles are tested twice, which
+//!   changes no answer). An empty scene has no nodes.
 //!
 //! # Traversal
 //!
-//! [`Bvh::closest_hit`] and [`Bvh::any_hit`] test the root box, then loop: at a leaf they test
-//! its triangles (Möller & Trumbore 1997) and pop the next node; at an inner node they test both
-//! child boxes (slab test with Ize 2013's conservative rounding factor), descend into the nearer
-//! hit child and push the farther one. The stack never holds more than the tree's depth minus
-//! one entries; [`BVH_MAX_DEPTH`] bounds the depth, so a fixed array of that size suffices.
+//! [`Bvh::closest_hit`] and [`Bvh::any_hit`] loop from node 0 over what they visit, a node or a
+//! leaf's triangles: at a node they test both children's boxes (slab test with Ize 2013's
+//! conservative rounding factor), go to the nearer hit child and push the farther one; at a leaf
+//! they test its triangles (Möller & Trumbore 1997); with no child hit, or after a leaf, they pop.
+//! A visit to an inner node so reads that node alone, and a leaf only its triangles. The stack
+//! never holds more than the tree's depth minus one entries; [`BVH_MAX_DEPTH`] bounds the depth,
+//! so a fixed array of that size suffices. The WGSL traversal packs a stack entry into one `u32`
+//! (index times 16 plus count, times 4 plus a mask of rays for a pair of shadow rays), so
+//! triangle and node indices stay below 2^26 ([`BVH_MAX_TRIANGLES`]).
 
 use std::time::Duration;
 
@@ -30,8 +41,14 @@ use crate::error::{Result, SceneError};
 /// The largest tree depth (root = 1) a built [`Bvh`] may have, and so the traversal stack size.
 pub const BVH_MAX_DEPTH: usize = 64;
 
-/// Maximum number of triangles in one leaf.
+/// Maximum number of triangles in one leaf (at most 15: a leaf's count takes 4 bits of a WGSL
+/// stack entry).
 pub const BVH_MAX_LEAF_SIZE: u32 = 8;
+
+/// The most triangles a [`Bvh`] may index (2^26: a WGSL stack entry holds an index in 26 bits).
+pub const BVH_MAX_TRIANGLES: usize = 1 << 26;
+
+const _: () = assert!(BVH_MAX_LEAF_SIZE < 16);
 
 /// A ray `origin + t * dir` restricted to `t_min < t < t_max` (units of `dir`'s length).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -100,48 +117,106 @@ impl GpuTriangle {
     }
 }
 
-/// One BVH node (see the module documentation for the layout).
+/// One BVH node: the boxes and references of an inner node's two children (see the module
+/// documentation for the layout).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct GpuBvhNode {
-    /// AABB minimum (xyz, metres) and the bits of `index` (w).
-    pub min: [f32; 4],
-    /// AABB maximum (xyz, metres) and the bits of `count` (w).
-    pub max: [f32; 4],
+    /// Child a's box minimum (xyz, metres) and the bits of its `index` (w).
+    pub a_min: [f32; 4],
+    /// Child a's box maximum (xyz, metres) and the bits of its `count` (w).
+    pub a_max: [f32; 4],
+    /// Child b's box minimum and the bits of its `index`.
+    pub b_min: [f32; 4],
+    /// Child b's box maximum and the bits of its `count`.
+    pub b_max: [f32; 4],
+}
+
+/// One child of a [`GpuBvhNode`], unpacked.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BvhChild {
+    /// The box minimum corner, metres.
+    pub min: Vec3,
+    /// The box maximum corner, metres.
+    pub max: Vec3,
+    /// Inner child: its node index. Leaf: the index of its first triangle.
+    pub index: u32,
+    /// 0 for an inner child, the number of triangles for a leaf.
+    pub count: u32,
+}
+
+impl BvhChild {
+    /// Whether this child is a leaf.
+    pub fn is_leaf(&self) -> bool {
+        self.count > 0
+    }
 }
 
 impl GpuBvhNode {
-    fn new(min: Vec3, max: Vec3, index: u32, count: u32) -> GpuBvhNode {
-        GpuBvhNode {
-            min: [min.x, min.y, min.z, f32::from_bits(index)],
-            max: [max.x, max.y, max.z, f32::from_bits(count)],
+    fn new(a: &BvhChild, b: &BvhChild) -> GpuBvhNode {
+        let lo = |c: &BvhChild| [c.min.x, c.min.y, c.min.z, f32::from_bits(c.index)];
+        let hi = |c: &BvhChild| [c.max.x, c.max.y, c.max.z, f32::from_bits(c.count)];
+        GpuBvhNode { a_min: lo(a), a_max: hi(a), b_min: lo(b), b_max: hi(b) }
+    }
+
+    /// Child 0 (a) or 1 (b).
+    pub fn child(&self, k: usize) -> BvhChild {
+        let (lo, hi) = if k == 0 { (self.a_min, self.a_max) } else { (self.b_min, self.b_max) };
+        BvhChild {
+            min: Vec3::new(lo[0], lo[1], lo[2]),
+            max: Vec3::new(hi[0], hi[1], hi[2]),
+            index: lo[3].to_bits(),
+            count: hi[3].to_bits(),
         }
     }
 
-    /// Inner node: index of the first child. Leaf: index of the first triangle.
-    pub fn index(&self) -> u32 {
-        self.min[3].to_bits()
+    /// Both children, a first.
+    pub fn children(&self) -> [BvhChild; 2] {
+        [self.child(0), self.child(1)]
     }
+}
 
-    /// 0 for an inner node, the number of triangles for a leaf.
-    pub fn count(&self) -> u32 {
-        self.max[3].to_bits()
-    }
+/// A node of the binary tree as the builders emit it: children of an inner node are nodes
+/// `index` and `index + 1`, a leaf holds triangles `index .. index + count`.
+#[derive(Clone, Copy, Debug, Default)]
+struct BinaryNode {
+    min: Vec3,
+    max: Vec3,
+    index: u32,
+    count: u32,
+}
 
-    /// Whether this node is a leaf.
-    pub fn is_leaf(&self) -> bool {
-        self.count() > 0
+impl BinaryNode {
+    fn new(min: Vec3, max: Vec3, index: u32, count: u32) -> BinaryNode {
+        BinaryNode { min, max, index, count }
     }
+}
 
-    /// The box minimum corner.
-    pub fn aabb_min(&self) -> Vec3 {
-        Vec3::new(self.min[0], self.min[1], self.min[2])
+/// The builders' binary tree (root first) in the two-children-per-node layout: inner nodes keep
+/// their relative order (parents before children), so node 0 holds the root's children.
+fn pack(tree: &[BinaryNode]) -> Vec<GpuBvhNode> {
+    let Some(root) = tree.first() else { return Vec::new() };
+    if root.count > 0 {
+        let leaf = BvhChild { min: root.min, max: root.max, index: root.index, count: root.count };
+        return vec![GpuBvhNode::new(&leaf, &leaf)];
     }
-
-    /// The box maximum corner.
-    pub fn aabb_max(&self) -> Vec3 {
-        Vec3::new(self.max[0], self.max[1], self.max[2])
+    let mut packed_index = vec![u32::MAX; tree.len()];
+    let mut inner = 0u32;
+    for (i, n) in tree.iter().enumerate() {
+        if n.count == 0 {
+            packed_index[i] = inner;
+            inner += 1;
+        }
     }
+    let child = |k: usize| {
+        let c = &tree[k];
+        let index = if c.count > 0 { c.index } else { packed_index[k] };
+        BvhChild { min: c.min, max: c.max, index, count: c.count }
+    };
+    tree.iter()
+        .filter(|n| n.count == 0)
+        .map(|n| GpuBvhNode::new(&child(n.index as usize), &child(n.index as usize + 1)))
+        .collect()
 }
 
 /// Which construction algorithm built a [`Bvh`].
@@ -158,7 +233,7 @@ pub enum BvhBuilder {
 /// [`Bvh::build`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Bvh {
-    /// The nodes, root first (empty for an empty scene).
+    /// The nodes, node 0 holding the root's children (empty for an empty scene).
     pub nodes: Vec<GpuBvhNode>,
     /// Depth of the tree (a lone leaf root has depth 1; 0 when empty).
     pub depth: u32,
@@ -189,9 +264,9 @@ impl Bvh {
 
     /// [`Bvh::build`] with a chosen builder.
     pub fn build_with(triangles: &[[Vec3; 3]], builder: BvhBuilder) -> Result<(Bvh, Vec<u32>)> {
-        if triangles.len() >= (1 << 30) {
+        if triangles.len() > BVH_MAX_TRIANGLES {
             return Err(SceneError::invalid(format!(
-                "{} triangles is more than the BVH supports (2^30)",
+                "{} triangles is more than the BVH supports ({BVH_MAX_TRIANGLES})",
                 triangles.len()
             )));
         }
@@ -221,8 +296,14 @@ impl Bvh {
 
     /// Node and leaf counts.
     pub fn stats(&self) -> BvhStats {
-        let leaves: Vec<u32> =
-            self.nodes.iter().filter(|n| n.is_leaf()).map(|n| n.count()).collect();
+        let slots = if self.depth <= 1 { 1 } else { 2 };
+        let leaves: Vec<u32> = self
+            .nodes
+            .iter()
+            .flat_map(|n| n.children().into_iter().take(slots))
+            .filter(|c| c.is_leaf())
+            .map(|c| c.count)
+            .collect();
         let total: u32 = leaves.iter().sum();
         BvhStats {
             nodes: self.nodes.len(),
@@ -268,20 +349,17 @@ impl Bvh {
         t_max: &mut f32,
         mut on_hit: impl FnMut(Hit) -> bool,
     ) {
-        let Some(root) = self.nodes.first() else { return };
-        let inv_dir = safe_inverse(ray.dir);
-        if slab_test(root, ray.origin, inv_dir, ray.t_min, *t_max).is_none() {
+        if self.nodes.is_empty() {
             return;
         }
-        let mut stack = [0u32; BVH_MAX_DEPTH];
+        let inv_dir = safe_inverse(ray.dir);
+        // What is visited: node `index` (count 0) or triangles `index .. index + count`.
+        let mut stack = [(0u32, 0u32); BVH_MAX_DEPTH];
         let mut sp = 0usize;
-        let mut node_index = 0u32;
+        let (mut index, mut count) = (0u32, 0u32);
         loop {
-            let node = &self.nodes[node_index as usize];
-            let count = node.count();
             if count > 0 {
-                let first = node.index();
-                for i in first..first + count {
+                for i in index..index + count {
                     if let Some((t, u, v)) = intersect_triangle(&triangles[i as usize], ray, *t_max)
                     {
                         *t_max = t;
@@ -291,36 +369,30 @@ impl Bvh {
                     }
                 }
             } else {
-                let left = node.index();
-                let right = left + 1;
-                let hit_left =
-                    slab_test(&self.nodes[left as usize], ray.origin, inv_dir, ray.t_min, *t_max);
-                let hit_right =
-                    slab_test(&self.nodes[right as usize], ray.origin, inv_dir, ray.t_min, *t_max);
-                match (hit_left, hit_right) {
-                    (Some(tl), Some(tr)) => {
-                        let (near, far) = if tl <= tr { (left, right) } else { (right, left) };
-                        stack[sp] = far;
+                let [a, b] = self.nodes[index as usize].children();
+                let ta = slab_test(&a, ray.origin, inv_dir, ray.t_min, *t_max);
+                let tb = slab_test(&b, ray.origin, inv_dir, ray.t_min, *t_max);
+                let next = match (ta, tb) {
+                    (Some(ta), Some(tb)) => {
+                        let (near, far) = if ta <= tb { (a, b) } else { (b, a) };
+                        stack[sp] = (far.index, far.count);
                         sp += 1;
-                        node_index = near;
-                        continue;
+                        Some(near)
                     }
-                    (Some(_), None) => {
-                        node_index = left;
-                        continue;
-                    }
-                    (None, Some(_)) => {
-                        node_index = right;
-                        continue;
-                    }
-                    (None, None) => {}
+                    (Some(_), None) => Some(a),
+                    (None, Some(_)) => Some(b),
+                    (None, None) => None,
+                };
+                if let Some(c) = next {
+                    (index, count) = (c.index, c.count);
+                    continue;
                 }
             }
             if sp == 0 {
                 return;
             }
             sp -= 1;
-            node_index = stack[sp];
+            (index, count) = stack[sp];
         }
     }
 }
@@ -337,17 +409,11 @@ pub fn safe_inverse(d: Vec3) -> Vec3 {
 /// `1 + 2 gamma(3)` makes the slab test conservative under floating-point rounding.
 const SLAB_ROBUST: f32 = 1.0 + 2.0 * (3.0 * 0.5 * f32::EPSILON) / (1.0 - 3.0 * 0.5 * f32::EPSILON);
 
-/// Slab test of `node`'s box against the interval `(t_min, t_max)`; the entry distance if hit.
+/// Slab test of `child`'s box against the interval `(t_min, t_max)`; the entry distance if hit.
 #[inline]
-fn slab_test(
-    node: &GpuBvhNode,
-    origin: Vec3,
-    inv_dir: Vec3,
-    t_min: f32,
-    t_max: f32,
-) -> Option<f32> {
-    let t0 = (node.aabb_min() - origin) * inv_dir;
-    let t1 = (node.aabb_max() - origin) * inv_dir;
+fn slab_test(child: &BvhChild, origin: Vec3, inv_dir: Vec3, t_min: f32, t_max: f32) -> Option<f32> {
+    let t0 = (child.min - origin) * inv_dir;
+    let t1 = (child.max - origin) * inv_dir;
     let near = t0.min(t1).max_element().max(t_min);
     let far = (t0.max(t1).min_element() * SLAB_ROBUST).min(t_max);
     (near <= far).then_some(near)
@@ -408,7 +474,7 @@ fn build_ploc(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
 
     // Re-emit depth first from the root: children pairs get consecutive indices and leaves
     // reference a contiguous run of the reordered triangles.
-    let mut nodes = vec![GpuBvhNode::default()];
+    let mut nodes = vec![BinaryNode::default()];
     let mut order = Vec::with_capacity(triangles.len());
     let mut stack = vec![(0usize, 0usize, 1u32)]; // (source node, output node, depth)
     let mut depth = 0u32;
@@ -420,18 +486,18 @@ fn build_ploc(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
             let first = order.len() as u32;
             let range = node.first_index as usize..(node.first_index + node.prim_count) as usize;
             order.extend_from_slice(&src.primitive_indices[range]);
-            nodes[o] = GpuBvhNode::new(min, max, first, node.prim_count);
+            nodes[o] = BinaryNode::new(min, max, first, node.prim_count);
         } else {
             let child = nodes.len();
-            nodes.push(GpuBvhNode::default());
-            nodes.push(GpuBvhNode::default());
-            nodes[o] = GpuBvhNode::new(min, max, child as u32, 0);
+            nodes.push(BinaryNode::default());
+            nodes.push(BinaryNode::default());
+            nodes[o] = BinaryNode::new(min, max, child as u32, 0);
             stack.push((node.first_index as usize + 1, child + 1, d + 1));
             stack.push((node.first_index as usize, child, d + 1));
         }
     }
     debug_assert_eq!(order.len(), triangles.len());
-    (Bvh { nodes, depth, builder: BvhBuilder::Ploc }, order)
+    (Bvh { nodes: pack(&nodes), depth, builder: BvhBuilder::Ploc }, order)
 }
 
 fn build_median(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
@@ -439,7 +505,7 @@ fn build_median(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
     let boxes: Vec<(Vec3, Vec3)> = triangles.iter().map(bounds).collect();
     let centroids: Vec<Vec3> = boxes.iter().map(|(a, b)| 0.5 * (*a + *b)).collect();
     let mut order: Vec<u32> = (0..triangles.len() as u32).collect();
-    let mut nodes = vec![GpuBvhNode::default()];
+    let mut nodes = vec![BinaryNode::default()];
     let mut stack = vec![(0usize, triangles.len(), 0usize, 1u32)]; // (begin, end, node, depth)
     let mut depth = 0;
     while let Some((begin, end, o, d)) = stack.pop() {
@@ -455,7 +521,7 @@ fn build_median(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
             cmax = cmax.max(centroids[i as usize]);
         }
         if ids.len() <= LEAF {
-            nodes[o] = GpuBvhNode::new(min, max, begin as u32, ids.len() as u32);
+            nodes[o] = BinaryNode::new(min, max, begin as u32, ids.len() as u32);
             continue;
         }
         let extent = cmax - cmin;
@@ -471,13 +537,13 @@ fn build_median(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
             centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis])
         });
         let child = nodes.len();
-        nodes.push(GpuBvhNode::default());
-        nodes.push(GpuBvhNode::default());
-        nodes[o] = GpuBvhNode::new(min, max, child as u32, 0);
+        nodes.push(BinaryNode::default());
+        nodes.push(BinaryNode::default());
+        nodes[o] = BinaryNode::new(min, max, child as u32, 0);
         stack.push((begin + mid, end, child + 1, d + 1));
         stack.push((begin, begin + mid, child, d + 1));
     }
-    (Bvh { nodes, depth, builder: BvhBuilder::Median }, order)
+    (Bvh { nodes: pack(&nodes), depth, builder: BvhBuilder::Median }, order)
 }
 
 #[cfg(test)]
@@ -653,27 +719,32 @@ mod tests {
             let (bvh, order) = Bvh::build_with(&soup, builder).unwrap();
             assert!(bvh.depth as usize <= BVH_MAX_DEPTH);
             let mut covered = vec![0u32; soup.len()];
+            let mut referenced = vec![0u32; bvh.nodes.len()];
             for (i, n) in bvh.nodes.iter().enumerate() {
-                let (lo, hi) = (n.aabb_min(), n.aabb_max());
-                if n.is_leaf() {
-                    assert!(n.count() <= BVH_MAX_LEAF_SIZE);
-                    for k in n.index()..n.index() + n.count() {
-                        covered[k as usize] += 1;
-                        let (a, b) = bounds(&soup[order[k as usize] as usize]);
-                        assert!(a.cmpge(lo).all() && b.cmple(hi).all(), "leaf {i} bounds");
-                    }
-                } else {
-                    let c = n.index() as usize;
-                    assert!(c > i && c + 1 < bvh.nodes.len());
-                    for ch in [&bvh.nodes[c], &bvh.nodes[c + 1]] {
-                        assert!(ch.aabb_min().cmpge(lo).all() && ch.aabb_max().cmple(hi).all());
+                for ch in n.children() {
+                    if ch.is_leaf() {
+                        assert!(ch.count <= BVH_MAX_LEAF_SIZE);
+                        for k in ch.index..ch.index + ch.count {
+                            covered[k as usize] += 1;
+                            let (a, b) = bounds(&soup[order[k as usize] as usize]);
+                            assert!(a.cmpge(ch.min).all() && b.cmple(ch.max).all(), "leaf bounds");
+                        }
+                    } else {
+                        let c = ch.index as usize;
+                        assert!(c > i && c < bvh.nodes.len(), "node {i} points to {c}");
+                        referenced[c] += 1;
+                        for g in bvh.nodes[c].children() {
+                            assert!(g.min.cmpge(ch.min).all() && g.max.cmple(ch.max).all());
+                        }
                     }
                 }
             }
             assert!(covered.iter().all(|&c| c == 1), "{builder:?}: each triangle in one leaf");
+            assert_eq!(referenced[0], 0);
+            assert!(referenced[1..].iter().all(|&r| r == 1), "{builder:?}: a tree");
             let stats = bvh.stats();
             assert_eq!(stats.nodes, bvh.nodes.len());
-            assert_eq!(stats.nodes, 2 * stats.leaves - 1);
+            assert_eq!(stats.nodes + 1, stats.leaves);
         }
     }
 
@@ -698,12 +769,29 @@ mod tests {
 
     #[test]
     fn node_fields_are_bit_exact_in_the_w_lanes() {
-        let n = GpuBvhNode::new(Vec3::ONE, Vec3::splat(2.0), 123_456_789, 7);
+        let a = BvhChild { min: Vec3::ONE, max: Vec3::splat(2.0), index: 123_456_789, count: 7 };
+        let b = BvhChild { min: -Vec3::ONE, max: Vec3::ZERO, index: 987_654_321, count: 0 };
+        let n = GpuBvhNode::new(&a, &b);
         let bytes: &[u8] = bytemuck::bytes_of(&n);
-        assert_eq!(bytes.len(), 32);
-        assert_eq!(u32::from_le_bytes(bytes[12..16].try_into().unwrap()), 123_456_789);
-        assert_eq!(u32::from_le_bytes(bytes[28..32].try_into().unwrap()), 7);
-        assert_eq!((n.index(), n.count()), (123_456_789, 7));
+        assert_eq!(bytes.len(), 64);
+        let word = |k: usize| u32::from_le_bytes(bytes[k..k + 4].try_into().unwrap());
+        assert_eq!((word(12), word(28), word(44), word(60)), (123_456_789, 7, 987_654_321, 0));
+        assert_eq!(n.children(), [a, b]);
         assert_eq!(std::mem::size_of::<GpuTriangle>(), 64);
+    }
+
+    #[test]
+    fn a_lone_leaf_fills_both_slots_and_counts_once() {
+        let t = [Vec3::new(-1.0, -1.0, 2.0), Vec3::new(1.0, -1.0, 2.0), Vec3::new(0.0, 1.0, 2.0)];
+        let (bvh, _) = Bvh::build(&[t]).unwrap();
+        assert_eq!(bvh.nodes.len(), 1);
+        let [a, b] = bvh.nodes[0].children();
+        assert_eq!(a, b);
+        assert_eq!(
+            (a.index, a.count, a.min, a.max),
+            (0, 1, Vec3::new(-1.0, -1.0, 2.0), Vec3::new(1.0, 1.0, 2.0))
+        );
+        let stats = bvh.stats();
+        assert_eq!((stats.nodes, stats.leaves, stats.depth, stats.max_leaf_size), (1, 1, 1, 1));
     }
 }

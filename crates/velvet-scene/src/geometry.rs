@@ -4,7 +4,8 @@
 //! Buffers (all `#[repr(C)]` + `bytemuck::Pod`, no `vec3` in storage):
 //! - [`GpuTriangle`] (64 bytes): world positions `p0..p2` (w = 1), vertex indices, material id.
 //! - [`GpuVertex`] (48 bytes): shading normal, tangent + handedness, UV, metres per UV unit.
-//! - [`GpuBvhNode`](crate::bvh::GpuBvhNode) (32 bytes): see [`crate::bvh`].
+//! - [`GpuBvhNode`](crate::bvh::GpuBvhNode) (64 bytes, the boxes of an inner node's two
+//!   children): see [`crate::bvh`].
 //!
 //! [`SceneGeometry::surface`] is the CPU form of the attribute interpolation the shader does
 //! at a hit.
@@ -250,7 +251,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<GpuTriangle>(), 64);
         assert_eq!(std::mem::offset_of!(GpuTriangle, v0), 48);
         assert_eq!(std::mem::offset_of!(GpuTriangle, material), 60);
-        assert_eq!(std::mem::size_of::<crate::bvh::GpuBvhNode>(), 32);
+        assert_eq!(std::mem::size_of::<crate::bvh::GpuBvhNode>(), 64);
     }
 
     #[test]

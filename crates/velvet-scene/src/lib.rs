@@ -22,7 +22,9 @@ pub mod scene_file;
 pub mod shapes;
 
 pub use builtin::{BUILTIN_SCENES, BuiltinScene};
-pub use bvh::{BVH_MAX_DEPTH, Bvh, BvhBuilder, BvhStats, GpuBvhNode, GpuTriangle, Hit, Ray};
+pub use bvh::{
+    BVH_MAX_DEPTH, Bvh, BvhBuilder, BvhChild, BvhStats, GpuBvhNode, GpuTriangle, Hit, Ray,
+};
 pub use camera::{Camera, CameraFrame, Orbit};
 pub use error::{Location, Result, SceneError};
 pub use geometry::{

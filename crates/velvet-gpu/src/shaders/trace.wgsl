@@ -3,9 +3,10 @@
 // Bindings (group 1):
 //   0  triangles: array<Triangle>  (Rust mirror: velvet_scene::GpuTriangle, 64 bytes)
 //   1  vertices:  array<Vertex>    (Rust mirror: velvet_scene::GpuVertex, 48 bytes)
-//   2  nodes:     array<BvhNode>   (Rust mirror: velvet_scene::GpuBvhNode, 32 bytes)
-// An empty scene is uploaded with one degenerate node of count 0 and `node_count` 0 in the frame
-// uniform, so the traversal returns at once.
+//   2  nodes:     array<BvhNode>   (Rust mirror: velvet_scene::GpuBvhNode, 64 bytes: the boxes
+//                                   of an inner node's two children, node 0 the root's)
+// An empty scene is uploaded with one zeroed node and `node_count` 0 in the frame uniform, so the
+// traversal returns at once.
 
 struct Triangle {
     p0: vec4f,
@@ -25,9 +26,14 @@ struct Vertex {
     pad0: u32,
 }
 
+// Child a's box in a_min.xyz / a_max.xyz, the bits of its index in a_min.w and of its count in
+// a_max.w (count 0: inner node `index`; else a leaf of triangles index .. index + count); child b
+// likewise.
 struct BvhNode {
-    min: vec4f,
-    max: vec4f,
+    a_min: vec4f,
+    a_max: vec4f,
+    b_min: vec4f,
+    b_max: vec4f,
 }
 
 @group(1) @binding(0) var<storage, read> triangles: array<Triangle>;
@@ -69,14 +75,14 @@ fn safe_inverse(d: vec3f) -> vec3f {
     return vec3f(1.0 / fx, 1.0 / fy, 1.0 / fz);
 }
 
-// Slab test; the entry distance, or -1 when missed.
-fn slab(n: BvhNode, origin: vec3f, inv_dir: vec3f, t_min: f32, t_max: f32) -> f32 {
-    let t0 = (n.min.xyz - origin) * inv_dir;
-    let t1 = (n.max.xyz - origin) * inv_dir;
-    let lo = min(t0, t1);
-    let hi = max(t0, t1);
-    let near = max(max(max(lo.x, lo.y), lo.z), t_min);
-    let far = min(min(min(hi.x, hi.y), hi.z) * SLAB_ROBUST, t_max);
+// Slab test of the box lo..hi; the entry distance, or -1 when missed.
+fn slab(lo: vec3f, hi: vec3f, origin: vec3f, inv_dir: vec3f, t_min: f32, t_max: f32) -> f32 {
+    let t0 = (lo - origin) * inv_dir;
+    let t1 = (hi - origin) * inv_dir;
+    let lo3 = min(t0, t1);
+    let hi3 = max(t0, t1);
+    let near = max(max(max(lo3.x, lo3.y), lo3.z), t_min);
+    let far = min(min(min(hi3.x, hi3.y), hi3.z) * SLAB_ROBUST, t_max);
     return select(-1.0, near, near <= far);
 }
 
@@ -109,23 +115,25 @@ fn intersect(tri: Triangle, ray: Ray, t_max: f32) -> vec3f {
     return vec3f(-1.0);
 }
 
+// A traversal visits either a node or a leaf's triangles, and a stack entry holds either (index
+// times 16 plus count, and for `occluded_pair` times 4 plus its rays' mask): count 0 is node
+// `index`, count 1 ..= 8 triangles index .. index + count. So a visit to an inner node reads that
+// node alone (both children's boxes) and a leaf's triangles are read without a node; indices
+// stay below 2^26 (`velvet_scene::bvh`).
+
 // Closest hit (any_hit = false) or the first hit found (any_hit = true); `triangle` is
-// 0xffffffff when nothing is hit.
+// 0xffffffff when nothing is hit. At an inner node: test both children's boxes, go to the nearer
+// hit child (node or leaf) and push the farther one.
 fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
     var best = Hit(ray.t_max, 0xffffffffu, 0.0, 0.0);
     if (node_count == 0u) {
         return best;
     }
     let inv_dir = safe_inverse(ray.dir);
-    if (slab(nodes[0], ray.origin, inv_dir, ray.t_min, best.t) < 0.0) {
-        return best;
-    }
     var sp = 0u;
-    var node_index = 0u;
+    var index = 0u;
+    var count = 0u;
     loop {
-        let node = nodes[node_index];
-        let index = bitcast<u32>(node.min.w);
-        let count = bitcast<u32>(node.max.w);
         if (count > 0u) {
             for (var i = index; i < index + count; i++) {
                 let h = intersect(triangles[i], ray, best.t);
@@ -137,24 +145,25 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
                 }
             }
         } else {
-            let left = index;
-            let right = index + 1u;
-            let tl = slab(nodes[left], ray.origin, inv_dir, ray.t_min, best.t);
-            let tr = slab(nodes[right], ray.origin, inv_dir, ray.t_min, best.t);
-            if (tl >= 0.0 && tr >= 0.0) {
-                let near = select(right, left, tl <= tr);
-                let far = select(left, right, tl <= tr);
-                bvh_stack[sp] = far;
+            let node = nodes[index];
+            let ta = slab(node.a_min.xyz, node.a_max.xyz, ray.origin, inv_dir, ray.t_min, best.t);
+            let tb = slab(node.b_min.xyz, node.b_max.xyz, ray.origin, inv_dir, ray.t_min, best.t);
+            let ea = (bitcast<u32>(node.a_min.w) << 4u) | bitcast<u32>(node.a_max.w);
+            let eb = (bitcast<u32>(node.b_min.w) << 4u) | bitcast<u32>(node.b_max.w);
+            var next = 0xffffffffu;
+            if (ta >= 0.0 && tb >= 0.0) {
+                let a_first = ta <= tb;
+                bvh_stack[sp] = select(ea, eb, a_first);
                 sp += 1u;
-                node_index = near;
-                continue;
+                next = select(eb, ea, a_first);
+            } else if (ta >= 0.0) {
+                next = ea;
+            } else if (tb >= 0.0) {
+                next = eb;
             }
-            if (tl >= 0.0) {
-                node_index = left;
-                continue;
-            }
-            if (tr >= 0.0) {
-                node_index = right;
+            if (next != 0xffffffffu) {
+                index = next >> 4u;
+                count = next & 15u;
                 continue;
             }
         }
@@ -162,17 +171,18 @@ fn traverse(ray: Ray, any_hit: bool, node_count: u32) -> Hit {
             break;
         }
         sp -= 1u;
-        node_index = bvh_stack[sp];
+        index = bvh_stack[sp] >> 4u;
+        count = bvh_stack[sp] & 15u;
     }
     return best;
 }
 
 // Whether anything lies on (t_min, t_max_a) along `dir_a` and on (t_min, t_max_b) along
 // `dir_b`, both rays from `origin` (the shadow rays of two lights at one hit): one traversal
-// for the two, which visits every node either ray enters, reads each node and triangle once
-// for both and stops testing a ray once it is occluded. A stack entry is a node index times 4
-// plus the mask of the rays that entered it (1 = a, 2 = b). A ray with t_max below t_min is
-// not traced (false). Each answer is what `traverse(ray, true, ...)` gives for that ray.
+// for the two, which visits every node and leaf either ray enters, reads each node and triangle
+// once for both and stops testing a ray once it is occluded. The mask of the rays that entered
+// what is visited: 1 = a, 2 = b. A ray with t_max below t_min is not traced (false). Each answer
+// is what `traverse(ray, true, ...)` gives for that ray.
 fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: vec3f, t_max_b: f32, node_count: u32) -> vec2<bool> {
     var occ = vec2<bool>(false, false);
     if (node_count == 0u) {
@@ -182,18 +192,14 @@ fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: v
     let inv_b = safe_inverse(dir_b);
     let ray_a = Ray(origin, dir_a, t_min, t_max_a);
     let ray_b = Ray(origin, dir_b, t_min, t_max_b);
-    let root = nodes[0];
-    var mask = select(0u, 1u, slab(root, origin, inv_a, t_min, t_max_a) >= 0.0)
-        | select(0u, 2u, slab(root, origin, inv_b, t_min, t_max_b) >= 0.0);
+    var mask = select(0u, 1u, t_max_a >= t_min) | select(0u, 2u, t_max_b >= t_min);
     var sp = 0u;
-    var node_index = 0u;
+    var index = 0u;
+    var count = 0u;
     loop {
-        // The rays that entered this node and are not occluded yet.
+        // The rays that entered what is visited and are not occluded yet.
         mask &= select(0u, 1u, !occ.x) | select(0u, 2u, !occ.y);
         if (mask != 0u) {
-            let node = nodes[node_index];
-            let index = bitcast<u32>(node.min.w);
-            let count = bitcast<u32>(node.max.w);
             if (count > 0u) {
                 for (var i = index; i < index + count; i++) {
                     let tri = triangles[i];
@@ -210,44 +216,41 @@ fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: v
                     return occ;
                 }
             } else {
-                let left = index;
-                let right = index + 1u;
-                let nl = nodes[left];
-                let nr = nodes[right];
-                var tla = -1.0;
-                var tra = -1.0;
-                var tlb = -1.0;
-                var trb = -1.0;
+                let node = nodes[index];
+                var taa = -1.0;
+                var tba = -1.0;
+                var tab = -1.0;
+                var tbb = -1.0;
                 if ((mask & 1u) != 0u) {
-                    tla = slab(nl, origin, inv_a, t_min, t_max_a);
-                    tra = slab(nr, origin, inv_a, t_min, t_max_a);
+                    taa = slab(node.a_min.xyz, node.a_max.xyz, origin, inv_a, t_min, t_max_a);
+                    tba = slab(node.b_min.xyz, node.b_max.xyz, origin, inv_a, t_min, t_max_a);
                 }
                 if ((mask & 2u) != 0u) {
-                    tlb = slab(nl, origin, inv_b, t_min, t_max_b);
-                    trb = slab(nr, origin, inv_b, t_min, t_max_b);
+                    tab = slab(node.a_min.xyz, node.a_max.xyz, origin, inv_b, t_min, t_max_b);
+                    tbb = slab(node.b_min.xyz, node.b_max.xyz, origin, inv_b, t_min, t_max_b);
                 }
-                let ml = select(0u, 1u, tla >= 0.0) | select(0u, 2u, tlb >= 0.0);
-                let mr = select(0u, 1u, tra >= 0.0) | select(0u, 2u, trb >= 0.0);
-                if (ml != 0u && mr != 0u) {
+                // The rays that enter child a (ma) and child b (mb), and the children's entries.
+                let ma = select(0u, 1u, taa >= 0.0) | select(0u, 2u, tab >= 0.0);
+                let mb = select(0u, 1u, tba >= 0.0) | select(0u, 2u, tbb >= 0.0);
+                let ea = (bitcast<u32>(node.a_min.w) << 6u) | (bitcast<u32>(node.a_max.w) << 2u);
+                let eb = (bitcast<u32>(node.b_min.w) << 6u) | (bitcast<u32>(node.b_max.w) << 2u);
+                var next = 0u;
+                if (ma != 0u && mb != 0u) {
                     // The child ray a enters first (ray b's where a enters only one), then the
                     // other from the stack.
-                    let left_first = select(tlb <= trb, tla <= tra, (ml & mr & 1u) != 0u);
-                    let near = select(right, left, left_first);
-                    let far = select(left, right, left_first);
-                    bvh_stack[sp] = (far << 2u) | select(ml, mr, left_first);
+                    let a_first = select(tab <= tbb, taa <= tba, (ma & mb & 1u) != 0u);
+                    bvh_stack[sp] = select(ea | ma, eb | mb, a_first);
                     sp += 1u;
-                    node_index = near;
-                    mask = select(mr, ml, left_first);
-                    continue;
+                    next = select(eb | mb, ea | ma, a_first);
+                } else if (ma != 0u) {
+                    next = ea | ma;
+                } else if (mb != 0u) {
+                    next = eb | mb;
                 }
-                if (ml != 0u) {
-                    node_index = left;
-                    mask = ml;
-                    continue;
-                }
-                if (mr != 0u) {
-                    node_index = right;
-                    mask = mr;
+                if (next != 0u) {
+                    index = next >> 6u;
+                    count = (next >> 2u) & 15u;
+                    mask = next & 3u;
                     continue;
                 }
             }
@@ -256,7 +259,8 @@ fn occluded_pair(origin: vec3f, t_min: f32, dir_a: vec3f, t_max_a: f32, dir_b: v
             break;
         }
         sp -= 1u;
-        node_index = bvh_stack[sp] >> 2u;
+        index = bvh_stack[sp] >> 6u;
+        count = (bvh_stack[sp] >> 2u) & 15u;
         mask = bvh_stack[sp] & 3u;
     }
     return occ;
