@@ -45,6 +45,17 @@ pub const BVH_MAX_DEPTH: usize = 64;
 /// stack entry).
 pub const BVH_MAX_LEAF_SIZE: u32 = 8;
 
+/// Scenes of up to this many triangles are built with obvhs's most thorough preset (full
+/// reinsertion; 31 ms for the Cornell box's 18 058 triangles, about 5 s for a million on two
+/// cores), larger ones with its medium preset (about 0.5 s for a million). The thorough trees
+/// traced 0.84 to 0.97 times as long on an H200 (BENCHMARKS.md).
+pub const BVH_THOROUGH_MAX_TRIANGLES: usize = 1 << 18;
+
+/// obvhs's cost of a node visit relative to a triangle test when it collapses subtrees into
+/// leaves. Its presets use 3 (4.4 triangles per leaf on average); 1.5 keeps leaves at about 2.3
+/// triangles, which traced 0.70 to 0.96 times as long as 3 on an H200 (BENCHMARKS.md).
+pub const BVH_COLLAPSE_TRAVERSAL_COST: f32 = 1.5;
+
 /// The most triangles a [`Bvh`] may index (2^26: a WGSL stack entry holds an index in 26 bits).
 pub const BVH_MAX_TRIANGLES: usize = 1 << 26;
 
@@ -222,7 +233,9 @@ fn pack(tree: &[BinaryNode]) -> Vec<GpuBvhNode> {
 /// Which construction algorithm built a [`Bvh`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BvhBuilder {
-    /// obvhs's PLOC builder with reinsertion and leaf collapsing (medium quality preset).
+    /// obvhs's PLOC builder with reinsertion and leaf collapsing (its most thorough preset up
+    /// to [`BVH_THOROUGH_MAX_TRIANGLES`], the medium one above; leaves collapsed with
+    /// [`BVH_COLLAPSE_TRAVERSAL_COST`]).
     Ploc,
     /// Object-median split on the longest centroid axis (depth about log2(n / 4)); used when
     /// PLOC's tree is deeper than [`BVH_MAX_DEPTH`], and available for testing.
@@ -465,11 +478,16 @@ fn build_ploc(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
             v2: Vec3A::from(t[2]),
         })
         .collect();
-    let mut params = obvhs::BvhBuildParams::medium_build();
+    let mut params = if triangles.len() <= BVH_THOROUGH_MAX_TRIANGLES {
+        obvhs::BvhBuildParams::very_slow_build()
+    } else {
+        obvhs::BvhBuildParams::medium_build()
+    };
     // Pre-splitting would reference one triangle from several leaves; the flattened layout
     // stores each triangle once.
     params.pre_split = false;
     params.max_prims_per_leaf = BVH_MAX_LEAF_SIZE;
+    params.collapse_traversal_cost = BVH_COLLAPSE_TRAVERSAL_COST;
     let src = obvhs::bvh2::builder::build_bvh2_from_tris(&tris, params, &mut Duration::default());
 
     // Re-emit depth first from the root: children pairs get consecutive indices and leaves
