@@ -46,14 +46,16 @@ pub const BVH_MAX_DEPTH: usize = 64;
 pub const BVH_MAX_LEAF_SIZE: u32 = 8;
 
 /// Scenes of up to this many triangles are built with obvhs's most thorough preset (full
-/// reinsertion; 31 ms for the Cornell box's 18 058 triangles, about 5 s for a million on two
-/// cores), larger ones with its medium preset (about 0.5 s for a million). The thorough trees
-/// traced 0.84 to 0.97 times as long on an H200 (BENCHMARKS.md).
+/// reinsertion; 33 ms for the Cornell box's 18 058 triangles, about 5 s for a million on two
+/// cores), larger ones with its medium preset (about 0.5 s for a million). With the thorough
+/// preset the test scenes' frames took 0.84 to 1.00 times as long on an H200 (geometric mean
+/// 0.95, BENCHMARKS.md).
 pub const BVH_THOROUGH_MAX_TRIANGLES: usize = 1 << 18;
 
 /// obvhs's cost of a node visit relative to a triangle test when it collapses subtrees into
-/// leaves. Its presets use 3 (4.4 triangles per leaf on average); 1.5 keeps leaves at about 2.3
-/// triangles, which traced 0.70 to 0.96 times as long as 3 on an H200 (BENCHMARKS.md).
+/// leaves. Its presets use 3 (4.2 to 4.4 triangles per leaf on average in the test scenes); 1.5
+/// keeps leaves at 2.2 to 2.4, and the frames took 0.94 times as long as at 3 on an H200
+/// (geometric mean, BENCHMARKS.md).
 pub const BVH_COLLAPSE_TRAVERSAL_COST: f32 = 1.5;
 
 /// The most triangles a [`Bvh`] may index (2^26: a WGSL stack entry holds an index in 26 bits).
