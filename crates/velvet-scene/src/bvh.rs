@@ -145,8 +145,9 @@ pub struct GpuBvhNode {
     pub b_max: [f32; 4],
 }
 
-/// One child of a [`GpuBvhNode`], unpacked.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// One child of a [`GpuBvhNode`], unpacked. The builders' binary tree is an array of these too,
+/// where an inner node's `index` is the position of its first child (the second follows it).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct BvhChild {
     /// The box minimum corner, metres.
     pub min: Vec3,
@@ -189,45 +190,27 @@ impl GpuBvhNode {
     }
 }
 
-/// A node of the binary tree as the builders emit it: children of an inner node are nodes
-/// `index` and `index + 1`, a leaf holds triangles `index .. index + count`.
-#[derive(Clone, Copy, Debug, Default)]
-struct BinaryNode {
-    min: Vec3,
-    max: Vec3,
-    index: u32,
-    count: u32,
-}
-
-impl BinaryNode {
-    fn new(min: Vec3, max: Vec3, index: u32, count: u32) -> BinaryNode {
-        BinaryNode { min, max, index, count }
-    }
-}
-
 /// The builders' binary tree (root first) in the two-children-per-node layout: inner nodes keep
 /// their relative order (parents before children), so node 0 holds the root's children.
-fn pack(tree: &[BinaryNode]) -> Vec<GpuBvhNode> {
+fn pack(tree: &[BvhChild]) -> Vec<GpuBvhNode> {
     let Some(root) = tree.first() else { return Vec::new() };
-    if root.count > 0 {
-        let leaf = BvhChild { min: root.min, max: root.max, index: root.index, count: root.count };
-        return vec![GpuBvhNode::new(&leaf, &leaf)];
+    if root.is_leaf() {
+        return vec![GpuBvhNode::new(root, root)];
     }
     let mut packed_index = vec![u32::MAX; tree.len()];
     let mut inner = 0u32;
     for (i, n) in tree.iter().enumerate() {
-        if n.count == 0 {
+        if !n.is_leaf() {
             packed_index[i] = inner;
             inner += 1;
         }
     }
     let child = |k: usize| {
-        let c = &tree[k];
-        let index = if c.count > 0 { c.index } else { packed_index[k] };
-        BvhChild { min: c.min, max: c.max, index, count: c.count }
+        let c = tree[k];
+        BvhChild { index: if c.is_leaf() { c.index } else { packed_index[k] }, ..c }
     };
     tree.iter()
-        .filter(|n| n.count == 0)
+        .filter(|n| !n.is_leaf())
         .map(|n| GpuBvhNode::new(&child(n.index as usize), &child(n.index as usize + 1)))
         .collect()
 }
@@ -494,7 +477,7 @@ fn build_ploc(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
 
     // Re-emit depth first from the root: children pairs get consecutive indices and leaves
     // reference a contiguous run of the reordered triangles.
-    let mut nodes = vec![BinaryNode::default()];
+    let mut nodes = vec![BvhChild::default()];
     let mut order = Vec::with_capacity(triangles.len());
     let mut stack = vec![(0usize, 0usize, 1u32)]; // (source node, output node, depth)
     let mut depth = 0u32;
@@ -506,12 +489,12 @@ fn build_ploc(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
             let first = order.len() as u32;
             let range = node.first_index as usize..(node.first_index + node.prim_count) as usize;
             order.extend_from_slice(&src.primitive_indices[range]);
-            nodes[o] = BinaryNode::new(min, max, first, node.prim_count);
+            nodes[o] = BvhChild { min, max, index: first, count: node.prim_count };
         } else {
             let child = nodes.len();
-            nodes.push(BinaryNode::default());
-            nodes.push(BinaryNode::default());
-            nodes[o] = BinaryNode::new(min, max, child as u32, 0);
+            nodes.push(BvhChild::default());
+            nodes.push(BvhChild::default());
+            nodes[o] = BvhChild { min, max, index: child as u32, count: 0 };
             stack.push((node.first_index as usize + 1, child + 1, d + 1));
             stack.push((node.first_index as usize, child, d + 1));
         }
@@ -525,7 +508,7 @@ fn build_median(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
     let boxes: Vec<(Vec3, Vec3)> = triangles.iter().map(bounds).collect();
     let centroids: Vec<Vec3> = boxes.iter().map(|(a, b)| 0.5 * (*a + *b)).collect();
     let mut order: Vec<u32> = (0..triangles.len() as u32).collect();
-    let mut nodes = vec![BinaryNode::default()];
+    let mut nodes = vec![BvhChild::default()];
     let mut stack = vec![(0usize, triangles.len(), 0usize, 1u32)]; // (begin, end, node, depth)
     let mut depth = 0;
     while let Some((begin, end, o, d)) = stack.pop() {
@@ -541,7 +524,7 @@ fn build_median(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
             cmax = cmax.max(centroids[i as usize]);
         }
         if ids.len() <= LEAF {
-            nodes[o] = BinaryNode::new(min, max, begin as u32, ids.len() as u32);
+            nodes[o] = BvhChild { min, max, index: begin as u32, count: ids.len() as u32 };
             continue;
         }
         let extent = cmax - cmin;
@@ -557,9 +540,9 @@ fn build_median(triangles: &[[Vec3; 3]]) -> (Bvh, Vec<u32>) {
             centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis])
         });
         let child = nodes.len();
-        nodes.push(BinaryNode::default());
-        nodes.push(BinaryNode::default());
-        nodes[o] = BinaryNode::new(min, max, child as u32, 0);
+        nodes.push(BvhChild::default());
+        nodes.push(BvhChild::default());
+        nodes[o] = BvhChild { min, max, index: child as u32, count: 0 };
         stack.push((begin + mid, end, child + 1, d + 1));
         stack.push((begin, begin + mid, child, d + 1));
     }

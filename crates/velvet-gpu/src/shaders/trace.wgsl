@@ -115,11 +115,11 @@ fn intersect(tri: Triangle, ray: Ray, t_max: f32) -> vec3f {
     return vec3f(-1.0);
 }
 
-// A traversal visits either a node or a leaf's triangles, and a stack entry holds either (index
-// times 16 plus count, and for `occluded_pair` times 4 plus its rays' mask): count 0 is node
-// `index`, count 1 ..= 8 triangles index .. index + count. So a visit to an inner node reads that
-// node alone (both children's boxes) and a leaf's triangles are read without a node; indices
-// stay below 2^26 (`velvet_scene::bvh`).
+// A traversal visits either a node or a leaf's triangles: (index, count) with count 0 for node
+// `index`, count 1 ..= 8 for triangles index .. index + count. A stack entry packs them as index
+// times 16 plus count (for `occluded_pair`, times 4 plus the mask of its rays). So a visit to an
+// inner node reads that node alone (both children's boxes), and a leaf's triangles are read
+// without a node; indices stay below 2^26 (`velvet_scene::bvh`).
 
 // Closest hit (any_hit = false) or the first hit found (any_hit = true); `triangle` is
 // 0xffffffff when nothing is hit. At an inner node: test both children's boxes, go to the nearer
