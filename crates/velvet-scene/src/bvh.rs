@@ -54,9 +54,10 @@ pub const BVH_THOROUGH_MAX_TRIANGLES: usize = 1 << 18;
 
 /// obvhs's cost of a node visit relative to a triangle test when it collapses subtrees into
 /// leaves. Its presets use 3 (4.2 to 4.4 triangles per leaf on average in the test scenes); 1.5
-/// keeps leaves at 2.2 to 2.4, and the frames took 0.94 times as long as at 3 on an H200
-/// (geometric mean, BENCHMARKS.md).
-pub const BVH_COLLAPSE_TRAVERSAL_COST: f32 = 1.5;
+/// keeps leaves at 2.2 to 2.4, and the frames took 0.94 times as long as at 3 on an H200; 1.0
+/// keeps them at 1.7 to 2.1, 0.99 times as long again (0.95 to 0.99 on the drape), at the same
+/// build time (geometric means, BENCHMARKS.md). A cap of 4 triangles a leaf changed nothing.
+pub const BVH_COLLAPSE_TRAVERSAL_COST: f32 = 1.0;
 
 /// The most triangles a [`Bvh`] may index (2^26: a WGSL stack entry holds an index in 26 bits).
 pub const BVH_MAX_TRIANGLES: usize = 1 << 26;
