@@ -5,6 +5,9 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
+use velvet_gpu::renderer::PAIR_LIGHTS_FROM;
+
+use crate::bench::derived::light_scaling;
 use crate::bench::output::sig;
 use crate::bench::record::{Point, Record};
 
@@ -67,6 +70,42 @@ pub fn compare(a: &[Point], b: &[Point]) -> Comparison {
     out
 }
 
+/// Light scaling of one scene and size in A and B, derived again from each record's points
+/// (so older records, written before a figure existed, give it too).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScalingRow {
+    /// Scene and size.
+    pub key: String,
+    /// Mean of the steps' ratios (added light / first light), A then B.
+    pub mean: [Option<f64>; 2],
+    /// From `PAIR_LIGHTS_FROM` lights to the most in one step, A then B.
+    pub from_paired: [Option<f64>; 2],
+}
+
+/// The light-scaling rows of `a` and `b`: every scene and size either has, in A's order, then
+/// B's.
+pub fn scaling_rows(a: &[Point], b: &[Point]) -> Vec<ScalingRow> {
+    let (la, lb) = (light_scaling(a), light_scaling(b));
+    let key =
+        |l: &crate::bench::record::LightScaling| format!("{} {}x{}", l.scene, l.width, l.height);
+    let mut rows: Vec<ScalingRow> = Vec::new();
+    for (side, list) in [(0, &la), (1, &lb)] {
+        for l in list {
+            let k = key(l);
+            let i = match rows.iter().position(|r| r.key == k) {
+                Some(i) => i,
+                None => {
+                    rows.push(ScalingRow { key: k, mean: [None; 2], from_paired: [None; 2] });
+                    rows.len() - 1
+                }
+            };
+            rows[i].mean[side] = l.mean_ratio;
+            rows[i].from_paired[side] = l.from_paired.as_ref().and_then(|s| s.ratio);
+        }
+    }
+    rows
+}
+
 /// Prints the comparison of the records at `a` and `b`.
 pub fn run(a_path: &Path, b_path: &Path) -> Result<()> {
     let (a, b) = (read_record(a_path)?, read_record(b_path)?);
@@ -89,6 +128,32 @@ pub fn run(a_path: &Path, b_path: &Path) -> Result<()> {
     if !logs.is_empty() {
         let g = (logs.iter().sum::<f64>() / logs.len() as f64).exp();
         println!("\n{} matched points; geometric mean B/A of GPU ms: {}", logs.len(), sig(g, 3));
+    }
+    let rows = scaling_rows(&a.points, &b.points);
+    if !rows.is_empty() {
+        println!(
+            "\nlight scaling, added light / first light: the mean of the steps, and from \
+             {PAIR_LIGHTS_FROM} lights to the most in one step"
+        );
+        let from = format!("from {PAIR_LIGHTS_FROM}");
+        println!(
+            "{:<32} {:>8} {:>8} {:>9} {:>9}",
+            "scene",
+            "A mean",
+            "B mean",
+            format!("A {from}"),
+            format!("B {from}")
+        );
+        for r in &rows {
+            println!(
+                "{:<32} {:>8} {:>8} {:>9} {:>9}",
+                r.key,
+                opt(r.mean[0], 3),
+                opt(r.mean[1], 3),
+                opt(r.from_paired[0], 3),
+                opt(r.from_paired[1], 3)
+            );
+        }
     }
     for (name, keys) in [("only in A", &c.only_a), ("only in B", &c.only_b)] {
         if !keys.is_empty() {
@@ -119,6 +184,46 @@ fn commit(r: &Record) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn light_scaling_is_derived_again_from_both_records() {
+        // A record of the tree and one of the start tree, from the same H100 call: the rows
+        // are what each record's own derived figures say, and old records get the step from
+        // 4 lights too.
+        let read = |name: &str| {
+            let path = format!("{}/../../docs/bench/{name}.json", env!("CARGO_MANIFEST_DIR"));
+            read_record(Path::new(&path)).unwrap()
+        };
+        let (a, b) = (read("h100-2026-12-24-tree-base-d"), read("h100-2026-12-24-tree-head-d"));
+        let rows = scaling_rows(&a.points, &b.points);
+        assert_eq!(rows.len(), 4);
+        for (side, r) in [(0, &a), (1, &b)] {
+            for l in &r.derived.light_scaling {
+                let key = format!("{} {}x{}", l.scene, l.width, l.height);
+                let row = rows.iter().find(|x| x.key == key).unwrap();
+                // The records hold the medians to JSON's precision: the same to 1e-12.
+                assert!((row.mean[side].unwrap() - l.mean_ratio.unwrap()).abs() < 1e-12, "{key}");
+                let t = |n: u32| {
+                    r.points
+                        .iter()
+                        .find(|p| {
+                            p.sweep == "lights"
+                                && p.scene == l.scene
+                                && p.params.get("lights").and_then(|v| v.as_u64()) == Some(n as u64)
+                        })
+                        .and_then(Point::median_ms)
+                        .unwrap()
+                };
+                let want = (t(16) - t(4)) / 12.0 / (t(1) - t(0));
+                assert!((row.from_paired[side].unwrap() - want).abs() < 1e-12, "{key}");
+            }
+        }
+        // A scene only one record has keeps the other side empty.
+        let only_a: Vec<Point> = a.points.iter().filter(|p| p.scene == "plane").cloned().collect();
+        let rows = scaling_rows(&only_a, &[]);
+        assert_eq!(rows.len(), 1);
+        assert!(rows[0].mean[0].is_some() && rows[0].mean[1].is_none());
+    }
 
     #[test]
     fn commits_name_the_build_where_it_differs_from_the_tree() {

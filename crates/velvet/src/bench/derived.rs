@@ -3,6 +3,8 @@
 
 use std::collections::BTreeMap;
 
+use velvet_gpu::renderer::PAIR_LIGHTS_FROM;
+
 use crate::bench::record::{CoverageFit, Derived, LightScaling, LightStep, Point, SpmmSpread};
 
 fn param_u32(p: &Point, key: &str) -> Option<u32> {
@@ -29,7 +31,8 @@ fn series<K: Ord>(
 }
 
 /// Per scene and size: (T(n) - T(m)) / (n - m) / (T(1) - T(0)) for consecutive light counts
-/// m < n from 1 on. Needs the 0- and 1-light points.
+/// m < n from 1 on, and for m = `PAIR_LIGHTS_FROM` and the largest n. Needs the 0- and 1-light
+/// points.
 pub fn light_scaling(points: &[Point]) -> Vec<LightScaling> {
     let groups = series(
         points,
@@ -42,19 +45,22 @@ pub fn light_scaling(points: &[Point]) -> Vec<LightScaling> {
         let at = |n: f64| v.iter().find(|(x, _)| *x == n).map(|(_, t)| *t);
         let (Some(t0), Some(t1)) = (at(0.0), at(1.0)) else { continue };
         let first = t1 - t0;
-        let steps: Vec<LightStep> = v
-            .windows(2)
-            .filter(|w| w[0].0 >= 1.0)
-            .map(|w| {
-                let per = (w[1].1 - w[0].1) / (w[1].0 - w[0].0);
-                LightStep {
-                    from: w[0].0 as u32,
-                    to: w[1].0 as u32,
-                    per_light_ms: per,
-                    ratio: (first > 0.0).then(|| per / first),
-                }
-            })
-            .collect();
+        let step = |(m, tm): (f64, f64), (n, tn): (f64, f64)| {
+            let per = (tn - tm) / (n - m);
+            LightStep {
+                from: m as u32,
+                to: n as u32,
+                per_light_ms: per,
+                ratio: (first > 0.0).then(|| per / first),
+            }
+        };
+        let steps: Vec<LightStep> =
+            v.windows(2).filter(|w| w[0].0 >= 1.0).map(|w| step(w[0], w[1])).collect();
+        let paired = PAIR_LIGHTS_FROM as f64;
+        let from_paired = match (at(paired), v.last()) {
+            (Some(tp), Some(&last)) if last.0 > paired => Some(step((paired, tp), last)),
+            _ => None,
+        };
         let ratios: Vec<f64> = steps.iter().filter_map(|s| s.ratio).collect();
         let mean_ratio =
             (!ratios.is_empty()).then(|| ratios.iter().sum::<f64>() / ratios.len() as f64);
@@ -67,6 +73,7 @@ pub fn light_scaling(points: &[Point]) -> Vec<LightScaling> {
             first_light_ms: first,
             steps,
             mean_ratio,
+            from_paired,
         });
     }
     out
@@ -215,6 +222,12 @@ mod tests {
             assert!((s.ratio.unwrap() - 1.0).abs() < 1e-12);
         }
         assert!((l[1].mean_ratio.unwrap() - 0.25).abs() < 1e-12);
+        // From 4 lights to the most: scene a's 4 to 16; scene b stops at 4.
+        assert_eq!(PAIR_LIGHTS_FROM, 4);
+        let fp = l[0].from_paired.as_ref().unwrap();
+        assert_eq!((fp.from, fp.to), (4, 16));
+        assert!((fp.per_light_ms - 0.5).abs() < 1e-12 && (fp.ratio.unwrap() - 1.0).abs() < 1e-12);
+        assert!(l[1].from_paired.is_none());
         // Without the 0-light point there is no figure.
         let no_zero = pts[1..].to_vec();
         assert!(light_scaling(&no_zero).iter().all(|l| l.scene != "a"));

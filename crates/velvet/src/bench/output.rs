@@ -129,8 +129,12 @@ pub fn print_derived(d: &Derived) {
                     format!("{}->{}: {r}", s.from, s.to)
                 })
                 .collect();
+            let paired = l.from_paired.as_ref().map_or(String::new(), |s| {
+                let r = s.ratio.map_or("-".into(), |r| sig(r, 3));
+                format!("; {}->{} in one step: {r}", s.from, s.to)
+            });
             println!(
-                "  {:<12} {}x{}  T(0) {} ms, first light {} ms; {}; mean {}",
+                "  {:<12} {}x{}  T(0) {} ms, first light {} ms; {}; mean {}{paired}",
                 l.scene,
                 l.width,
                 l.height,

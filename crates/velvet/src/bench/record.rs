@@ -243,6 +243,11 @@ pub struct LightScaling {
     pub steps: Vec<LightStep>,
     /// Mean of the steps' ratios.
     pub mean_ratio: Option<f64>,
+    /// One step from `velvet_gpu::renderer::PAIR_LIGHTS_FROM` lights (from which the frame
+    /// always shades lights in pairs) to the most measured: what an added light costs once
+    /// the pipeline no longer changes; `None` without both points (and in older records).
+    #[serde(default)]
+    pub from_paired: Option<LightStep>,
 }
 
 /// How much the frame time moves with the number of distinct SPMMs: max over N of
