@@ -156,8 +156,8 @@ impl Specialization {
 /// which adds a 64-bit iteration counter to every loop (so that a driver may not assume an
 /// endless loop unreachable). Our kernels have no endless loop: the `for` loops run to bounds
 /// that are counts, the two BVH traversal loops (`trace.wgsl`) visit each child of each node at
-/// most once (a node's inner children have higher indices, `velvet_scene::bvh`), and the frame kernel's
-/// light loop (`frame.wgsl`) clears a bit of a mask each turn until none is left.
+/// most once (a node's inner children have higher indices, `velvet_scene::bvh`), and the frame
+/// kernel's light loop (`frame.wgsl`) clears a bit of a mask each turn until none is left.
 #[allow(unsafe_code)]
 pub(crate) fn compute_pipeline(
     device: &wgpu::Device,

@@ -9,7 +9,7 @@ use velvet_gpu::renderer::PAIR_LIGHTS_FROM;
 
 use crate::bench::derived::light_scaling;
 use crate::bench::output::sig;
-use crate::bench::record::{Point, Record};
+use crate::bench::record::{LightScaling, Point, Record};
 
 /// Reads a record written by `velvet bench`.
 pub fn read_record(path: &Path) -> Result<Record> {
@@ -86,8 +86,7 @@ pub struct ScalingRow {
 /// B's.
 pub fn scaling_rows(a: &[Point], b: &[Point]) -> Vec<ScalingRow> {
     let (la, lb) = (light_scaling(a), light_scaling(b));
-    let key =
-        |l: &crate::bench::record::LightScaling| format!("{} {}x{}", l.scene, l.width, l.height);
+    let key = |l: &LightScaling| format!("{} {}x{}", l.scene, l.width, l.height);
     let mut rows: Vec<ScalingRow> = Vec::new();
     for (side, list) in [(0, &la), (1, &lb)] {
         for l in list {

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use crate::bench::record::{Derived, Point, Record, Roofline};
+use crate::bench::record::{Derived, LightStep, Point, Record, Roofline};
 use crate::display::publish_permissions;
 
 /// Writes `bytes` to `path` through a temporary file in the same folder, renamed into place.
@@ -120,19 +120,16 @@ pub fn print_derived(d: &Derived) {
         println!(
             "  = (T(n) - T(m)) / (n - m) / (T(1) - T(0)), T(0) = no light (primary rays only, no shading), direct lighting only"
         );
+        // "m->n: ratio" of one step.
+        let step = |s: &LightStep| {
+            format!("{}->{}: {}", s.from, s.to, s.ratio.map_or("-".into(), |r| sig(r, 3)))
+        };
         for l in &d.light_scaling {
-            let steps: Vec<String> = l
-                .steps
-                .iter()
-                .map(|s| {
-                    let r = s.ratio.map_or("-".into(), |r| sig(r, 3));
-                    format!("{}->{}: {r}", s.from, s.to)
-                })
-                .collect();
-            let paired = l.from_paired.as_ref().map_or(String::new(), |s| {
-                let r = s.ratio.map_or("-".into(), |r| sig(r, 3));
-                format!("; {}->{} in one step: {r}", s.from, s.to)
-            });
+            let steps: Vec<String> = l.steps.iter().map(step).collect();
+            let paired = l
+                .from_paired
+                .as_ref()
+                .map_or(String::new(), |s| format!("; in one step {}", step(s)));
             println!(
                 "  {:<12} {}x{}  T(0) {} ms, first light {} ms; {}; mean {}{paired}",
                 l.scene,
