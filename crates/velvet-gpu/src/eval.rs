@@ -29,6 +29,50 @@ pub struct EvalQuery {
     pub components: u32,
 }
 
+/// The corner pick that reads all three light-side corners (`pick_corner` in `spmm.wgsl`).
+const NO_PICK: f32 = -1.0;
+
+/// The CPU specification of `pick_corner` in `spmm.wgsl`: for `u` in [0, 1) the one corner of
+/// the light-side weights `light` (`DirectionTable::weights`) whose interval of [0, 1), the
+/// corners' weights in turn, holds `u` (the last corner for `u` past their sum), at weight 1,
+/// so that a uniform `u` picks corner j with probability `light[j].1`; `u < 0` leaves `light`
+/// as it is. The picked weights combine with the view side's
+/// (`BtfInterpolator::combine`) into the taps of `Spmm::eval_taps`.
+pub fn pick_corner(light: [(u32, f32); 3], u: f32) -> [(u32, f32); 3] {
+    if u < 0.0 {
+        return light;
+    }
+    let id = if u < light[0].1 {
+        light[0].0
+    } else if u < light[0].1 + light[1].1 {
+        light[1].0
+    } else {
+        light[2].0
+    };
+    [(id, 1.0), (id, 0.0), (id, 0.0)]
+}
+
+/// That `queries` can be evaluated in pairs: an even number, each pair sharing its texel, view
+/// direction and component limit.
+fn check_pairs(queries: &[EvalQuery]) -> Result<()> {
+    if !queries.len().is_multiple_of(2) {
+        return Err(GpuError::Invalid(format!(
+            "{} queries: pairs need an even number",
+            queries.len()
+        )));
+    }
+    if let Some(i) = queries.chunks_exact(2).position(|p| {
+        (p[0].texel, p[0].wo, p[0].components) != (p[1].texel, p[1].wo, p[1].components)
+    }) {
+        return Err(GpuError::Invalid(format!(
+            "queries {} and {}: a pair must share its texel, view direction and component limit",
+            2 * i,
+            2 * i + 1
+        )));
+    }
+    Ok(())
+}
+
 /// A material uploaded with the evaluation pipeline.
 #[derive(Debug)]
 pub struct GpuEvaluator {
@@ -106,7 +150,22 @@ impl GpuEvaluator {
     /// # Errors
     /// On a device failure.
     pub fn eval(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
-        self.dispatch(queries, false)
+        self.dispatch(queries, false, [NO_PICK; 2])
+    }
+
+    /// As [`GpuEvaluator::eval`], with an SPMM's residual interpolated on the light side from
+    /// the one captured light direction that `pick` (in [0, 1)) chooses among the three of
+    /// each query's light direction, as the frame kernel does for the ambient-occlusion
+    /// direction (`pick_corner` in `spmm.wgsl`): the corners' interpolation weights in turn
+    /// divide [0, 1), and the corner whose interval holds `pick` gets weight 1.
+    ///
+    /// # Errors
+    /// A `pick` outside [0, 1), or a device failure.
+    pub fn eval_picked(&self, queries: &[EvalQuery], pick: f32) -> Result<(Vec<[f32; 3]>, f64)> {
+        if !(0.0..1.0).contains(&pick) {
+            return Err(GpuError::Invalid(format!("corner pick {pick}: expected 0 <= pick < 1")));
+        }
+        self.dispatch(queries, false, [pick, NO_PICK])
     }
 
     /// As [`GpuEvaluator::eval`], with queries 2 i and 2 i + 1 evaluated together the way the
@@ -118,26 +177,34 @@ impl GpuEvaluator {
     /// An odd number of queries, a pair that differs in anything but its light direction, or a
     /// device failure.
     pub fn eval_pairs(&self, queries: &[EvalQuery]) -> Result<(Vec<[f32; 3]>, f64)> {
-        if !queries.len().is_multiple_of(2) {
-            return Err(GpuError::Invalid(format!(
-                "{} queries: pairs need an even number",
-                queries.len()
-            )));
-        }
-        if let Some(i) = queries.chunks_exact(2).position(|p| {
-            (p[0].texel, p[0].wo, p[0].components) != (p[1].texel, p[1].wo, p[1].components)
-        }) {
-            return Err(GpuError::Invalid(format!(
-                "queries {} and {}: a pair must share its texel, view direction and component \
-                 limit",
-                2 * i,
-                2 * i + 1
-            )));
-        }
-        self.dispatch(queries, true)
+        check_pairs(queries)?;
+        self.dispatch(queries, true, [NO_PICK; 2])
     }
 
-    fn dispatch(&self, queries: &[EvalQuery], pairs: bool) -> Result<(Vec<[f32; 3]>, f64)> {
+    /// As [`GpuEvaluator::eval_pairs`], with each pair's first and second light direction
+    /// picked as [`GpuEvaluator::eval_picked`] says by `picks[0]` and `picks[1]` (negative:
+    /// all three corners).
+    ///
+    /// # Errors
+    /// As [`GpuEvaluator::eval_pairs`], or a pick of 1 or more.
+    pub fn eval_pairs_picked(
+        &self,
+        queries: &[EvalQuery],
+        picks: [f32; 2],
+    ) -> Result<(Vec<[f32; 3]>, f64)> {
+        if let Some(p) = picks.iter().find(|p| p.is_nan() || **p >= 1.0) {
+            return Err(GpuError::Invalid(format!("corner pick {p}: expected a value below 1")));
+        }
+        check_pairs(queries)?;
+        self.dispatch(queries, true, picks)
+    }
+
+    fn dispatch(
+        &self,
+        queries: &[EvalQuery],
+        pairs: bool,
+        picks: [f32; 2],
+    ) -> Result<(Vec<[f32; 3]>, f64)> {
         if queries.is_empty() {
             return Ok((Vec::new(), 0.0));
         }
@@ -163,7 +230,7 @@ impl GpuEvaluator {
         });
         let count = d.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("velvet eval count"),
-            contents: bytemuck::cast_slice(&[n, 0, 0, 0]),
+            contents: bytemuck::cast_slice(&[n, picks[0].to_bits(), picks[1].to_bits(), 0]),
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let group = d.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -360,5 +427,31 @@ impl GpuTracer {
                 pair: [any & 2 != 0, any & 4 != 0],
             })
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_uniform_pick_chooses_each_corner_with_its_weight() {
+        let light = [(7, 0.2), (3, 0.5), (9, 0.3)];
+        let n = 10_000;
+        let mut count = std::collections::HashMap::new();
+        for i in 0..n {
+            let picked = pick_corner(light, (i as f32 + 0.5) / n as f32);
+            assert_eq!((picked[0].1, picked[1].1, picked[2].1), (1.0, 0.0, 0.0));
+            assert!(picked.iter().all(|p| p.0 == picked[0].0), "{picked:?}");
+            *count.entry(picked[0].0).or_insert(0) += 1;
+        }
+        for (id, w) in light {
+            let f = count[&id] as f32 / n as f32;
+            assert!((f - w).abs() <= 2.0 / n as f32, "corner {id}: {f} of the picks, weight {w}");
+        }
+        // A zero weight is never picked; no pick leaves the weights alone.
+        let edge = [(1, 0.0), (2, 1.0), (3, 0.0)];
+        assert!((0..100).all(|i| pick_corner(edge, i as f32 / 100.0)[0].0 == 2));
+        assert_eq!(pick_corner(light, -1.0), light);
     }
 }

@@ -32,6 +32,6 @@ pub use layout::{ALL_COMPONENTS, GpuMaterial, GpuRayCounters};
 pub use material::{
     MaterialCache, MaterialData, ResolvedMaterial, pack_materials, resolve_materials,
 };
-pub use renderer::{FrameTimes, MAX_BATCH, PreparedScene, Renderer, RendererOptions};
+pub use renderer::{AoTaps, FrameTimes, MAX_BATCH, PreparedScene, Renderer, RendererOptions};
 pub use tonemap::ToneMap;
 pub use wgpu;

@@ -1236,6 +1236,9 @@ mod tests {
             "load_table",
             "dir_weights",
             "dir_weights_t",
+            // The ambient-occlusion direction's corner pick: not part of a point light's
+            // evaluation (with no pick it compares and returns).
+            "pick_corner",
             "spmm_analytic_pair",
             "spmm_residual",
             "scalar_sums",

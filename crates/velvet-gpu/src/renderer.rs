@@ -24,8 +24,8 @@ use crate::gpu_util::{
 };
 use crate::heap::{Heap, HeapSplit};
 use crate::layout::{
-    ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial, GpuRayCounters,
-    GpuTonemap,
+    ALL_COMPONENTS, FRAME_AO, FRAME_AO_PICK, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial,
+    GpuRayCounters, GpuTonemap,
 };
 use crate::material::{
     MaterialData, PackedMaterials, ResolvedMaterial, lobe_words, pack_materials,
@@ -190,6 +190,45 @@ pub struct RendererOptions {
     pub tone_map: ToneMap,
     /// How SPMM residual bases are stored on the GPU (kept by [`Renderer::set_materials`]).
     pub basis: GpuBasis,
+    /// How many of the 9 residual taps an SPMM reads for the ambient-occlusion direction.
+    pub ao_taps: AoTaps,
+}
+
+/// The taps of an SPMM's 9-tap residual interpolation read for the ambient-occlusion direction
+/// (point lights always read all 9).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum AoTaps {
+    /// The three view taps of one light-side corner, picked at random with its interpolation
+    /// weight as its probability (`pick_corner` in `spmm.wgsl`): the same expected image as
+    /// [`AoTaps::Nine`] (the ambient-occlusion estimate is random anyway), a third of the
+    /// scattered basis reads of a direction that no neighbouring pixel shares.
+    Three,
+    /// All three light-side corners, as for a point light.
+    #[default]
+    Nine,
+}
+
+impl AoTaps {
+    /// The command-line name: `3` or `9`.
+    pub fn name(self) -> &'static str {
+        match self {
+            AoTaps::Three => "3",
+            AoTaps::Nine => "9",
+        }
+    }
+}
+
+impl std::str::FromStr for AoTaps {
+    type Err = GpuError;
+
+    /// `3` or `9`.
+    fn from_str(s: &str) -> Result<AoTaps> {
+        match s {
+            "3" => Ok(AoTaps::Three),
+            "9" => Ok(AoTaps::Nine),
+            _ => Err(GpuError::Invalid(format!("AO taps {s:?}: expected 3 or 9"))),
+        }
+    }
 }
 
 impl Default for RendererOptions {
@@ -199,6 +238,7 @@ impl Default for RendererOptions {
             seed: 1,
             tone_map: ToneMap::PbrNeutral,
             basis: GpuBasis::Stored,
+            ao_taps: AoTaps::Nine,
         }
     }
 }
@@ -879,6 +919,9 @@ impl Renderer {
         }
         if self.opts.jitter {
             flags |= FRAME_JITTER;
+        }
+        if self.opts.ao_taps == AoTaps::Three {
+            flags |= FRAME_AO_PICK;
         }
         let tint = self.tint().unwrap_or(Vec3::ONE);
         GpuFrame {

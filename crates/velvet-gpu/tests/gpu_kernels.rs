@@ -264,6 +264,108 @@ fn spmm_eval_with_the_heap_split_across_bindings() {
     );
 }
 
+/// The light side of one corner (the ambient-occlusion direction's `pick_corner`): the GPU,
+/// alone and in pairs (either direction of a pair picked, or both), against the CPU
+/// evaluation with the taps of the corner the CPU specification picks, for RGB components in
+/// f16 and scalar components with 8-bit codes.
+#[test]
+fn picked_light_corners_match_the_cpu_specification() {
+    use velvet_gpu::eval::pick_corner;
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let s = Sampling::ubo2003();
+    let interp = BtfInterpolator::new(&s, &s, Projection::default(), Outside::default()).unwrap();
+    let models = [
+        (
+            "rgb",
+            random_spmm_layout(
+                3,
+                8,
+                s.clone(),
+                s.clone(),
+                4,
+                4,
+                BasisPrecision::F16,
+                ResidualLayout::Rgb,
+            ),
+        ),
+        ("scalar", {
+            let mut parts = random_spmm_layout(
+                4,
+                8,
+                s.clone(),
+                s.clone(),
+                18,
+                4,
+                BasisPrecision::Snorm8Sq,
+                ResidualLayout::Scalar,
+            )
+            .into_parts();
+            parts.texel_precision = TexelPrecision::Q8;
+            Spmm::from_parts(parts).unwrap()
+        }),
+    ];
+    for (name, model) in models {
+        let reference = gpu_reference(&model, GpuBasis::Stored).unwrap();
+        let ev = GpuEvaluator::new(&ctx, &spmm_material(model.clone(), true)).unwrap();
+        let q = queries(5, model.texel_count() as u32, model.components() as u32, 2000);
+        // Pairs: an unrelated second direction, or one near the first.
+        let paired: Vec<EvalQuery> = q
+            .chunks_exact(2)
+            .enumerate()
+            .flat_map(|(i, p)| {
+                let wi = if i % 2 == 0 { p[1].wi } else { (p[0].wi + 0.15 * p[1].wi).normalize() };
+                [p[0], EvalQuery { wi, ..p[0] }]
+            })
+            .collect();
+        let cpu = |q: &EvalQuery, u: f32| {
+            let limit = (q.components != ALL_COMPONENTS).then_some(q.components as usize);
+            let light = pick_corner(interp.lights().weights(q.wi), u);
+            let taps = BtfInterpolator::combine(interp.views().weights(q.wo), light);
+            let res = Some(limit.unwrap_or(model.components()));
+            reference.eval_taps(q.texel as usize, q.wi, q.wo, &taps, res)
+        };
+        // A pick within 1e-4 of a corner's boundary may fall on either side of it in f32.
+        let near_edge = |q: &EvalQuery, u: f32| {
+            let w = interp.lights().weights(q.wi);
+            u >= 0.0 && [w[0].1, w[0].1 + w[1].1].iter().any(|c| (u - c).abs() < 1e-4)
+        };
+        let mut differed = 0;
+        for u in [0.1f32, 0.5, 0.93] {
+            let (gpu, _) = ev.eval_picked(&q, u).unwrap();
+            for (q, g) in q.iter().zip(&gpu) {
+                if near_edge(q, u) {
+                    continue;
+                }
+                let c = cpu(q, u);
+                let e = rel_err(*g, c);
+                assert!(e <= 1e-4, "{name} {q:?} pick {u}: GPU {g:?} vs CPU {c:?} ({e:e})");
+                differed += usize::from(rel_err(c, cpu(q, -1.0)) > 1e-3);
+            }
+            for picks in [[u, -1.0], [-1.0, u], [u, 1.0 - u]] {
+                let (gpu, _) = ev.eval_pairs_picked(&paired, picks).unwrap();
+                for (i, (q, g)) in paired.iter().zip(&gpu).enumerate() {
+                    let u = picks[i % 2];
+                    if near_edge(q, u) {
+                        continue;
+                    }
+                    let c = cpu(q, u);
+                    let e = rel_err(*g, c);
+                    assert!(
+                        e <= 1e-4,
+                        "{name} {q:?} in pairs, picks {picks:?}: GPU {g:?} vs \
+                        CPU {c:?} ({e:e})"
+                    );
+                }
+            }
+        }
+        // The picks changed most values: the residual of one corner is not the interpolation.
+        assert!(differed > q.len(), "{name}: only {differed} picked values differ from all taps'");
+        assert!(
+            ev.eval_picked(&q, 1.0).is_err() && ev.eval_pairs_picked(&paired, [0.5, 1.0]).is_err()
+        );
+    }
+}
+
 #[test]
 fn pairs_that_are_not_pairs_are_refused() {
     let Some(ctx) = context(&ContextOptions::default()) else { return };

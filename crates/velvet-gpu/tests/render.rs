@@ -153,6 +153,56 @@ fn ambient_occlusion_of_an_open_plane_is_one() {
     }
 }
 
+/// The AO direction's residual from one light-side corner picked at random (`AoTaps::Three`)
+/// converges to the image of all 9 taps: the same AO directions in both (same seed), so each
+/// frame's difference is the pick's alone, which averages out over frames and over the image
+/// (the random model's residual differs wildly between corners: a noisy case).
+#[test]
+fn ao_from_one_picked_corner_converges_to_all_nine_taps() {
+    use velvet_gpu::AoTaps;
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let mut scene = BuiltinScene::Plane { tilt_deg: 25.0 }.scene(settings(48, 1)).unwrap();
+    scene.lights.clear();
+    scene.ambient = AmbientLight { color: Vec3::ONE, ao_distance: 10.0 };
+    let g = SceneGeometry::build(&scene).unwrap();
+    let m = vec![spmm_slot("spmm0", &random_q8_scalar(21, 18, 4))];
+    let images = |ao_taps: AoTaps| {
+        let opts = RendererOptions { jitter: false, ao_taps, ..Default::default() };
+        let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
+        r.render(2, false).unwrap();
+        let early = r.read_linear().unwrap();
+        r.render(254, false).unwrap();
+        (early, r.read_linear().unwrap())
+    };
+    let (all2, all) = images(AoTaps::Nine);
+    let (one2, one) = images(AoTaps::Three);
+    let mean =
+        |v: &[[f32; 3]]| v.iter().flatten().map(|&x| x as f64).sum::<f64>() / (3 * v.len()) as f64;
+    let rms = |a: &[[f32; 3]], b: &[[f32; 3]]| {
+        let s: f64 =
+            a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+        (s / (3 * a.len()) as f64).sqrt()
+    };
+    let level = mean(&all);
+    let (early, late) = (rms(&one2, &all2), rms(&one, &all));
+    // The standard error of the image mean of the differences (pixels taken as independent).
+    let se = late / ((3 * all.len()) as f64).sqrt();
+    let bias = (mean(&one) - level).abs();
+    eprintln!(
+        "AO level {level:.4}: per-pixel RMS difference {early:.2e} after 2 frames, \
+        {late:.2e} after 256; image means differ by {bias:.2e} (standard error {se:.2e})"
+    );
+    assert!(level > 0.05, "the plane reflects its ambient light ({level})");
+    assert!(early > 1e-3 * level, "the picks change the frames ({early:e})");
+    // Independent frames would give 1 / 11 of it.
+    assert!(late < 0.15 * early, "the difference does not average out: {early:e} -> {late:e}");
+    assert!(
+        bias < 4.0 * se,
+        "the image means differ by {bias:e}, {:.1} standard errors",
+        bias / se
+    );
+}
+
 #[test]
 fn ambient_occlusion_in_a_corner_converges_to_a_quarter() {
     let Some(ctx) = context(&ContextOptions::default()) else { return };

@@ -10,7 +10,8 @@
 //
 // Per pixel and frame: a jittered primary ray; at each hit one shadow ray per point light and
 // one ambient-occlusion ray (cosine-distributed, stratified over frames by a per-pixel rotated
-// R2 sequence), and the light-independent shading work (surface frame, texel, view-side
+// R2 sequence; with FRAME_AO_PICK an SPMM's residual in its direction from one light-side
+// corner picked at random, `pick_corner`), and the light-independent shading work (surface frame, texel, view-side
 // interpolation weights) once. With PAIR_LIGHTS every shadow ray of a chunk of 32 lights is
 // traced first, two point lights' in one traversal (`occluded_pair`; lights 0 and 1, 2 and 3,
 // ...; the renderer sends the lights in nearest-neighbour pairs), with the AO ray, into a mask
@@ -32,6 +33,9 @@ struct Light {
 
 const FRAME_AO: u32 = 1u;
 const FRAME_JITTER: u32 = 2u;
+// The AO direction's SPMM residual from one light-side corner picked at random (`pick_corner`)
+// instead of all three.
+const FRAME_AO_PICK: u32 = 4u;
 const NO_HIT: u32 = 0xffffffffu;
 
 struct FrameUniform {
@@ -208,39 +212,45 @@ fn ao_direction(u: vec2f, t: vec3f, b: vec3f, n: vec3f) -> vec4f {
 }
 
 // The incoming directions of a group that reach the hit (`got`, at most 2), each with its
-// irradiance factor.
+// irradiance factor and its light-side corner pick (`pick_corner`).
 struct Gathered {
     got: u32,
     wa: vec3f,
     ea: vec3f,
     xa: f32,
+    pa: f32,
     wb: vec3f,
     eb: vec3f,
     xb: f32,
+    pb: f32,
 }
 
 // `g` with direction `wi` of factor `e` added, `x` its factor over the throughput times the
-// shared colour (FOLD_LIGHTS).
-fn gather(g: Gathered, wi: vec3f, e: vec3f, x: f32) -> Gathered {
+// shared colour (FOLD_LIGHTS), `pick` its corner pick (negative: none).
+fn gather(g: Gathered, wi: vec3f, e: vec3f, x: f32, pick: f32) -> Gathered {
     var o = g;
     if (g.got == 0u) {
         o.wa = wi;
         o.ea = e;
         o.xa = x;
+        o.pa = pick;
     } else {
         o.wb = wi;
         o.eb = e;
         o.xb = x;
+        o.pb = pick;
     }
     o.got = g.got + 1u;
     return o;
 }
 
 // "Reflectance times cosine" of the hit for light directions `wia_world` and, where `two`,
-// `wib_world` (unit; `b` = 0 otherwise). An SPMM evaluates both at once (`spmm_eval_pair`);
-// a direction below the surface gives 0. With FOLD_LIGHTS an SPMM's scalar residual is left
-// out and its code sums, times `xa` and `xb`, added to `acc` (`spmm_eval_pair_fold`).
-fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool, xa: f32, xb: f32, acc: ptr<function, ScalarSums>) -> SpmmPair {
+// `wib_world` (unit; `b` = 0 otherwise). An SPMM evaluates both at once (`spmm_eval_pair`),
+// each direction's residual from the light-side corner its pick chooses (`pa`, `pb`;
+// negative: all three); a direction below the surface gives 0. With FOLD_LIGHTS an SPMM's
+// scalar residual is left out and its code sums, times `xa` and `xb`, added to `acc`
+// (`spmm_eval_pair_fold`).
+fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool, xa: f32, xb: f32, pa: f32, pb: f32, acc: ptr<function, ScalarSums>) -> SpmmPair {
     let wia = vec3f(dot(wia_world, sh.x), dot(wia_world, sh.y), dot(wia_world, sh.n));
     let wib = vec3f(dot(wib_world, sh.x), dot(wib_world, sh.y), dot(wib_world, sh.n));
     let m = materials[sh.mat];
@@ -254,10 +264,11 @@ fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool, xa:
         var r: SpmmPair;
         if (FOLD_LIGHTS) {
             r = spmm_eval_pair_fold(m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
-                frame.components, a_up && b_up, select(xb, xa, a_up), xb, acc);
+                frame.components, a_up && b_up, select(pb, pa, a_up), pb, select(xb, xa, a_up),
+                xb, acc);
         } else {
             r = spmm_eval_pair(m, sh.spmm, select(wib, wia, a_up), wib, sh.wo,
-                frame.components, a_up && b_up);
+                frame.components, a_up && b_up, select(pb, pa, a_up), pb);
         }
         if (a_up) {
             return r;
@@ -286,6 +297,12 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
         jitter = r2(frame.frame_index, vec2f(u01(h0), u01(h1)));
     }
     let ao_u = r2(frame.frame_index, vec2f(u01(h2), u01(h3)));
+    // The AO direction's corner pick: a per-pixel rotation of the golden-ratio sequence over
+    // frames (in 32-bit fixed point), or none.
+    var ao_pick = -1.0;
+    if ((frame.flags & FRAME_AO_PICK) != 0u) {
+        ao_pick = u01(pcg(h3) + frame.frame_index * 2654435769u);
+    }
     let px = f32(gid.x) + jitter.x;
     let py = f32(gid.y) + jitter.y;
     let ndc = vec2f(2.0 * px / f32(frame.width) - 1.0, 1.0 - 2.0 * py / f32(frame.height));
@@ -401,28 +418,29 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                 var acc: ScalarSums;
                 loop {
                     // The next one or two directions of the mask, lights first, then AO's.
-                    var g = Gathered(0u, vec3f(0.0), vec3f(0.0), 0.0, vec3f(0.0), vec3f(0.0),
-                        0.0);
+                    var g = Gathered(0u, vec3f(0.0), vec3f(0.0), 0.0, -1.0, vec3f(0.0),
+                        vec3f(0.0), 0.0, -1.0);
                     for (var k = 0u; k < group; k++) {
                         if (rest != 0u) {
                             let lt = lights[chunk + firstTrailingBit(rest)];
                             rest &= rest - 1u;
                             let ls = light_sample(lt, offset, ng);
                             g = gather(g, ls.wi, throughput * lt.intensity.xyz / ls.d2,
-                                lt.intensity.w / ls.d2);
+                                lt.intensity.w / ls.d2, -1.0);
                         } else if (ao_dir) {
                             ao_dir = false;
                             let d = ao_direction(ao_u, t, b, n);
                             let ae = PI / max(d.w, 0.05);
                             g = gather(g, d.xyz, throughput * frame.ambient.xyz * ae,
-                                frame.right.w * ae);
+                                frame.right.w * ae, ao_pick);
                         }
                     }
                     if (g.got == 0u) {
                         break;
                     }
                     n_evals += g.got;
-                    let f = shade_eval_pair(sh, g.wa, g.wb, g.got == 2u, g.xa, g.xb, &acc);
+                    let f = shade_eval_pair(sh, g.wa, g.wb, g.got == 2u, g.xa, g.xb, g.pa, g.pb,
+                        &acc);
                     radiance = radiance + g.ea * f.a + g.eb * f.b;
                 }
                 if (FOLD_LIGHTS) {
@@ -444,6 +462,7 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
             for (var i = 0u; i < dirs; i++) {
                 var wi: vec3f;
                 var e: vec3f;
+                var pick = -1.0;
                 if (i < frame.light_count) {
                     let lt = lights[i];
                     let ls = light_sample(lt, offset, ng);
@@ -477,10 +496,11 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
                         continue;
                     }
                     e = amb * (PI / max(ao.w, 0.05));
+                    pick = ao_pick;
                 }
                 n_evals += 1u;
                 var unused: ScalarSums;
-                let f = shade_eval_pair(sh, wi, wi, false, 0.0, 0.0, &unused);
+                let f = shade_eval_pair(sh, wi, wi, false, 0.0, 0.0, pick, pick, &unused);
                 radiance = radiance + e * f.a;
             }
         }

@@ -689,16 +689,35 @@ struct LightWeightsPair {
     b: DirWeights,
 }
 
-// The light-side weights of `wia` and, where `two`, `wib`. The light table's header is read
+// The light-side weights of `wia` and, where `two`, `wib`, each of them through `pick_corner`
+// with its pick (`pa`, `pb`; negative: all three corners). The light table's header is read
 // here, once for both directions, rather than held in registers across the light loop.
-fn light_weights_pair(m: Material, wia: vec3f, wib: vec3f, two: bool) -> LightWeightsPair {
+fn light_weights_pair(m: Material, wia: vec3f, wib: vec3f, two: bool, pa: f32, pb: f32) -> LightWeightsPair {
     let lt = load_table(m.light_table);
-    let a = dir_weights_t(lt, wia);
+    let a = pick_corner(dir_weights_t(lt, wia), pa);
     var b = a;
     if (two) {
-        b = dir_weights_t(lt, wib);
+        b = pick_corner(dir_weights_t(lt, wib), pb);
     }
     return LightWeightsPair(a, b);
+}
+
+// Stochastic interpolation of the light side (the ambient-occlusion direction's, whose
+// estimate is random anyway): for `u` in [0, 1), the one corner of `lw` whose interval of
+// [0, 1) (the corners' weights in turn) holds `u`, at weight 1, so that a uniform `u` picks
+// corner j with probability w_j and the residual's expectation over `u` is its interpolation
+// over the three corners; its 3 view taps are read instead of 9. `u` < 0: `lw` itself.
+fn pick_corner(lw: DirWeights, u: f32) -> DirWeights {
+    if (u < 0.0) {
+        return lw;
+    }
+    var id = lw.ids.z;
+    if (u < lw.w.x) {
+        id = lw.ids.x;
+    } else if (u < lw.w.x + lw.w.y) {
+        id = lw.ids.y;
+    }
+    return DirWeights(vec3<u32>(id), vec3f(1.0, 0.0, 0.0));
 }
 
 // The scalar-layout residual interpolated with the 9 taps at light weights `lwa` and, where
@@ -747,11 +766,12 @@ fn scalar_combine(m: Material, h: SpmmHit, sa: ScalarSums, sb: ScalarSums, kk: u
 // An SPMM at light directions `wia` and, where `two`, `wib` (`b` = 0 otherwise), view
 // direction `wo`, all three above the horizon (the callers check); `k_limit` residual
 // components (ALL_COMPONENTS for all); the material's MAT_RESIDUAL_OFF flag drops the
-// residual. Each direction's result is what `spmm_eval_hit` gives for it alone.
-fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool) -> SpmmPair {
+// residual; `pa` and `pb` pick each direction's light-side corner (`pick_corner`; negative:
+// all three). Each direction's result is what `spmm_eval_hit` gives for it alone.
+fn spmm_eval_pair(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool, pa: f32, pb: f32) -> SpmmPair {
     var out = spmm_analytic_pair(m, h, wia, wib, wo, two);
     if ((m.flags & MAT_RESIDUAL_OFF) == 0u) {
-        let lw = light_weights_pair(m, wia, wib, two);
+        let lw = light_weights_pair(m, wia, wib, two, pa, pb);
         var r: SpmmPair;
         if ((BASIS_FORMATS & 8u) != 0u && (m.flags & MAT_RESIDUAL_SCALAR) != 0u) {
             r = spmm_residual_scalar_pair(m, h, lw.a, lw.b, k_limit, two);
@@ -807,12 +827,12 @@ fn spmm_folds(m: Material) -> bool {
 // As `spmm_eval_pair`, but where `spmm_folds(m)` the residual is not in the result: its code
 // sums, times `xa` (and `xb` for `wib` where `two`), are added to `acc` instead. Other
 // residual layouts are in the result as in `spmm_eval_pair` (and never read the pair's sums).
-fn spmm_eval_pair_fold(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool, xa: f32, xb: f32, acc: ptr<function, ScalarSums>) -> SpmmPair {
+fn spmm_eval_pair_fold(m: Material, h: SpmmHit, wia: vec3f, wib: vec3f, wo: vec3f, k_limit: u32, two: bool, pa: f32, pb: f32, xa: f32, xb: f32, acc: ptr<function, ScalarSums>) -> SpmmPair {
     let out = spmm_analytic_pair(m, h, wia, wib, wo, two);
     if ((m.flags & MAT_RESIDUAL_OFF) != 0u) {
         return out;
     }
-    let lw = light_weights_pair(m, wia, wib, two);
+    let lw = light_weights_pair(m, wia, wib, two, pa, pb);
     let kk = min(k_limit, m.components);
     if (spmm_folds(m)) {
         *acc = scalar_sums_fold(m, h, lw.a, lw.b, xa, xb, kk, two, *acc);
@@ -831,12 +851,13 @@ fn spmm_fold_residual(m: Material, h: SpmmHit, acc: ScalarSums, k_limit: u32) ->
     return scalar_combine(m, h, acc, none, min(k_limit, m.components), false).a;
 }
 
-// An SPMM at (wi, wo), one light direction alone.
-fn spmm_eval_hit(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f, k_limit: u32) -> vec3f {
+// An SPMM at (wi, wo), one light direction alone, its light side picked by `pick`
+// (`pick_corner`; negative: all three corners).
+fn spmm_eval_hit(m: Material, h: SpmmHit, wi: vec3f, wo: vec3f, k_limit: u32, pick: f32) -> vec3f {
     if (wi.z <= 0.0 || wo.z <= 0.0) {
         return vec3f(0.0);
     }
-    return spmm_eval_pair(m, h, wi, wi, wo, k_limit, false).a;
+    return spmm_eval_pair(m, h, wi, wi, wo, k_limit, false, pick, pick).a;
 }
 
 // A raw BTF (f16 RGB per texel and (view, light) pair) at (wi, wo) by 9-tap interpolation.

@@ -4,7 +4,9 @@
 // Bindings: group 0 as heap.wgsl; group 1:
 //   0 queries: array<EvalQuery>, read (Rust mirror: layout::GpuEvalQuery)
 //   1 results: array<vec4f>, read-write (rgb; w unused)
-//   2 count: uniform vec4<u32> (x = number of queries)
+//   2 count: uniform vec4<u32> (x = number of queries; y, z = bits of the f32 corner picks of
+//     a query's light direction and, in pairs, of the second one's: `pick_corner`, negative for
+//     all three corners)
 //
 // Pipeline constant PAIR_LIGHTS: in pairs, invocation i evaluating queries 2 i and 2 i + 1 at
 // once through `spmm_eval_pair`, with the texel, view direction and component limit of query
@@ -19,11 +21,11 @@ struct EvalQuery {
 @group(1) @binding(1) var<storage, read_write> results: array<vec4f>;
 @group(1) @binding(2) var<uniform> query_count: vec4<u32>;
 
-fn eval_one(m: Material, q: EvalQuery) -> vec3f {
+fn eval_one(m: Material, q: EvalQuery, pick: f32) -> vec3f {
     let texel = bitcast<u32>(q.wi.w);
     if (m.kind == KIND_SPMM) {
         let h = spmm_hit(m, texel, q.wo.xyz);
-        return spmm_eval_hit(m, h, q.wi.xyz, q.wo.xyz, bitcast<u32>(q.wo.w));
+        return spmm_eval_hit(m, h, q.wi.xyz, q.wo.xyz, bitcast<u32>(q.wo.w), pick);
     }
     if (m.kind == KIND_BTF && q.wo.z > 0.0) {
         let vw = dir_weights(m.view_table, q.wo.xyz);
@@ -37,9 +39,11 @@ override PAIR_LIGHTS: bool = false;
 @compute @workgroup_size(64)
 fn spmm_eval_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let m = materials[0];
+    let pa = bitcast<f32>(query_count.y);
+    let pb = bitcast<f32>(query_count.z);
     if (!PAIR_LIGHTS) {
         if (gid.x < query_count.x) {
-            results[gid.x] = vec4f(eval_one(m, queries[gid.x]), 0.0);
+            results[gid.x] = vec4f(eval_one(m, queries[gid.x], pa), 0.0);
         }
         return;
     }
@@ -50,12 +54,13 @@ fn spmm_eval_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let qa = queries[i];
     let qb = queries[i + 1u];
     if (m.kind != KIND_SPMM || qa.wi.z <= 0.0 || qb.wi.z <= 0.0 || qa.wo.z <= 0.0) {
-        results[i] = vec4f(eval_one(m, qa), 0.0);
-        results[i + 1u] = vec4f(eval_one(m, qb), 0.0);
+        results[i] = vec4f(eval_one(m, qa, pa), 0.0);
+        results[i + 1u] = vec4f(eval_one(m, qb, pb), 0.0);
         return;
     }
     let h = spmm_hit(m, bitcast<u32>(qa.wi.w), qa.wo.xyz);
-    let r = spmm_eval_pair(m, h, qa.wi.xyz, qb.wi.xyz, qa.wo.xyz, bitcast<u32>(qa.wo.w), true);
+    let r = spmm_eval_pair(m, h, qa.wi.xyz, qb.wi.xyz, qa.wo.xyz, bitcast<u32>(qa.wo.w), true,
+        pa, pb);
     results[i] = vec4f(r.a, 0.0);
     results[i + 1u] = vec4f(r.b, 0.0);
 }

@@ -201,6 +201,10 @@ pub struct Settings {
     /// `--gpu-basis`: `stored` (the files' own; records without this field), `u8` or `u8sq`.
     #[serde(default = "stored_basis")]
     pub gpu_basis: String,
+    /// `--ao-taps`: the SPMM residual taps of the ambient-occlusion direction, `3` or `9`
+    /// (records without this field read all 9).
+    #[serde(default = "all_ao_taps")]
+    pub ao_taps: String,
     /// Requested streaming buffer of the roofline sweep, MiB.
     pub stream_mib: u64,
     /// Queries of the evaluation-kernel measurement of the roofline sweep.
@@ -212,6 +216,10 @@ pub struct Settings {
 
 fn stored_basis() -> String {
     "stored".into()
+}
+
+fn all_ao_taps() -> String {
+    "9".into()
 }
 
 fn scene_layout() -> String {

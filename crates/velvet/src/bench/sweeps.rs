@@ -247,7 +247,11 @@ impl<'a> Runner<'a> {
     }
 
     fn renderer(&self, prepared: &PreparedScene) -> velvet_gpu::Result<Renderer> {
-        let opts = RendererOptions { basis: self.opts.gpu_basis, ..Default::default() };
+        let opts = RendererOptions {
+            basis: self.opts.gpu_basis,
+            ao_taps: self.opts.ao_taps,
+            ..Default::default()
+        };
         Renderer::for_scene(self.ctx, prepared, opts)
     }
 

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use velvet_gpu::{
-    ContextOptions, GpuContext, MaterialCache, PreparedScene, Renderer, RendererOptions,
+    AoTaps, ContextOptions, GpuContext, MaterialCache, PreparedScene, Renderer, RendererOptions,
 };
 
 use crate::display::{parse_pair, write_image, write_png_rgba8};
@@ -52,6 +52,12 @@ pub struct Args {
     pub demo: DemoArgs,
     #[command(flatten)]
     pub gpu: GpuBasisArgs,
+    /// SPMM residual taps read for the ambient-occlusion direction: `3` (one light-side
+    /// corner of the 9-tap interpolation, picked at random with its weight as probability: the
+    /// same expected image, a little more noise per frame, fewer scattered reads) or `9` (all,
+    /// as for a point light).
+    #[arg(long, default_value = "9", value_name = "3|9")]
+    pub ao_taps: AoTaps,
     /// Random seed of the sample sequences.
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -114,7 +120,12 @@ pub fn run(a: Args) -> Result<()> {
     let mut renderer = Renderer::for_scene(
         &ctx,
         &prepared,
-        RendererOptions { seed: a.seed, basis: a.gpu.gpu_basis, ..Default::default() },
+        RendererOptions {
+            seed: a.seed,
+            basis: a.gpu.gpu_basis,
+            ao_taps: a.ao_taps,
+            ..Default::default()
+        },
     )?;
     let setup = t0.elapsed();
     let times = renderer.render(settings.frames, ctx.timestamps)?;
