@@ -288,21 +288,7 @@ fn picked_light_corners_match_the_cpu_specification() {
                 ResidualLayout::Rgb,
             ),
         ),
-        ("scalar", {
-            let mut parts = random_spmm_layout(
-                4,
-                8,
-                s.clone(),
-                s.clone(),
-                18,
-                4,
-                BasisPrecision::Snorm8Sq,
-                ResidualLayout::Scalar,
-            )
-            .into_parts();
-            parts.texel_precision = TexelPrecision::Q8;
-            Spmm::from_parts(parts).unwrap()
-        }),
+        ("scalar", common::random_q8_scalar(4, 8, 18, 4)),
     ];
     for (name, model) in models {
         let reference = gpu_reference(&model, GpuBasis::Stored).unwrap();

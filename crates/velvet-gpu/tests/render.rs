@@ -74,27 +74,6 @@ fn spmm_slot(name: &str, model: &velvet_spmm::model::Spmm) -> ResolvedMaterial {
     }
 }
 
-/// A random scalar-layout model (`common::random_spmm_layout`, 8 x 8 texels, UBO2003, snorm8sq
-/// basis) with `k` components, up to `max_lobes` lobes and q8 coefficients, as the GPU holds
-/// scalar ones.
-fn random_q8_scalar(seed: u64, k: usize, max_lobes: usize) -> velvet_spmm::model::Spmm {
-    use velvet_spmm::model::{BasisPrecision, ResidualLayout, Spmm, TexelPrecision};
-    let s = velvet_btf::Sampling::ubo2003();
-    let mut parts = common::random_spmm_layout(
-        seed,
-        8,
-        s.clone(),
-        s,
-        k,
-        max_lobes,
-        BasisPrecision::Snorm8Sq,
-        ResidualLayout::Scalar,
-    )
-    .into_parts();
-    parts.texel_precision = TexelPrecision::Q8;
-    Spmm::from_parts(parts).unwrap()
-}
-
 /// The plane scene with a Lambertian material, one light and no ambient light.
 fn lambert_plane(albedo: f32, size: u32) -> Scene {
     let mut s = BuiltinScene::Plane { tilt_deg: 20.0 }.scene(settings(size, 1)).unwrap();
@@ -165,7 +144,7 @@ fn ao_from_one_picked_corner_converges_to_all_nine_taps() {
     scene.lights.clear();
     scene.ambient = AmbientLight { color: Vec3::ONE, ao_distance: 10.0 };
     let g = SceneGeometry::build(&scene).unwrap();
-    let m = vec![spmm_slot("spmm0", &random_q8_scalar(21, 18, 4))];
+    let m = vec![spmm_slot("spmm0", &common::random_q8_scalar(21, 8, 18, 4))];
     let images = |ao_taps: AoTaps| {
         let opts = RendererOptions { jitter: false, ao_taps, ..Default::default() };
         let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
@@ -433,7 +412,7 @@ fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
     use velvet_spmm::model::BasisPrecision;
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = velvet_btf::Sampling::ubo2003();
-    let scalar = random_q8_scalar(9, 4, 3);
+    let scalar = common::random_q8_scalar(9, 8, 4, 3);
     let rgb = scalar_as_rgb(&scalar);
     let other = common::random_spmm(10, 8, s.clone(), s, 3, 2, BasisPrecision::Snorm8Sq);
     let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();
@@ -470,7 +449,7 @@ fn scalar_components_render_as_their_rgb_equivalent_beside_rgb_materials() {
 fn scalar_materials_of_different_component_counts_render_as_each_alone() {
     use velvet_gpu::GpuBasis;
     let Some(ctx) = context(&ContextOptions::default()) else { return };
-    let (a5, b18) = (random_q8_scalar(21, 5, 3), random_q8_scalar(22, 18, 3));
+    let (a5, b18) = (common::random_q8_scalar(21, 8, 5, 3), common::random_q8_scalar(22, 8, 18, 3));
     let mut scene = BuiltinScene::Spheres { count: 2 }.scene(settings(48, 1)).unwrap();
     scene.render.ambient_occlusion = false;
     scene.ambient = AmbientLight { color: Vec3::ZERO, ao_distance: 0.05 };
@@ -569,7 +548,7 @@ fn lights_add_up() {
     let Some(ctx) = context(&ContextOptions::default()) else { return };
     let s = velvet_btf::Sampling::ubo2003();
     let rgb = common::random_spmm(8, 8, s.clone(), s, 3, 3, BasisPrecision::F16);
-    let scalar = random_q8_scalar(9, 18, 6);
+    let scalar = common::random_q8_scalar(9, 8, 18, 6);
     for (name, model) in [("rgb", rgb), ("scalar", scalar)] {
         lights_add_up_for(&ctx, name, Arc::new(model));
     }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use glam::Vec3;
 use velvet_btf::generate::MaterialKind;
-use velvet_gpu::GpuBasis;
+use velvet_gpu::{AoTaps, GpuBasis};
 use velvet_scene::{
     BuiltinScene, Material, MaterialKind as SceneMaterialKind, RenderSettings, Scene,
 };
@@ -45,6 +45,18 @@ pub struct GpuBasisArgs {
     /// `u8` (the same on the linear curve).
     #[arg(long, default_value = "stored", value_name = "stored|u8sq|u8")]
     pub gpu_basis: GpuBasis,
+}
+
+/// The command-line option that picks the SPMM residual taps of the ambient-occlusion
+/// direction (`velvet render`, `bench`).
+#[derive(Clone, Copy, Debug, clap::Args)]
+pub struct AoTapsArgs {
+    /// SPMM residual taps read for the ambient-occlusion direction: `3` (one light-side
+    /// corner of the 9-tap interpolation, picked at random with its weight as probability: the
+    /// same expected image, a little more noise per frame, fewer scattered reads) or `9` (all,
+    /// as for a point light).
+    #[arg(long, default_value = "9", value_name = "3|9")]
+    pub ao_taps: AoTaps,
 }
 
 impl DemoArgs {

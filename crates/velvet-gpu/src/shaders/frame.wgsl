@@ -8,21 +8,21 @@
 //            2 counters: RayCounters, read-write (Rust mirror: layout::GpuRayCounters); written
 //              only by the pipeline built with COUNT_RAYS = true (the benchmark's counting pass)
 //
-// Per pixel and frame: a jittered primary ray; at each hit one shadow ray per point light and
-// one ambient-occlusion ray (cosine-distributed, stratified over frames by a per-pixel rotated
-// R2 sequence; with FRAME_AO_PICK an SPMM's residual in its direction from one light-side
-// corner picked at random, `pick_corner`), and the light-independent shading work (surface frame, texel, view-side
-// interpolation weights) once. With PAIR_LIGHTS every shadow ray of a chunk of 32 lights is
-// traced first, two point lights' in one traversal (`occluded_pair`; lights 0 and 1, 2 and 3,
-// ...; the renderer sends the lights in nearest-neighbour pairs), with the AO ray, into a mask
-// of the directions that reach the hit; only then the light-independent work, so that it holds
-// no registers during the traversals; the directions of the mask are then shaded two at a time,
-// the AO direction last (`shade_eval_pair`: an SPMM reads what depends on the texel and the
-// view once for both). Where the lights and the ambient light share a colour (FOLD_LIGHTS), an
-// SPMM's scalar-layout residual is not evaluated per direction: its code sums, each direction's
-// weighted by its irradiance over that colour, are summed over the chunk's directions and
-// weighted by the texel's coefficients once. Without PAIR_LIGHTS the light-independent work
-// comes first and each direction is traced and shaded in turn.
+// Per pixel and frame: a jittered primary ray; at each hit one shadow ray per point light and one
+// ambient-occlusion ray (cosine-distributed, stratified over frames by a per-pixel rotated R2
+// sequence; with FRAME_AO_PICK an SPMM's residual in its direction from one light-side corner
+// picked at random, `pick_corner`), and the light-independent shading work (surface frame, texel,
+// view-side interpolation weights) once. With PAIR_LIGHTS every shadow ray of a chunk of 32 lights
+// is traced first, two point lights' in one traversal (`occluded_pair`; lights 0 and 1, 2 and 3,
+// ...; the renderer sends the lights in nearest-neighbour pairs), with the AO ray, into a mask of
+// the directions that reach the hit; only then the light-independent work, so that it holds no
+// registers during the traversals; the directions of the mask are then shaded two at a time, the AO
+// direction last (`shade_eval_pair`: an SPMM reads what depends on the texel and the view once for
+// both). Where the lights and the ambient light share a colour (FOLD_LIGHTS), an SPMM's
+// scalar-layout residual is not evaluated per direction: its code sums, each direction's weighted
+// by its irradiance over that colour, are summed over the chunk's directions and weighted by the
+// texel's coefficients once. Without PAIR_LIGHTS the light-independent work comes first and each
+// direction is traced and shaded in turn.
 // Then an ideal specular reflection ray while the material has a mirror reflectance and the
 // depth allows. Frame 0 overwrites the accumulation; later frames add to it.
 

@@ -120,6 +120,26 @@ pub fn random_spmm_layout(
     .unwrap()
 }
 
+/// A random scalar-layout model ([`random_spmm_layout`], `size` x `size` texels, UBO2003,
+/// snorm8sq basis) with `k` components, up to `max_lobes` lobes and q8 coefficients, as the GPU
+/// holds scalar ones.
+pub fn random_q8_scalar(seed: u64, size: u32, k: usize, max_lobes: usize) -> Spmm {
+    let s = Sampling::ubo2003();
+    let mut parts = random_spmm_layout(
+        seed,
+        size,
+        s.clone(),
+        s,
+        k,
+        max_lobes,
+        BasisPrecision::Snorm8Sq,
+        ResidualLayout::Scalar,
+    )
+    .into_parts();
+    parts.texel_precision = TexelPrecision::Q8;
+    Spmm::from_parts(parts).unwrap()
+}
+
 /// PSNR (dB) of two images of RGB values against `peak`.
 pub fn psnr(a: &[[f32; 3]], b: &[[f32; 3]], peak: f32) -> f64 {
     assert_eq!(a.len(), b.len());

@@ -3,11 +3,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use velvet_gpu::{AoTaps, ContextOptions, GpuContext};
+use velvet_gpu::{ContextOptions, GpuContext};
 
 use crate::bench::{self, LightLayout, Options, Sweep};
 use crate::cmd::render::{gpu, parse_size};
-use crate::scenes::{DemoArgs, GpuBasisArgs};
+use crate::scenes::{AoTapsArgs, DemoArgs, GpuBasisArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -50,12 +50,8 @@ pub struct Args {
     pub demo: DemoArgs,
     #[command(flatten)]
     pub gpu: GpuBasisArgs,
-    /// SPMM residual taps read for the ambient-occlusion direction: `3` (one light-side
-    /// corner of the 9-tap interpolation, picked at random with its weight as probability: the
-    /// same expected image, a little more noise per frame, fewer scattered reads) or `9` (all,
-    /// as for a point light).
-    #[arg(long, default_value = "9", value_name = "3|9")]
-    pub ao_taps: AoTaps,
+    #[command(flatten)]
+    pub ao: AoTapsArgs,
     /// Scenes of the lights and features sweeps: built-in names or scene files.
     #[arg(long, default_value = "cornell,plane,spheres:4,drape", value_name = "LIST")]
     pub scenes: String,
@@ -157,7 +153,7 @@ pub fn options(a: &Args) -> Result<Options> {
         placeholders: a.placeholders,
         demo: a.demo.cache(),
         gpu_basis: a.gpu.gpu_basis,
-        ao_taps: a.ao_taps,
+        ao_taps: a.ao.ao_taps,
         stream_mib: a.stream_mib.max(1),
         eval_queries: a.eval_queries.clamp(1, 65_535 * 64),
         max_binding_mib: a.max_binding_mib,

@@ -5,11 +5,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use velvet_gpu::{
-    AoTaps, ContextOptions, GpuContext, MaterialCache, PreparedScene, Renderer, RendererOptions,
+    ContextOptions, GpuContext, MaterialCache, PreparedScene, Renderer, RendererOptions,
 };
 
 use crate::display::{parse_pair, write_image, write_png_rgba8};
-use crate::scenes::{DemoArgs, DemoMaterials, GpuBasisArgs, load_scene};
+use crate::scenes::{AoTapsArgs, DemoArgs, DemoMaterials, GpuBasisArgs, load_scene};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -52,12 +52,8 @@ pub struct Args {
     pub demo: DemoArgs,
     #[command(flatten)]
     pub gpu: GpuBasisArgs,
-    /// SPMM residual taps read for the ambient-occlusion direction: `3` (one light-side
-    /// corner of the 9-tap interpolation, picked at random with its weight as probability: the
-    /// same expected image, a little more noise per frame, fewer scattered reads) or `9` (all,
-    /// as for a point light).
-    #[arg(long, default_value = "9", value_name = "3|9")]
-    pub ao_taps: AoTaps,
+    #[command(flatten)]
+    pub ao: AoTapsArgs,
     /// Random seed of the sample sequences.
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -123,7 +119,7 @@ pub fn run(a: Args) -> Result<()> {
         RendererOptions {
             seed: a.seed,
             basis: a.gpu.gpu_basis,
-            ao_taps: a.ao_taps,
+            ao_taps: a.ao.ao_taps,
             ..Default::default()
         },
     )?;
