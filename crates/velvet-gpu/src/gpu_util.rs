@@ -101,6 +101,10 @@ pub struct Specialization {
     /// the lights and the ambient light share a colour, so an SPMM's scalar residual is summed
     /// over a hit's directions before its colours weight it.
     pub fold_lights: Option<bool>,
+    /// `AO_PICK` of the frame kernel (`None` for the other kernels): the ambient-occlusion
+    /// direction's SPMM residual reads one light-side corner picked at random
+    /// ([`crate::AoTaps::Three`] with AO on); off, the pick is compiled out.
+    pub ao_pick: Option<bool>,
 }
 
 impl Specialization {
@@ -114,6 +118,7 @@ impl Specialization {
             scalar_components: 0,
             pair_lights: None,
             fold_lights: None,
+            ao_pick: None,
         };
         for m in materials {
             s.kinds |= 1 << m.kind.min(31);
@@ -144,6 +149,9 @@ impl Specialization {
         }
         if let Some(fold) = self.fold_lights {
             c.push(("FOLD_LIGHTS", if fold { 1.0 } else { 0.0 }));
+        }
+        if let Some(pick) = self.ao_pick {
+            c.push(("AO_PICK", if pick { 1.0 } else { 0.0 }));
         }
         c
     }

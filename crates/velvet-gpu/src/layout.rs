@@ -297,9 +297,6 @@ pub struct GpuLight {
 pub const FRAME_AO: u32 = 1;
 /// [`GpuFrame::flags`]: jitter primary rays inside their pixel.
 pub const FRAME_JITTER: u32 = 2;
-/// [`GpuFrame::flags`]: an SPMM's residual in the ambient-occlusion direction from one
-/// light-side corner picked at random ([`crate::renderer::AoTaps::Three`]).
-pub const FRAME_AO_PICK: u32 = 4;
 
 /// Per-frame uniform (128 bytes; WGSL `FrameUniform` in `frame.wgsl`).
 #[repr(C)]
@@ -323,7 +320,7 @@ pub struct GpuFrame {
     pub light_count: u32,
     /// Maximum number of specular bounces.
     pub specular_depth: u32,
-    /// [`FRAME_AO`] | [`FRAME_JITTER`] | [`FRAME_AO_PICK`].
+    /// [`FRAME_AO`] | [`FRAME_JITTER`].
     pub flags: u32,
     /// Residual component limit ([`ALL_COMPONENTS`] for all).
     pub components: u32,

@@ -24,8 +24,8 @@ use crate::gpu_util::{
 };
 use crate::heap::{Heap, HeapSplit};
 use crate::layout::{
-    ALL_COMPONENTS, FRAME_AO, FRAME_AO_PICK, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial,
-    GpuRayCounters, GpuTonemap,
+    ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial, GpuRayCounters,
+    GpuTonemap,
 };
 use crate::material::{
     MaterialData, PackedMaterials, ResolvedMaterial, lobe_words, pack_materials,
@@ -134,19 +134,29 @@ fn light_colours(lights: &[PointLight], ambient: AmbientLight) -> Vec<Vec3> {
 }
 
 /// The frame kernel's pipeline constants for `materials`, shading the lights in pairs where
-/// `pair` ([`pair_lights`]), and summing the residual over them where they also share a colour
-/// (`shared`, [`shared_colour`]).
+/// `pair` ([`pair_lights`]), summing the residual over them where they also share a colour
+/// (`shared`, [`shared_colour`]), and picking the AO direction's light-side corner where
+/// `ao_pick` ([`ao_pick`]).
 fn frame_specialization(
     materials: &[GpuMaterial],
     split: HeapSplit,
     pair: bool,
     shared: bool,
+    ao_pick: bool,
 ) -> Specialization {
     Specialization {
         pair_lights: Some(pair),
         fold_lights: Some(pair && shared),
+        ao_pick: Some(ao_pick),
         ..Specialization::of(materials, split)
     }
+}
+
+/// Whether the frame kernel picks the AO direction's light-side corner (`AO_PICK`): with
+/// [`AoTaps::Three`] and AO on. Without AO the pick is compiled out, so that frames of point
+/// lights alone run the kernel without it.
+fn ao_pick(opts: &RendererOptions, settings: &RenderSettings) -> bool {
+    opts.ao_taps == AoTaps::Three && settings.ambient_occlusion
 }
 
 /// The frame kernel (`trace_frame`) compiled with `spec`; `layouts` are the heap, scene and
@@ -202,9 +212,9 @@ pub enum AoTaps {
     /// weight as its probability (`pick_corner` in `spmm.wgsl`): the same expected image as
     /// [`AoTaps::Nine`] (the ambient-occlusion estimate is random anyway), a third of the
     /// scattered basis reads of a direction that no neighbouring pixel shares.
+    #[default]
     Three,
     /// All three light-side corners, as for a point light.
-    #[default]
     Nine,
 }
 
@@ -238,7 +248,7 @@ impl Default for RendererOptions {
             seed: 1,
             tone_map: ToneMap::PbrNeutral,
             basis: GpuBasis::Stored,
-            ao_taps: AoTaps::Nine,
+            ao_taps: AoTaps::Three,
         }
     }
 }
@@ -387,6 +397,7 @@ impl Renderer {
             heap.split(),
             pair_lights(lights, centre),
             shared_colour(&light_colours(lights, ambient)).is_some(),
+            ao_pick(&opts, &settings),
         );
         let frame_pipeline = frame_pipeline(d, [&heap_layout, &scene_layout, &accum_layout], spec);
         let tonemap_pipeline = compute_pipeline(
@@ -739,15 +750,25 @@ impl Renderer {
             self.accum = accum;
             self.output = output;
         }
+        let before = self.specialization();
         self.settings = settings;
+        if self.specialization() != before {
+            self.rebuild_frame_pipeline();
+        }
         self.restart();
         Ok(())
     }
 
-    /// The pipeline constants the frame kernel is compiled with for the current materials and
-    /// lights.
+    /// The pipeline constants the frame kernel is compiled with for the current materials,
+    /// lights and settings.
     pub fn specialization(&self) -> Specialization {
-        frame_specialization(&self.packed.materials, self.heap.split(), self.pair(), self.shared())
+        frame_specialization(
+            &self.packed.materials,
+            self.heap.split(),
+            self.pair(),
+            self.shared(),
+            ao_pick(&self.opts, &self.settings),
+        )
     }
 
     /// Whether the current lights and ambient light share a colour ([`shared_colour`]).
@@ -816,9 +837,13 @@ impl Renderer {
         let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
         let before = self.specialization();
-        let rebuild =
-            frame_specialization(&packed.materials, heap.split(), self.pair(), self.shared())
-                != before;
+        let rebuild = frame_specialization(
+            &packed.materials,
+            heap.split(),
+            self.pair(),
+            self.shared(),
+            ao_pick(&self.opts, &self.settings),
+        ) != before;
         self.materials_buf = storage_buffer(
             &self.device,
             "velvet materials",
@@ -919,9 +944,6 @@ impl Renderer {
         }
         if self.opts.jitter {
             flags |= FRAME_JITTER;
-        }
-        if self.opts.ao_taps == AoTaps::Three {
-            flags |= FRAME_AO_PICK;
         }
         let tint = self.tint().unwrap_or(Vec3::ONE);
         GpuFrame {

@@ -175,7 +175,6 @@ mod tests {
         assert_eq!(u(find(HEAP, "KIND_MIRROR")), MaterialKindId::Mirror as u32);
         assert_eq!(u(find(FRAME, "FRAME_AO")), FRAME_AO);
         assert_eq!(u(find(FRAME, "FRAME_JITTER")), FRAME_JITTER);
-        assert_eq!(u(find(FRAME, "FRAME_AO_PICK")), FRAME_AO_PICK);
         assert_eq!(u(find(TRACE, "BVH_MAX_DEPTH")), velvet_scene::BVH_MAX_DEPTH as u32);
         let f = |s: String| -> f32 { s.parse().unwrap() };
         assert_eq!(f(find(LOBES, "COS_EPSILON")), velvet_brdf::lobe::COS_EPSILON);

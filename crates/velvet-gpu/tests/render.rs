@@ -182,6 +182,38 @@ fn ao_from_one_picked_corner_converges_to_all_nine_taps() {
     );
 }
 
+/// The AO corner pick is compiled into the frame kernel only where it is used (`AoTaps::Three`
+/// with AO on, `AO_PICK`): without AO both options run the same kernel and render the same
+/// image, and turning AO on and off again reuses the two pipelines.
+#[test]
+fn the_ao_pick_is_compiled_in_only_with_ao() {
+    use velvet_gpu::AoTaps;
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let scene = BuiltinScene::Plane { tilt_deg: 25.0 }.scene(settings(24, 1)).unwrap();
+    let g = SceneGeometry::build(&scene).unwrap();
+    let m = vec![spmm_slot("spmm0", &common::random_q8_scalar(21, 8, 18, 4))];
+    let ao = |on: bool| RenderSettings { ambient_occlusion: on, ..scene.render };
+    let mut direct = Vec::new();
+    for taps in [AoTaps::Three, AoTaps::Nine] {
+        let opts = RendererOptions { jitter: false, ao_taps: taps, ..Default::default() };
+        let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
+        let picks = taps == AoTaps::Three;
+        assert_eq!(r.specialization().ao_pick, Some(picks), "{taps:?} with AO");
+        r.set_settings(ao(false)).unwrap();
+        assert_eq!(r.specialization().ao_pick, Some(false), "{taps:?} without AO");
+        r.render(2, false).unwrap();
+        direct.push(r.read_linear().unwrap());
+        r.set_settings(ao(true)).unwrap();
+        assert_eq!(r.specialization().ao_pick, Some(picks), "{taps:?} with AO again");
+        r.set_settings(ao(false)).unwrap();
+        let compiled = if picks { 2 } else { 1 };
+        assert_eq!(r.frame_pipelines_compiled(), compiled, "{taps:?}: pipelines compiled");
+    }
+    let level = direct[0].iter().flatten().fold(0.0f32, |a, &x| a.max(x));
+    assert!(level > 0.0, "the plane is lit");
+    assert_eq!(max_diff(&direct[0], &direct[1]), 0.0, "without AO the options render alike");
+}
+
 #[test]
 fn ambient_occlusion_in_a_corner_converges_to_a_quarter() {
     let Some(ctx) = context(&ContextOptions::default()) else { return };

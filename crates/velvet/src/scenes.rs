@@ -53,9 +53,9 @@ pub struct GpuBasisArgs {
 pub struct AoTapsArgs {
     /// SPMM residual taps read for the ambient-occlusion direction: `3` (one light-side
     /// corner of the 9-tap interpolation, picked at random with its weight as probability: the
-    /// same expected image, a little more noise per frame, fewer scattered reads) or `9` (all,
-    /// as for a point light).
-    #[arg(long, default_value = "9", value_name = "3|9")]
+    /// same expected image, a little more noise per frame, fewer scattered reads; faster frames
+    /// with AO) or `9` (all, as for a point light).
+    #[arg(long, default_value = "3", value_name = "3|9")]
     pub ao_taps: AoTaps,
 }
 

@@ -10,7 +10,7 @@
 //
 // Per pixel and frame: a jittered primary ray; at each hit one shadow ray per point light and one
 // ambient-occlusion ray (cosine-distributed, stratified over frames by a per-pixel rotated R2
-// sequence; with FRAME_AO_PICK an SPMM's residual in its direction from one light-side corner
+// sequence; with AO_PICK an SPMM's residual in its direction from one light-side corner
 // picked at random, `pick_corner`), and the light-independent shading work (surface frame, texel,
 // view-side interpolation weights) once. With PAIR_LIGHTS every shadow ray of a chunk of 32 lights
 // is traced first, two point lights' in one traversal (`occluded_pair`; lights 0 and 1, 2 and 3,
@@ -33,9 +33,6 @@ struct Light {
 
 const FRAME_AO: u32 = 1u;
 const FRAME_JITTER: u32 = 2u;
-// The AO direction's SPMM residual from one light-side corner picked at random (`pick_corner`)
-// instead of all three.
-const FRAME_AO_PICK: u32 = 4u;
 const NO_HIT: u32 = 0xffffffffu;
 
 struct FrameUniform {
@@ -65,6 +62,10 @@ override PAIR_LIGHTS: bool = true;
 // so an SPMM's scalar-layout residual is summed over the hit's directions before the texel's
 // colours weight it (`spmm_eval_pair_fold`), once per chunk of lights instead of per pair.
 override FOLD_LIGHTS: bool = false;
+// The AO direction's SPMM residual from one light-side corner picked at random (`pick_corner`)
+// instead of all three (`AoTaps::Three` with AO on). Off, every pick is the constant "none", so
+// the compiler removes the pick from the point lights' path.
+override AO_PICK: bool = false;
 // Point lights per visibility mask (bits of a u32).
 const LIGHT_CHUNK: u32 = 32u;
 
@@ -300,7 +301,7 @@ fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
     // The AO direction's corner pick: a per-pixel rotation of the golden-ratio sequence over
     // frames (in 32-bit fixed point), or none.
     var ao_pick = -1.0;
-    if ((frame.flags & FRAME_AO_PICK) != 0u) {
+    if (AO_PICK) {
         ao_pick = u01(pcg(h3) + frame.frame_index * 2654435769u);
     }
     let px = f32(gid.x) + jitter.x;

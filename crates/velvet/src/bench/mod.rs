@@ -22,7 +22,7 @@ use anyhow::{Context, Result, bail};
 use velvet_gpu::{AoTaps, GpuBasis, GpuContext};
 
 use crate::scenes::DemoCache;
-use record::{Adapter, Record, Settings};
+use record::{Adapter, Record, Settings, Spread};
 
 /// A sweep.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -153,6 +153,19 @@ pub const SETTLE_TOLERANCE: f64 = 0.03;
 pub const SETTLE_BEST_TOLERANCE: f64 = 0.10;
 /// Fewest frames in a settling batch.
 pub const SETTLE_MIN_BATCH: u32 = 8;
+
+/// A timed series is disturbed ([`disturbed`]) where its interquartile range is more than
+/// this fraction of its first quartile.
+pub const DISTURBED_IQR: f64 = 0.25;
+/// How many times a point whose timed frames are disturbed is timed again.
+pub const RETIMES: u32 = 2;
+
+/// Whether a point's frame times are of two speeds, as where another workload shares the GPU
+/// for part of the series: its interquartile range over [`DISTURBED_IQR`] of its first
+/// quartile (a steady series spreads by a few percent).
+pub fn disturbed(s: &Spread) -> bool {
+    s.relative_iqr() > DISTURBED_IQR
+}
 
 /// Whether a series of batch medians (milliseconds per frame, oldest first) has settled: its
 /// last [`SETTLE_BATCHES`] lie within [`SETTLE_TOLERANCE`] of their smallest (a series still
@@ -306,6 +319,19 @@ pub fn replot(record: &std::path::Path, dir: &std::path::Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_series_of_two_speeds_is_disturbed() {
+        let steady: Vec<f64> = (0..64).map(|i| 0.20 + 0.001 * (i % 7) as f64).collect();
+        assert!(!disturbed(&Spread::of(&steady).unwrap()));
+        // A third of the frames four times slower (another workload on the GPU).
+        let two: Vec<f64> = (0..64).map(|i| if i % 3 == 0 { 0.8 } else { 0.2 }).collect();
+        assert!(disturbed(&Spread::of(&two).unwrap()));
+        // A few slow frames leave the quartiles alone.
+        let spikes: Vec<f64> = (0..64).map(|i| if i % 16 == 0 { 0.8 } else { 0.2 }).collect();
+        assert!(!disturbed(&Spread::of(&spikes).unwrap()));
+        assert!(!disturbed(&Spread::of(&[0.0, 0.0, 1.0]).unwrap()));
+    }
 
     #[test]
     fn a_series_settles_once_three_batches_agree_near_its_best() {

@@ -41,6 +41,11 @@ impl Spread {
             n: v.len(),
         })
     }
+
+    /// The interquartile range over the first quartile (0 where that is not positive).
+    pub fn relative_iqr(&self) -> f64 {
+        if self.q1 > 0.0 { (self.q3 - self.q1) / self.q1 } else { 0.0 }
+    }
 }
 
 /// Rays and material evaluations of one frame (`Renderer::count_rays`).

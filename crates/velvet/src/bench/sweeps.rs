@@ -317,16 +317,47 @@ impl<'a> Runner<'a> {
             }
         }
         let warmup_spent_ms = (o.warmup > 0).then(elapsed_ms);
-        let (mut gpu, mut wall) = (Vec::new(), Vec::new());
-        let mut left = o.frames;
-        while left > 0 {
-            let n = left.min(o.batch);
-            let t = r.render(n, ts)?;
-            gpu.extend(t.trace_ms);
-            wall.push(t.wall.as_secs_f64() * 1e3 / n as f64);
-            left -= n;
+        // The timed frames: GPU times per frame, wall times per frame of each batch.
+        let time = |r: &mut Renderer| -> Result<(Vec<f64>, Vec<f64>)> {
+            let (mut gpu, mut wall) = (Vec::new(), Vec::new());
+            let mut left = o.frames;
+            while left > 0 {
+                let n = left.min(o.batch);
+                let t = r.render(n, ts)?;
+                gpu.extend(t.trace_ms);
+                wall.push(t.wall.as_secs_f64() * 1e3 / n as f64);
+                left -= n;
+            }
+            Ok((gpu, wall))
+        };
+        let spread = |t: &(Vec<f64>, Vec<f64>)| Spread::of(if ts { &t.0 } else { &t.1 });
+        // Frames of two speeds (another workload on a shared GPU) are timed again, and the
+        // series least spread kept.
+        let mut timed = time(r)?;
+        let mut retimed = 0;
+        while retimed < super::RETIMES && spread(&timed).is_some_and(|g| super::disturbed(&g)) {
+            let first = spread(&timed).map_or(0.0, |g| g.relative_iqr());
+            let again = time(r)?;
+            retimed += 1;
+            if spread(&again).is_some_and(|g| g.relative_iqr() < first) {
+                timed = again;
+            }
         }
-        let gpu_ms = Spread::of(if ts { &gpu } else { &wall });
+        let (_, wall) = &timed;
+        let gpu_ms = spread(&timed);
+        if retimed > 0 {
+            self.note(format!(
+                "{} {} {}: frames of two speeds (interquartile range over {:.0} % of the first \
+                 quartile), timed {} times, the least spread series kept (interquartile range \
+                 {:.0} %)",
+                base.sweep,
+                base.scene,
+                base.label,
+                100.0 * super::DISTURBED_IQR,
+                retimed + 1,
+                gpu_ms.as_ref().map_or(0.0, |g| 100.0 * g.relative_iqr())
+            ));
+        }
         let counts: Counts = r.count_rays()?.into();
         let per_s = |n: u64| {
             gpu_ms.as_ref().filter(|g| g.median > 0.0).map(|g| n as f64 / (g.median * 1e-3))
@@ -339,11 +370,15 @@ impl<'a> Runner<'a> {
             rays_per_s: per_s(counts.rays),
             spmm_evals_per_s: per_s(counts.spmm_evals),
             gpu_ms,
-            wall_ms: Spread::of(&wall),
+            wall_ms: Spread::of(wall),
             counts: Some(counts),
             material_bytes: Some(r.material_bytes()),
             warmup_spent_ms,
             settled,
+            extra: (retimed > 0)
+                .then(|| ("retimed".to_string(), retimed as f64))
+                .into_iter()
+                .collect(),
             ..base.point(&s)
         };
         print_point(&p);
