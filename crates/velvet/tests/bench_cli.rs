@@ -238,6 +238,51 @@ fn compare_gives_ratios_of_matched_points_and_lists_the_rest() {
     assert!(text(&out.stderr).contains("bad.json"), "{}", text(&out.stderr));
 }
 
+/// `--rounds 2`: every sweep twice, each point the faster round's, marked so in the record.
+#[test]
+fn rounds_keep_each_points_faster_round() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let args = [
+        "bench",
+        "--placeholders",
+        "--size",
+        "16x16",
+        "--frames",
+        "2",
+        "--warmup",
+        "0",
+        "--sweep",
+        "lights",
+        "--scenes",
+        "plane",
+        "--lights",
+        "0,1",
+        "--rounds",
+        "2",
+        "-o",
+        "out",
+    ];
+    let Some(out) = bench_or_skip(&args, d) else { return };
+    assert!(text(&out.stderr).contains("round 2 of 2"), "{}", text(&out.stderr));
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
+    assert_eq!(json["settings"]["rounds"], 2);
+    let points = json["points"].as_array().unwrap();
+    assert_eq!(points.len(), 2, "one point per configuration, not per round");
+    for p in points {
+        let round = p["extra"]["round"].as_f64().unwrap();
+        assert!(round == 1.0 || round == 2.0, "{p}");
+        assert_eq!(p["extra"]["rounds"], 2.0, "{p}");
+        assert!(p["extra"]["round_max_ratio"].as_f64().unwrap() >= 1.0, "{p}");
+    }
+    let notes = json["notes"].as_array().unwrap();
+    let mut unique = notes.clone();
+    unique.dedup();
+    assert_eq!(unique.len(), notes.len(), "each note once: {notes:?}");
+    assert!(notes.iter().any(|n| n.as_str().unwrap().starts_with("--rounds 2")), "{notes:?}");
+}
+
 #[test]
 fn bad_options_are_refused_by_name() {
     let tmp = tempfile::tempdir().unwrap();
@@ -250,6 +295,8 @@ fn bad_options_are_refused_by_name() {
         (vec!["bench", "--frames", "0"], "--frames"),
         (vec!["bench", "--light-layout", "ring"], "--light-layout"),
         (vec!["bench", "--gpu-basis", "f8"], "--gpu-basis"),
+        (vec!["bench", "--rounds", "0"], "--rounds"),
+        (vec!["bench", "--rounds", "17"], "--rounds"),
     ] {
         let out = velvet(&args, d);
         assert!(!out.status.success(), "{args:?} should fail");

@@ -22,7 +22,7 @@ use anyhow::{Context, Result, bail};
 use velvet_gpu::{AoTaps, GpuBasis, GpuContext};
 
 use crate::scenes::DemoCache;
-use record::{Adapter, Record, Settings, Spread};
+use record::{Adapter, Point, Record, Settings, Spread};
 
 /// A sweep.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,6 +119,8 @@ pub struct Options {
     /// (0: none).
     pub settle_ms: f64,
     pub batch: u32,
+    /// Rounds of all the sweeps ([`fastest_rounds`]).
+    pub rounds: u32,
     pub scenes: Vec<String>,
     pub light_counts: Vec<u32>,
     pub light_layout: LightLayout,
@@ -211,25 +213,30 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
         eprintln!("note: {n}");
         runner.notes.push(n);
     }
-    output::print_header(ctx.timestamps);
     let mut roofline = None;
-    for &sweep in &opts.sweeps {
-        match sweep {
-            Sweep::Resolution => runner.resolution()?,
-            Sweep::Roofline => roofline = Some(roofline::roofline(&mut runner, opts.sizes[0])?),
-            _ => {
-                for &size in &opts.sizes {
-                    match sweep {
-                        Sweep::Lights => runner.lights(size)?,
-                        Sweep::Spmms => runner.spmms(size)?,
-                        Sweep::Coverage => runner.coverage(size)?,
-                        Sweep::Components => runner.components(size)?,
-                        Sweep::Features => runner.features(size)?,
-                        Sweep::Viewer => runner.viewer(size)?,
-                        Sweep::Resolution | Sweep::Roofline => unreachable!("handled above"),
-                    }
-                }
-            }
+    let mut rounds = Vec::new();
+    for round in 0..opts.rounds {
+        if opts.rounds > 1 {
+            eprintln!("round {} of {}", round + 1, opts.rounds);
+        }
+        output::print_header(ctx.timestamps);
+        run_round(&mut runner, opts, &mut roofline)?;
+        rounds.push(std::mem::take(&mut runner.points));
+    }
+    runner.points = fastest_rounds(rounds)?;
+    // Each round says what its sweeps did: once is enough.
+    let mut seen = std::collections::HashSet::new();
+    runner.notes.retain(|n| seen.insert(n.clone()));
+    if opts.rounds > 1 {
+        runner.notes.push(format!(
+            "--rounds {}: each point the round with the smallest median GPU frame time (`round` \
+             in its extra figures; `round_max_ratio` the slowest round's median over it)",
+            opts.rounds
+        ));
+        eprintln!("each point's fastest of {} rounds:", opts.rounds);
+        output::print_header(ctx.timestamps);
+        for p in &runner.points {
+            output::print_point(p);
         }
     }
     if opts.placeholders {
@@ -265,6 +272,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             warmup_ms: opts.warmup_ms,
             settle_ms: opts.settle_ms,
             batch: opts.batch,
+            rounds: opts.rounds,
             scenes: opts.scenes.clone(),
             light_counts: opts.light_counts.clone(),
             light_layout: opts.light_layout.name().into(),
@@ -298,6 +306,96 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
     Ok(record)
 }
 
+/// Of each point, the round (one list of points per round, in the same order) whose median
+/// GPU frame time is the smallest, with `round` (1-based), `rounds` and `round_max_ratio` (the
+/// slowest round's median over the kept one's) among its extra figures where there are several
+/// rounds; a point no round measured is kept as the first round has it.
+///
+/// # Errors
+/// When the rounds do not hold the same points in the same order.
+pub fn fastest_rounds(rounds: Vec<Vec<Point>>) -> Result<Vec<Point>> {
+    let n = rounds.len();
+    let mut rounds = rounds.into_iter();
+    let Some(first) = rounds.next() else { return Ok(Vec::new()) };
+    let rest: Vec<Vec<Point>> = rounds.collect();
+    if let Some(r) = rest.iter().position(|r| r.len() != first.len()) {
+        bail!("round {} has {} points, round 1 {}", r + 2, rest[r].len(), first.len());
+    }
+    if rest.is_empty() {
+        return Ok(first);
+    }
+    let id = |p: &Point| (p.sweep.clone(), p.scene.clone(), p.label.clone(), p.width, p.height);
+    let median = |p: &Point| p.gpu_ms.as_ref().map(|g| g.median).filter(|m| m.is_finite());
+    let mut out = Vec::with_capacity(first.len());
+    for (i, p) in first.into_iter().enumerate() {
+        let mut all = vec![p];
+        for (r, round) in rest.iter().enumerate() {
+            let q = &round[i];
+            if id(q) != id(&all[0]) {
+                bail!(
+                    "round {} differs from round 1 at point {}: {} {} {} against {} {} {}",
+                    r + 2,
+                    i + 1,
+                    q.sweep,
+                    q.scene,
+                    q.label,
+                    all[0].sweep,
+                    all[0].scene,
+                    all[0].label
+                );
+            }
+            all.push(q.clone());
+        }
+        let measured: Vec<(usize, f64)> =
+            all.iter().enumerate().filter_map(|(k, p)| median(p).map(|m| (k, m))).collect();
+        let Some(&(best, m)) = measured.iter().min_by(|a, b| a.1.total_cmp(&b.1)) else {
+            out.push(all.swap_remove(0));
+            continue;
+        };
+        let slowest = measured.iter().map(|x| x.1).fold(m, f64::max);
+        let mut p = all.swap_remove(best);
+        p.extra.insert("round".into(), (best + 1) as f64);
+        p.extra.insert("rounds".into(), n as f64);
+        if m > 0.0 {
+            p.extra.insert("round_max_ratio".into(), slowest / m);
+        }
+        out.push(p);
+    }
+    Ok(out)
+}
+
+/// One round: every sweep of `opts` in turn, its points into `runner.points` (the roofline
+/// sweep's figures into `roofline` in the first round; later rounds measure its points only).
+fn run_round(
+    runner: &mut sweeps::Runner<'_>,
+    opts: &Options,
+    roofline: &mut Option<record::Roofline>,
+) -> Result<()> {
+    for &sweep in &opts.sweeps {
+        match sweep {
+            Sweep::Resolution => runner.resolution()?,
+            Sweep::Roofline => {
+                let r = roofline::roofline(runner, opts.sizes[0])?;
+                roofline.get_or_insert(r);
+            }
+            _ => {
+                for &size in &opts.sizes {
+                    match sweep {
+                        Sweep::Lights => runner.lights(size)?,
+                        Sweep::Spmms => runner.spmms(size)?,
+                        Sweep::Coverage => runner.coverage(size)?,
+                        Sweep::Components => runner.components(size)?,
+                        Sweep::Features => runner.features(size)?,
+                        Sweep::Viewer => runner.viewer(size)?,
+                        Sweep::Resolution | Sweep::Roofline => unreachable!("handled above"),
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// `velvet bench --plot RECORD.json -o DIR`: the charts of a record drawn again into `dir`
 /// (created if missing), as the run that measured it drew them.
 ///
@@ -319,6 +417,39 @@ pub fn replot(record: &std::path::Path, dir: &std::path::Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_point_keeps_its_fastest_round() {
+        let s = velvet_scene::RenderSettings { width: 8, height: 8, ..Default::default() };
+        let point = |label: &str, ms: Option<f64>| Point {
+            gpu_ms: ms.and_then(|m| Spread::of(&[m])),
+            ..sweeps::Base::new("lights", "a", label.into(), &[]).point(&s)
+        };
+        let one = |a, b, c| vec![point("x", a), point("y", b), point("z", c)];
+        let rounds = vec![
+            one(Some(2.0), Some(1.0), None),
+            one(Some(1.0), Some(3.0), None),
+            one(Some(4.0), Some(1.5), None),
+        ];
+        let kept = fastest_rounds(rounds).unwrap();
+        let med = |p: &Point| p.gpu_ms.as_ref().map(|g| g.median);
+        assert_eq!(kept.iter().map(med).collect::<Vec<_>>(), [Some(1.0), Some(1.0), None]);
+        assert_eq!(kept[0].extra["round"], 2.0);
+        assert_eq!(kept[0].extra["round_max_ratio"], 4.0);
+        assert_eq!(kept[1].extra["round"], 1.0);
+        assert_eq!(kept[1].extra["rounds"], 3.0);
+        assert!(kept[2].extra.is_empty(), "a point no round measured");
+        // One round: the points as they are.
+        let single = fastest_rounds(vec![one(Some(2.0), None, None)]).unwrap();
+        assert!(single[0].extra.is_empty());
+        // Rounds that measured different points are an error, not a merge.
+        let other = vec![point("x", Some(1.0)), point("w", Some(1.0)), point("z", None)];
+        let e = fastest_rounds(vec![one(None, None, None), other]).unwrap_err().to_string();
+        assert!(e.contains("round 2 differs from round 1 at point 2"), "{e}");
+        let short = vec![point("x", Some(1.0))];
+        let e = fastest_rounds(vec![one(None, None, None), short]).unwrap_err().to_string();
+        assert!(e.contains("round 2 has 1 points, round 1 3"), "{e}");
+    }
 
     #[test]
     fn a_series_of_two_speeds_is_disturbed() {

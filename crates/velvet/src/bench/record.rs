@@ -189,6 +189,10 @@ pub struct Settings {
     pub settle_ms: f64,
     /// Frames per submission (one wall-clock sample each).
     pub batch: u32,
+    /// Rounds of all the sweeps, each point the round with the smallest median GPU frame time
+    /// (1 in records made before it existed).
+    #[serde(default = "one_round")]
+    pub rounds: u32,
     pub scenes: Vec<String>,
     pub light_counts: Vec<u32>,
     /// Where the lights sweep puts its lights: `key` (all around the scene's first light) or
@@ -217,6 +221,10 @@ pub struct Settings {
     /// `--max-binding-mib`: the heap's binding size cap, if lowered.
     #[serde(default)]
     pub max_binding_mib: Option<u64>,
+}
+
+fn one_round() -> u32 {
+    1
 }
 
 fn stored_basis() -> String {

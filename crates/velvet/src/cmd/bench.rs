@@ -37,6 +37,11 @@ pub struct Args {
     /// Frames per submission (one wall-clock sample each).
     #[arg(long, default_value_t = 8, value_name = "N")]
     pub batch: u32,
+    /// Run all the sweeps this many times, one round after the other, and keep of each point
+    /// the round with the smallest median GPU frame time: on a GPU that something else uses at
+    /// times, a disturbed stretch then costs one round's points, not the figures.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub rounds: u32,
     /// Use the first GPU adapter whose name contains NAME (see `velvet info --adapters`).
     #[arg(long, value_name = "NAME")]
     pub adapter: Option<String>,
@@ -116,8 +121,11 @@ fn sizes(s: &str, what: &str) -> Result<Vec<(u32, u32)>> {
 
 /// The benchmark options of `a`.
 pub fn options(a: &Args) -> Result<Options> {
-    if a.frames == 0 || a.batch == 0 {
-        bail!("--frames and --batch must be at least 1");
+    if a.frames == 0 || a.batch == 0 || a.rounds == 0 {
+        bail!("--frames, --batch and --rounds must be at least 1");
+    }
+    if a.rounds > 16 {
+        bail!("--rounds: {} rounds is more than 16", a.rounds);
     }
     let spmm_counts: Vec<u32> = list(&a.spmms, "--spmms")?;
     if let Some(n) = spmm_counts.iter().find(|n| !(1..=16).contains(*n)) {
@@ -144,6 +152,7 @@ pub fn options(a: &Args) -> Result<Options> {
         warmup_ms: a.warmup_ms,
         settle_ms: a.settle_ms.max(0.0),
         batch: a.batch,
+        rounds: a.rounds,
         scenes: list(&a.scenes, "--scenes")?,
         light_counts,
         light_layout,
