@@ -8,7 +8,8 @@ use std::time::{Duration, Instant};
 use egui::TextureId;
 use velvet_gpu::wgpu;
 use velvet_gpu::{
-    ContextOptions, GpuBasis, GpuContext, GpuError, MaterialCache, NO_ADAPTER_HELP, PreparedScene,
+    AoTaps, ContextOptions, GpuBasis, GpuContext, GpuError, MaterialCache, NO_ADAPTER_HELP,
+    PreparedScene, RendererOptions,
 };
 use winit::application::ApplicationHandler;
 use winit::dpi::PhysicalSize;
@@ -38,6 +39,8 @@ pub struct ViewerOptions {
     pub seed: u32,
     /// How SPMM residual bases are stored on the GPU.
     pub gpu_basis: GpuBasis,
+    /// SPMM residual taps of the ambient-occlusion direction.
+    pub ao_taps: AoTaps,
     /// Write a screenshot after this many accumulated frames (the interface is hidden).
     pub screenshot_after: Option<u32>,
     /// Where screenshots go (default: `velvet-screenshot.png` for the scripted one, numbered
@@ -56,6 +59,16 @@ pub struct ViewerOptions {
 impl ViewerOptions {
     fn scripted(&self) -> bool {
         self.screenshot_after.is_some()
+    }
+
+    /// The renderers' options these give (seed, GPU basis, AO taps).
+    fn renderer(&self) -> RendererOptions {
+        RendererOptions {
+            seed: self.seed,
+            basis: self.gpu_basis,
+            ao_taps: self.ao_taps,
+            ..Default::default()
+        }
     }
 }
 
@@ -261,8 +274,7 @@ impl App {
             config.format,
             egui_wgpu::RendererOptions::default(),
         );
-        let mut ws =
-            Workspace::new(&ctx, loaded, prepared, (w, h), self.opts.seed, self.opts.gpu_basis)?;
+        let mut ws = Workspace::new(&ctx, loaded, prepared, (w, h), self.opts.renderer())?;
         if let Some(n) = self.opts.screenshot_after {
             ws.max_samples = n.max(1);
         }
@@ -353,7 +365,7 @@ impl App {
         let Some(g) = &mut self.gfx else { return };
         match result.and_then(|(loaded, prepared)| {
             let view = (g.config.width, g.config.height);
-            Workspace::new(g.ws.gpu(), loaded, prepared, view, self.opts.seed, self.opts.gpu_basis)
+            Workspace::new(g.ws.gpu(), loaded, prepared, view, self.opts.renderer())
                 .map_err(|e| describe(&e))
         }) {
             Ok(ws) => {

@@ -20,7 +20,9 @@ use std::time::Instant;
 
 use glam::Vec2;
 use velvet_gpu::wgpu;
-use velvet_gpu::{GpuBasis, GpuContext, GpuError, PreparedScene, map_read};
+use velvet_gpu::{
+    AoTaps, GpuBasis, GpuContext, GpuError, PreparedScene, RendererOptions, map_read,
+};
 
 use crate::error::Result;
 use crate::redraw::{self, LastPass, Shown};
@@ -99,6 +101,8 @@ pub struct HeadlessOptions {
     pub seed: u32,
     /// How SPMM residual bases are stored on the GPU.
     pub gpu_basis: GpuBasis,
+    /// SPMM residual taps of the ambient-occlusion direction.
+    pub ao_taps: AoTaps,
 }
 
 /// What a headless measurement measured, one entry per timed redraw where not said otherwise.
@@ -200,7 +204,13 @@ pub fn measure(
     opts: &HeadlessOptions,
 ) -> Result<HeadlessTimes> {
     let (w, h) = (opts.size.0.max(1), opts.size.1.max(1));
-    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), opts.seed, opts.gpu_basis)?;
+    let ropts = RendererOptions {
+        seed: opts.seed,
+        basis: opts.gpu_basis,
+        ao_taps: opts.ao_taps,
+        ..Default::default()
+    };
+    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), ropts)?;
     // The accumulation never stops on its own here.
     ws.max_samples = u32::MAX;
     let mut egui = (opts.interface != Interface::Off).then(|| Egui::new(ctx, &ws, (w, h), opts));
@@ -532,6 +542,7 @@ mod tests {
             interface,
             seed: 1,
             gpu_basis: GpuBasis::Stored,
+            ao_taps: AoTaps::default(),
         };
         measure(ctx, loaded, prepared, &opts).unwrap()
     }

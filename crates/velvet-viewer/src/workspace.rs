@@ -11,8 +11,8 @@ use glam::{Vec2, Vec3};
 use velvet_brdf::LobeModel;
 use velvet_btf::Btf;
 use velvet_gpu::{
-    FrameTimes, GpuBasis, GpuContext, GpuRayCounters, MaterialCache, MaterialData, PreparedScene,
-    Renderer, RendererOptions, ResolvedMaterial, ToneMap,
+    FrameTimes, GpuContext, GpuRayCounters, MaterialCache, MaterialData, PreparedScene, Renderer,
+    RendererOptions, ResolvedMaterial, ToneMap,
 };
 use velvet_scene::{
     AmbientLight, Camera, Material, MaterialKind, MeshInstance, MeshSource, PointLight,
@@ -269,8 +269,8 @@ pub struct Workspace {
     pub selected_slot: Option<usize>,
     /// Selected mesh instance (index into the scene's meshes).
     pub selected_mesh: Option<u32>,
-    seed: u32,
-    gpu_basis: GpuBasis,
+    /// The renderers' options (seed, GPU basis, AO taps; the tone map is the workspace's).
+    renderer_opts: RendererOptions,
     main: Renderer,
     second: Option<Second>,
     materials_dirty: bool,
@@ -293,8 +293,8 @@ impl std::fmt::Debug for Workspace {
 }
 
 impl Workspace {
-    /// A workspace for a prepared scene, rendered at `view` pixels, SPMM residual bases on the
-    /// GPU as `gpu_basis` says.
+    /// A workspace for a prepared scene, rendered at `view` pixels by renderers with `opts`
+    /// (its seed, GPU basis and AO taps; the tone map starts as PBR Neutral).
     ///
     /// # Errors
     /// When the renderer cannot be created (device limits, invalid settings).
@@ -303,9 +303,9 @@ impl Workspace {
         loaded: LoadedScene,
         prepared: PreparedScene,
         view: (u32, u32),
-        seed: u32,
-        gpu_basis: GpuBasis,
+        opts: RendererOptions,
     ) -> Result<Workspace> {
+        let renderer_opts = RendererOptions { tone_map: ToneMap::PbrNeutral, ..opts };
         let PreparedScene { scene, geometry, materials } = prepared;
         let twins = twin_files(loaded.raw_twin.as_ref());
         let slots: Vec<Slot> = materials
@@ -326,7 +326,7 @@ impl Workspace {
             &scene.lights,
             scene.ambient,
             settings,
-            RendererOptions { seed, basis: gpu_basis, ..Default::default() },
+            renderer_opts,
         )?;
         let mut ws = Workspace {
             ctx: ctx.clone(),
@@ -346,8 +346,7 @@ impl Workspace {
             selected_light: None,
             selected_slot: None,
             selected_mesh: None,
-            seed,
-            gpu_basis,
+            renderer_opts,
             main,
             second: None,
             materials_dirty: false,
@@ -624,12 +623,7 @@ impl Workspace {
             &self.lights,
             self.ambient,
             self.settings,
-            RendererOptions {
-                seed: self.seed,
-                tone_map: self.tone_map,
-                basis: self.gpu_basis,
-                ..Default::default()
-            },
+            RendererOptions { tone_map: self.tone_map, ..self.renderer_opts },
         )?;
         if replace || bounds_radius(geometry.bounds) != bounds_radius(self.geometry.bounds) {
             let mode = self.controller.mode;
@@ -853,12 +847,7 @@ impl Workspace {
                     &self.lights,
                     self.ambient,
                     self.second_settings(want, self.compare.k),
-                    RendererOptions {
-                        seed: self.seed,
-                        tone_map: self.tone_map,
-                        basis: self.gpu_basis,
-                        ..Default::default()
-                    },
+                    RendererOptions { tone_map: self.tone_map, ..self.renderer_opts },
                 )?;
                 self.second = Some(Second { renderer, mode: want, k: self.compare.k });
                 self.main.restart();
@@ -1044,7 +1033,8 @@ mod tests {
         let scene = which.scene(render).unwrap();
         let prepared = PreparedScene::new(scene.clone(), &mut MaterialCache::new()).unwrap();
         let loaded = LoadedScene { spec: which.to_string(), scene, raw_twin: None };
-        Workspace::new(ctx, loaded, prepared, SIZE, 3, GpuBasis::Stored).unwrap()
+        let opts = RendererOptions { seed: 3, ..Default::default() };
+        Workspace::new(ctx, loaded, prepared, SIZE, opts).unwrap()
     }
 
     fn render(ws: &mut Workspace, frames: u32) -> Vec<u8> {

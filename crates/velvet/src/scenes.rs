@@ -48,7 +48,7 @@ pub struct GpuBasisArgs {
 }
 
 /// The command-line option that picks the SPMM residual taps of the ambient-occlusion
-/// direction (`velvet render`, `bench`).
+/// direction (`velvet render`, `view`, `bench`).
 #[derive(Clone, Copy, Debug, clap::Args)]
 pub struct AoTapsArgs {
     /// SPMM residual taps read for the ambient-occlusion direction: `3` (one light-side

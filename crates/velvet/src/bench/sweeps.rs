@@ -715,6 +715,7 @@ impl<'a> Runner<'a> {
                     interface: mode,
                     seed: 1,
                     gpu_basis: o.gpu_basis,
+                    ao_taps: o.ao_taps,
                 };
                 let t = headless::measure(self.ctx, loaded, prepared.clone(), &hopts)?;
                 let wall = Spread::of(&t.frame_ms());

@@ -10,7 +10,8 @@ use velvet_viewer::{CompareMode, LoadedScene, ViewerOptions};
 
 use crate::cmd::render::parse_size;
 use crate::scenes::{
-    DemoArgs, DemoCache, DemoMaterials, GpuBasisArgs, bind_demo_materials, is_builtin, load_scene,
+    AoTapsArgs, DemoArgs, DemoCache, DemoMaterials, GpuBasisArgs, bind_demo_materials, is_builtin,
+    load_scene,
 };
 
 #[derive(Debug, clap::Args)]
@@ -31,6 +32,8 @@ pub struct Args {
     pub demo: DemoArgs,
     #[command(flatten)]
     pub gpu: GpuBasisArgs,
+    #[command(flatten)]
+    pub ao: AoTapsArgs,
     /// Random seed of the sample sequences (as for `velvet render`).
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -117,6 +120,7 @@ pub fn run(a: Args) -> Result<()> {
         adapter: a.adapter,
         seed: a.seed,
         gpu_basis: a.gpu.gpu_basis,
+        ao_taps: a.ao.ao_taps,
         screenshot_after: a.screenshot_after,
         screenshot: a.screenshot,
         exit_after_screenshot: a.exit,
