@@ -243,26 +243,9 @@ fn compare_gives_ratios_of_matched_points_and_lists_the_rest() {
 fn rounds_keep_each_points_faster_round() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
-    let args = [
-        "bench",
-        "--placeholders",
-        "--size",
-        "16x16",
-        "--frames",
-        "2",
-        "--warmup",
-        "0",
-        "--sweep",
-        "lights",
-        "--scenes",
-        "plane",
-        "--lights",
-        "0,1",
-        "--rounds",
-        "2",
-        "-o",
-        "out",
-    ];
+    let line = "bench --placeholders --size 16x16 --frames 2 --warmup 0 --sweep lights \
+                --scenes plane --lights 0,1 --rounds 2 -o out";
+    let args: Vec<&str> = line.split_whitespace().collect();
     let Some(out) = bench_or_skip(&args, d) else { return };
     assert!(text(&out.stderr).contains("round 2 of 2"), "{}", text(&out.stderr));
     let json: Value =
