@@ -162,8 +162,8 @@ pub const DISTURBED_IQR: f64 = 0.25;
 /// How many times a point whose timed frames are disturbed is timed again.
 pub const RETIMES: u32 = 2;
 
-/// Whether a point's frame times are of two speeds, as where another workload shares the GPU
-/// for part of the series: its interquartile range over [`DISTURBED_IQR`] of its first
+/// Whether a point's frame times are of two speeds, as where the GPU runs slower for part of
+/// the series (on a shared machine, for instance): its interquartile range over [`DISTURBED_IQR`] of its first
 /// quartile (a steady series spreads by a few percent).
 pub fn disturbed(s: &Spread) -> bool {
     s.relative_iqr() > DISTURBED_IQR

@@ -331,8 +331,8 @@ impl<'a> Runner<'a> {
             Ok((gpu, wall))
         };
         let spread = |t: &(Vec<f64>, Vec<f64>)| Spread::of(if ts { &t.0 } else { &t.1 });
-        // Frames of two speeds (another workload on a shared GPU) are timed again, and the
-        // series least spread kept.
+        // Frames of two speeds (a GPU slowed for part of the series, whatever the cause) are
+        // timed again, and the series least spread kept.
         let mut timed = time(r)?;
         let mut retimed = 0;
         while retimed < super::RETIMES && spread(&timed).is_some_and(|g| super::disturbed(&g)) {
