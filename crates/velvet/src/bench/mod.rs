@@ -229,7 +229,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
     runner.notes.retain(|n| seen.insert(n.clone()));
     if opts.rounds > 1 {
         runner.notes.push(format!(
-            "--rounds {}: each point the round with the smallest median GPU frame time (`round` \
+            "--rounds {}: each point the round with the smallest median frame time (`round` \
              in its extra figures; `round_max_ratio` the slowest round's median over it)",
             opts.rounds
         ));
@@ -307,7 +307,8 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
 }
 
 /// Of each point, the round (one list of points per round, in the same order) whose median
-/// GPU frame time is the smallest, with `round` (1-based), `rounds` and `round_max_ratio` (the
+/// GPU frame time (wall clock for a point without GPU times, as the viewer sweep's) is the
+/// smallest, with `round` (1-based), `rounds` and `round_max_ratio` (the
 /// slowest round's median over the kept one's) among its extra figures where there are several
 /// rounds; a point no round measured is kept as the first round has it.
 ///
@@ -325,7 +326,9 @@ pub fn fastest_rounds(rounds: Vec<Vec<Point>>) -> Result<Vec<Point>> {
         return Ok(first);
     }
     let id = |p: &Point| (p.sweep.clone(), p.scene.clone(), p.label.clone(), p.width, p.height);
-    let median = |p: &Point| p.gpu_ms.as_ref().map(|g| g.median).filter(|m| m.is_finite());
+    let median = |p: &Point| {
+        p.gpu_ms.as_ref().or(p.wall_ms.as_ref()).map(|g| g.median).filter(|m| m.is_finite())
+    };
     let mut out = Vec::with_capacity(first.len());
     for (i, p) in first.into_iter().enumerate() {
         let mut all = vec![p];
@@ -426,6 +429,10 @@ mod tests {
             ..sweeps::Base::new("lights", "a", label.into(), &[]).point(&s)
         };
         let one = |a, b, c| vec![point("x", a), point("y", b), point("z", c)];
+        // A point timed by the wall clock alone (the viewer sweep) is compared by it.
+        let wall = |ms: f64| Point { wall_ms: Spread::of(&[ms]), ..point("w", None) };
+        let kept = fastest_rounds(vec![vec![wall(3.0)], vec![wall(2.0)]]).unwrap();
+        assert_eq!(kept[0].extra["round"], 2.0);
         let rounds = vec![
             one(Some(2.0), Some(1.0), None),
             one(Some(1.0), Some(3.0), None),

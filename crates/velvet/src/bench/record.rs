@@ -189,7 +189,7 @@ pub struct Settings {
     pub settle_ms: f64,
     /// Frames per submission (one wall-clock sample each).
     pub batch: u32,
-    /// Rounds of all the sweeps, each point the round with the smallest median GPU frame time
+    /// Rounds of all the sweeps, each point the round with the smallest median frame time
     /// (1 in records made before it existed).
     #[serde(default = "one_round")]
     pub rounds: u32,

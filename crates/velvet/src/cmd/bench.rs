@@ -38,7 +38,7 @@ pub struct Args {
     #[arg(long, default_value_t = 8, value_name = "N")]
     pub batch: u32,
     /// Run all the sweeps this many times, one round after the other, and keep of each point
-    /// the round with the smallest median GPU frame time: on a GPU that something else uses at
+    /// the round with the smallest median frame time (GPU, else wall clock): on a GPU slowed at
     /// times, a disturbed stretch then costs one round's points, not the figures.
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub rounds: u32,
