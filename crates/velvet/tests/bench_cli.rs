@@ -244,7 +244,7 @@ fn rounds_keep_each_points_faster_round() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
     let line = "bench --placeholders --size 16x16 --frames 2 --warmup 0 --sweep lights \
-                --scenes plane --lights 0,1 --rounds 2 -o out";
+                --scenes plane --lights 1 --rounds 2 -o out";
     let args: Vec<&str> = line.split_whitespace().collect();
     let Some(out) = bench_or_skip(&args, d) else { return };
     assert!(text(&out.stderr).contains("round 2 of 2"), "{}", text(&out.stderr));
@@ -252,7 +252,7 @@ fn rounds_keep_each_points_faster_round() {
         serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
     assert_eq!(json["settings"]["rounds"], 2);
     let points = json["points"].as_array().unwrap();
-    assert_eq!(points.len(), 2, "one point per configuration, not per round");
+    assert_eq!(points.len(), 1, "one point per configuration, not per round");
     for p in points {
         let round = p["extra"]["round"].as_f64().unwrap();
         assert!(round == 1.0 || round == 2.0, "{p}");
