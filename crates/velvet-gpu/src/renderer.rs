@@ -837,13 +837,6 @@ impl Renderer {
         let packed = pack_materials(materials, self.opts.basis)?;
         let heap = Heap::upload(&self.device, packed.heap.words(), self.max_binding)?;
         let before = self.specialization();
-        let rebuild = frame_specialization(
-            &packed.materials,
-            heap.split(),
-            self.pair(),
-            self.shared(),
-            ao_pick(&self.opts, &self.settings),
-        ) != before;
         self.materials_buf = storage_buffer(
             &self.device,
             "velvet materials",
@@ -854,7 +847,7 @@ impl Renderer {
         self.heap = heap;
         self.packed = packed;
         self.resolved = materials.to_vec();
-        if rebuild {
+        if self.specialization() != before {
             self.rebuild_frame_pipeline();
         }
         self.restart();

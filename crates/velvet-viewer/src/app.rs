@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use egui::TextureId;
 use velvet_gpu::wgpu;
 use velvet_gpu::{
-    AoTaps, ContextOptions, GpuBasis, GpuContext, GpuError, MaterialCache, NO_ADAPTER_HELP,
-    PreparedScene, RendererOptions,
+    ContextOptions, GpuContext, GpuError, MaterialCache, NO_ADAPTER_HELP, PreparedScene,
+    RendererOptions,
 };
 use winit::application::ApplicationHandler;
 use winit::dpi::PhysicalSize;
@@ -35,12 +35,9 @@ pub struct ViewerOptions {
     pub size: Option<(u32, u32)>,
     /// Use the first adapter whose name contains this.
     pub adapter: Option<String>,
-    /// Seed of the renderers' sample sequences.
-    pub seed: u32,
-    /// How SPMM residual bases are stored on the GPU.
-    pub gpu_basis: GpuBasis,
-    /// SPMM residual taps of the ambient-occlusion direction.
-    pub ao_taps: AoTaps,
+    /// The renderers' options: seed, GPU residual basis, AO taps (the tone map is the
+    /// workspace's).
+    pub renderer: RendererOptions,
     /// Write a screenshot after this many accumulated frames (the interface is hidden).
     pub screenshot_after: Option<u32>,
     /// Where screenshots go (default: `velvet-screenshot.png` for the scripted one, numbered
@@ -59,16 +56,6 @@ pub struct ViewerOptions {
 impl ViewerOptions {
     fn scripted(&self) -> bool {
         self.screenshot_after.is_some()
-    }
-
-    /// The renderers' options these give (seed, GPU basis, AO taps).
-    fn renderer(&self) -> RendererOptions {
-        RendererOptions {
-            seed: self.seed,
-            basis: self.gpu_basis,
-            ao_taps: self.ao_taps,
-            ..Default::default()
-        }
     }
 }
 
@@ -274,7 +261,7 @@ impl App {
             config.format,
             egui_wgpu::RendererOptions::default(),
         );
-        let mut ws = Workspace::new(&ctx, loaded, prepared, (w, h), self.opts.renderer())?;
+        let mut ws = Workspace::new(&ctx, loaded, prepared, (w, h), self.opts.renderer)?;
         if let Some(n) = self.opts.screenshot_after {
             ws.max_samples = n.max(1);
         }
@@ -365,7 +352,7 @@ impl App {
         let Some(g) = &mut self.gfx else { return };
         match result.and_then(|(loaded, prepared)| {
             let view = (g.config.width, g.config.height);
-            Workspace::new(g.ws.gpu(), loaded, prepared, view, self.opts.renderer())
+            Workspace::new(g.ws.gpu(), loaded, prepared, view, self.opts.renderer)
                 .map_err(|e| describe(&e))
         }) {
             Ok(ws) => {

@@ -20,9 +20,7 @@ use std::time::Instant;
 
 use glam::Vec2;
 use velvet_gpu::wgpu;
-use velvet_gpu::{
-    AoTaps, GpuBasis, GpuContext, GpuError, PreparedScene, RendererOptions, map_read,
-};
+use velvet_gpu::{GpuContext, GpuError, PreparedScene, RendererOptions, map_read};
 
 use crate::error::Result;
 use crate::redraw::{self, LastPass, Shown};
@@ -97,12 +95,9 @@ pub struct HeadlessOptions {
     /// Timed redraws.
     pub redraws: u32,
     pub interface: Interface,
-    /// Seed of the sample sequence.
-    pub seed: u32,
-    /// How SPMM residual bases are stored on the GPU.
-    pub gpu_basis: GpuBasis,
-    /// SPMM residual taps of the ambient-occlusion direction.
-    pub ao_taps: AoTaps,
+    /// The renderers' options: seed, GPU residual basis, AO taps (the tone map is the
+    /// workspace's).
+    pub renderer: RendererOptions,
 }
 
 /// What a headless measurement measured, one entry per timed redraw where not said otherwise.
@@ -204,13 +199,7 @@ pub fn measure(
     opts: &HeadlessOptions,
 ) -> Result<HeadlessTimes> {
     let (w, h) = (opts.size.0.max(1), opts.size.1.max(1));
-    let ropts = RendererOptions {
-        seed: opts.seed,
-        basis: opts.gpu_basis,
-        ao_taps: opts.ao_taps,
-        ..Default::default()
-    };
-    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), ropts)?;
+    let mut ws = Workspace::new(ctx, loaded, prepared, (w, h), opts.renderer)?;
     // The accumulation never stops on its own here.
     ws.max_samples = u32::MAX;
     let mut egui = (opts.interface != Interface::Off).then(|| Egui::new(ctx, &ws, (w, h), opts));
@@ -525,7 +514,7 @@ impl Egui {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use velvet_gpu::{ContextOptions, MaterialCache};
+    use velvet_gpu::{ContextOptions, GpuBasis, MaterialCache};
     use velvet_scene::{BuiltinScene, RenderSettings};
 
     fn run(ctx: &GpuContext, interface: Interface, motion: Motion) -> HeadlessTimes {
@@ -540,9 +529,7 @@ mod tests {
             warmup: 4,
             redraws: 6,
             interface,
-            seed: 1,
-            gpu_basis: GpuBasis::Stored,
-            ao_taps: AoTaps::default(),
+            renderer: RendererOptions { seed: 1, basis: GpuBasis::Stored, ..Default::default() },
         };
         measure(ctx, loaded, prepared, &opts).unwrap()
     }

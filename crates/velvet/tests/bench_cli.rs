@@ -260,8 +260,8 @@ fn rounds_keep_each_points_faster_round() {
         assert!(p["extra"]["round_max_ratio"].as_f64().unwrap() >= 1.0, "{p}");
     }
     let notes = json["notes"].as_array().unwrap();
-    let mut unique = notes.clone();
-    unique.dedup();
+    let unique: std::collections::HashSet<&str> =
+        notes.iter().map(|n| n.as_str().unwrap()).collect();
     assert_eq!(unique.len(), notes.len(), "each note once: {notes:?}");
     assert!(notes.iter().any(|n| n.as_str().unwrap().starts_with("--rounds 2")), "{notes:?}");
 }

@@ -163,8 +163,8 @@ pub const DISTURBED_IQR: f64 = 0.25;
 pub const RETIMES: u32 = 2;
 
 /// Whether a point's frame times are of two speeds, as where the GPU runs slower for part of
-/// the series (on a shared machine, for instance): its interquartile range over [`DISTURBED_IQR`] of its first
-/// quartile (a steady series spreads by a few percent).
+/// the series (on a shared machine, for instance): its interquartile range over
+/// [`DISTURBED_IQR`] of its first quartile (a steady series spreads by a few percent).
 pub fn disturbed(s: &Spread) -> bool {
     s.relative_iqr() > DISTURBED_IQR
 }
@@ -325,7 +325,6 @@ pub fn fastest_rounds(rounds: Vec<Vec<Point>>) -> Result<Vec<Point>> {
     if rest.is_empty() {
         return Ok(first);
     }
-    let id = |p: &Point| (p.sweep.clone(), p.scene.clone(), p.label.clone(), p.width, p.height);
     let median = |p: &Point| {
         p.gpu_ms.as_ref().or(p.wall_ms.as_ref()).map(|g| g.median).filter(|m| m.is_finite())
     };
@@ -334,7 +333,10 @@ pub fn fastest_rounds(rounds: Vec<Vec<Point>>) -> Result<Vec<Point>> {
         let mut all = vec![p];
         for (r, round) in rest.iter().enumerate() {
             let q = &round[i];
-            if id(q) != id(&all[0]) {
+            let a = &all[0];
+            if (&q.sweep, &q.scene, &q.label, q.width, q.height)
+                != (&a.sweep, &a.scene, &a.label, a.width, a.height)
+            {
                 bail!(
                     "round {} differs from round 1 at point {}: {} {} {} against {} {} {}",
                     r + 2,
@@ -342,9 +344,9 @@ pub fn fastest_rounds(rounds: Vec<Vec<Point>>) -> Result<Vec<Point>> {
                     q.sweep,
                     q.scene,
                     q.label,
-                    all[0].sweep,
-                    all[0].scene,
-                    all[0].label
+                    a.sweep,
+                    a.scene,
+                    a.label
                 );
             }
             all.push(q.clone());
@@ -462,7 +464,7 @@ mod tests {
     fn a_series_of_two_speeds_is_disturbed() {
         let steady: Vec<f64> = (0..64).map(|i| 0.20 + 0.001 * (i % 7) as f64).collect();
         assert!(!disturbed(&Spread::of(&steady).unwrap()));
-        // A third of the frames four times slower (another workload on the GPU).
+        // A third of the frames four times slower (the GPU slowed for part of the series).
         let two: Vec<f64> = (0..64).map(|i| if i % 3 == 0 { 0.8 } else { 0.2 }).collect();
         assert!(disturbed(&Spread::of(&two).unwrap()));
         // A few slow frames leave the quartiles alone.

@@ -334,17 +334,18 @@ impl<'a> Runner<'a> {
         // Frames of two speeds (a GPU slowed for part of the series, whatever the cause) are
         // timed again, and the series least spread kept.
         let mut timed = time(r)?;
+        let mut gpu_ms = spread(&timed);
         let mut retimed = 0;
-        while retimed < super::RETIMES && spread(&timed).is_some_and(|g| super::disturbed(&g)) {
-            let first = spread(&timed).map_or(0.0, |g| g.relative_iqr());
+        while retimed < super::RETIMES && gpu_ms.as_ref().is_some_and(super::disturbed) {
             let again = time(r)?;
+            let again_ms = spread(&again);
             retimed += 1;
-            if spread(&again).is_some_and(|g| g.relative_iqr() < first) {
-                timed = again;
+            let iqr = |g: &Option<Spread>| g.as_ref().map_or(f64::INFINITY, Spread::relative_iqr);
+            if iqr(&again_ms) < iqr(&gpu_ms) {
+                (timed, gpu_ms) = (again, again_ms);
             }
         }
         let (_, wall) = &timed;
-        let gpu_ms = spread(&timed);
         if retimed > 0 {
             self.note(format!(
                 "{} {} {}: frames of two speeds (interquartile range over {:.0} % of the first \
@@ -713,9 +714,12 @@ impl<'a> Runner<'a> {
                     warmup: o.warmup.max(4),
                     redraws: o.frames.max(8),
                     interface: mode,
-                    seed: 1,
-                    gpu_basis: o.gpu_basis,
-                    ao_taps: o.ao_taps,
+                    renderer: RendererOptions {
+                        seed: 1,
+                        basis: o.gpu_basis,
+                        ao_taps: o.ao_taps,
+                        ..Default::default()
+                    },
                 };
                 let t = headless::measure(self.ctx, loaded, prepared.clone(), &hopts)?;
                 let wall = Spread::of(&t.frame_ms());

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::Result;
+use velvet_gpu::RendererOptions;
 use velvet_scene::RenderSettings;
 use velvet_viewer::settings::{ViewerSettings, default_path};
 use velvet_viewer::{CompareMode, LoadedScene, ViewerOptions};
@@ -118,9 +119,12 @@ pub fn run(a: Args) -> Result<()> {
     let opts = ViewerOptions {
         size: a.size.is_some().then_some(size),
         adapter: a.adapter,
-        seed: a.seed,
-        gpu_basis: a.gpu.gpu_basis,
-        ao_taps: a.ao.ao_taps,
+        renderer: RendererOptions {
+            seed: a.seed,
+            basis: a.gpu.gpu_basis,
+            ao_taps: a.ao.ao_taps,
+            ..Default::default()
+        },
         screenshot_after: a.screenshot_after,
         screenshot: a.screenshot,
         exit_after_screenshot: a.exit,
