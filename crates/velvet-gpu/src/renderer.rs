@@ -24,8 +24,8 @@ use crate::gpu_util::{
 };
 use crate::heap::{Heap, HeapSplit};
 use crate::layout::{
-    ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, GpuFrame, GpuLight, GpuMaterial, GpuRayCounters,
-    GpuTonemap,
+    ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, FRAME_TILE, GpuFrame, GpuLight, GpuMaterial,
+    GpuRayCounters, GpuTonemap,
 };
 use crate::material::{
     MaterialData, PackedMaterials, ResolvedMaterial, lobe_words, pack_materials,
@@ -983,7 +983,8 @@ impl Renderer {
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &self.scene_group, &[]);
             pass.set_bind_group(2, &self.accum_group, &[(i as u64 * SLOT) as u32]);
-            pass.dispatch_workgroups(s.width.div_ceil(8), s.height.div_ceil(8), 1);
+            let (tw, th) = FRAME_TILE;
+            pass.dispatch_workgroups(s.width.div_ceil(tw), s.height.div_ceil(th), 1);
         }
         self.frame_index += frames;
         let tm = GpuTonemap {
@@ -1084,7 +1085,8 @@ impl Renderer {
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &self.scene_group, &[]);
             pass.set_bind_group(2, &self.accum_group, &[0]);
-            pass.dispatch_workgroups(s.width.div_ceil(8), s.height.div_ceil(8), 1);
+            let (tw, th) = FRAME_TILE;
+            pass.dispatch_workgroups(s.width.div_ceil(tw), s.height.div_ceil(th), 1);
         }
         self.queue.submit([enc.finish()]);
         let bytes = read_buffer(&self.device, &self.queue, &self.counters, self.counters.size())?;

@@ -58,6 +58,15 @@ mod tests {
     }
 
     #[test]
+    fn the_frame_workgroup_is_one_tile_of_whole_warps() {
+        let module = parse(&frame_module());
+        let ep = module.entry_points.iter().find(|e| e.name == "trace_frame").unwrap();
+        let (w, h) = FRAME_TILE;
+        assert_eq!(ep.workgroup_size, [w * h, 1, 1]);
+        assert!(w % 8 == 0 && h % 4 == 0 && w * h <= 256, "{w} x {h}");
+    }
+
+    #[test]
     fn every_module_parses_and_validates() {
         parse(&frame_module());
         parse(&tonemap_module());
@@ -175,6 +184,8 @@ mod tests {
         assert_eq!(u(find(HEAP, "KIND_MIRROR")), MaterialKindId::Mirror as u32);
         assert_eq!(u(find(FRAME, "FRAME_AO")), FRAME_AO);
         assert_eq!(u(find(FRAME, "FRAME_JITTER")), FRAME_JITTER);
+        assert_eq!(u(find(FRAME, "TILE_W")), FRAME_TILE.0);
+        assert_eq!(u(find(FRAME, "TILE_H")), FRAME_TILE.1);
         assert_eq!(u(find(TRACE, "BVH_MAX_DEPTH")), velvet_scene::BVH_MAX_DEPTH as u32);
         let f = |s: String| -> f32 { s.parse().unwrap() };
         assert_eq!(f(find(LOBES, "COS_EPSILON")), velvet_brdf::lobe::COS_EPSILON);

@@ -1,4 +1,4 @@
-// frame.wgsl: one progressive frame, one invocation per pixel (workgroup 8 x 8).
+// frame.wgsl: one progressive frame, one invocation per pixel (a workgroup a tile of pixels).
 //
 // Bindings:
 //   group 0: the material heap and table (heap.wgsl)
@@ -283,8 +283,16 @@ fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool, xa:
     return out;
 }
 
-@compute @workgroup_size(8, 8)
-fn trace_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
+// The frame's tile: a workgroup shades TILE_W x TILE_H pixels (`layout::FRAME_TILE`), each 32
+// invocations (a warp) an 8 x 4 block of it, the blocks row by row.
+const TILE_W: u32 = 16u;
+const TILE_H: u32 = 8u;
+
+@compute @workgroup_size(128)
+fn trace_frame(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let block = li >> 5u;
+    let gid = vec2<u32>(wg.x * TILE_W + (block % (TILE_W / 8u)) * 8u + (li & 7u),
+        wg.y * TILE_H + (block / (TILE_W / 8u)) * 4u + ((li >> 3u) & 3u));
     if (gid.x >= frame.width || gid.y >= frame.height) {
         return;
     }
