@@ -300,8 +300,9 @@ pub const FRAME_JITTER: u32 = 2;
 
 /// Pixels a workgroup of the frame kernel shades, (width, height): WGSL `TILE_W` and `TILE_H`
 /// in `frame.wgsl`, multiples of 8 and 4 (each warp of 32 invocations an 8 x 4 block). 16 x 8
-/// (four warps) made the frames 0.94 to 1.01 times as long as 8 x 8 on an H100, 16 x 16 0.84 to
-/// 1.04 times, six or sixteen warps slower (BENCHMARKS.md, "The frame kernel's tile").
+/// (four warps) made the frames 0.87 to 1.01 times as long as 8 x 8 on an H100 (one Lambertian
+/// point 1.04), 16 x 16 0.84 to 1.05 times, six or sixteen warps mostly slower (BENCHMARKS.md,
+/// "The frame kernel's tile").
 pub const FRAME_TILE: (u32, u32) = (16, 8);
 
 /// Per-frame uniform (128 bytes; WGSL `FrameUniform` in `frame.wgsl`).
