@@ -298,12 +298,85 @@ pub const FRAME_AO: u32 = 1;
 /// [`GpuFrame::flags`]: jitter primary rays inside their pixel.
 pub const FRAME_JITTER: u32 = 2;
 
-/// Pixels a workgroup of the frame kernel shades, (width, height): WGSL `TILE_W` and `TILE_H`
-/// in `frame.wgsl`, multiples of 8 and 4 (each warp of 32 invocations an 8 x 4 block). 16 x 8
-/// (four warps) made the frames 0.87 to 1.01 times as long as 8 x 8 on an H100 (one Lambertian
-/// point 1.04), 16 x 16 0.84 to 1.05 times, six or sixteen warps mostly slower (BENCHMARKS.md,
-/// "The frame kernel's tile").
-pub const FRAME_TILE: (u32, u32) = (16, 8);
+/// The pixels a workgroup of the frame kernel shades: `width` x `height`, multiples of 8 and 4,
+/// each warp of 32 invocations an 8 x 4 block of it, the blocks row by row (WGSL `TILE_W` and
+/// `TILE_H` in `frame.wgsl`, written into the module by [`crate::shaders::frame_module_for`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct FrameTile {
+    /// Pixels across (a multiple of 8).
+    pub width: u32,
+    /// Pixels down (a multiple of 4).
+    pub height: u32,
+}
+
+impl FrameTile {
+    /// 16 x 8 (four warps): 0.87 to 1.01 times the frame time of 8 x 8 on an H100 (one
+    /// Lambertian point 1.04), 16 x 16 0.84 to 1.05 times, six or sixteen warps mostly slower
+    /// (BENCHMARKS.md, "The frame kernel's tile").
+    pub const DEFAULT: FrameTile = FrameTile { width: 16, height: 8 };
+    /// The most invocations a tile may have (a device may allow fewer: `Renderer::new` checks).
+    pub const MAX_INVOCATIONS: u32 = 1024;
+
+    /// A tile of `width` x `height` pixels.
+    ///
+    /// # Errors
+    /// Unless the width is a positive multiple of 8, the height a positive multiple of 4 and
+    /// their product at most [`FrameTile::MAX_INVOCATIONS`].
+    pub fn new(width: u32, height: u32) -> crate::Result<FrameTile> {
+        let invocations = width as u64 * height as u64;
+        if width == 0 || height == 0 || !width.is_multiple_of(8) || !height.is_multiple_of(4) {
+            return Err(crate::GpuError::Invalid(format!(
+                "frame tile {width}x{height}: the width must be a multiple of 8 and the height \
+                 a multiple of 4 (each warp shades an 8 x 4 block)"
+            )));
+        }
+        if invocations > Self::MAX_INVOCATIONS as u64 {
+            return Err(crate::GpuError::Invalid(format!(
+                "frame tile {width}x{height}: {invocations} invocations a workgroup, at most {}",
+                Self::MAX_INVOCATIONS
+            )));
+        }
+        Ok(FrameTile { width, height })
+    }
+
+    /// Invocations a workgroup: one per pixel.
+    pub fn invocations(self) -> u32 {
+        self.width * self.height
+    }
+
+    /// Workgroups that cover a `width` x `height` image.
+    pub fn workgroups(self, width: u32, height: u32) -> (u32, u32) {
+        (width.div_ceil(self.width), height.div_ceil(self.height))
+    }
+
+    /// `WxH`, as the command line takes it.
+    pub fn name(self) -> String {
+        format!("{}x{}", self.width, self.height)
+    }
+}
+
+impl Default for FrameTile {
+    fn default() -> Self {
+        FrameTile::DEFAULT
+    }
+}
+
+impl std::str::FromStr for FrameTile {
+    type Err = crate::GpuError;
+
+    /// `WxH`, e.g. `16x8`.
+    fn from_str(s: &str) -> crate::Result<FrameTile> {
+        let parsed = s.split_once(['x', 'X']).and_then(|(w, h)| {
+            Some((w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?))
+        });
+        match parsed {
+            Some((w, h)) => FrameTile::new(w, h),
+            None => {
+                Err(crate::GpuError::Invalid(format!("frame tile {s:?}: expected WxH, e.g. 16x8")))
+            }
+        }
+    }
+}
 
 /// Per-frame uniform (128 bytes; WGSL `FrameUniform` in `frame.wgsl`).
 #[repr(C)]
@@ -422,5 +495,22 @@ mod tests {
         let bits: Vec<u32> = all[..3].iter().map(|f| f.specialization_bit()).collect();
         assert_eq!(bits.iter().fold(0, |a, b| a | b), 7, "{bits:?}: one bit per code path");
         assert_eq!(BasisFormat::Snorm8Sq.specialization_bit(), 4, "the snorm8 path");
+    }
+
+    #[test]
+    fn frame_tiles_parse_and_cover_the_image() {
+        let t: FrameTile = "16x8".parse().unwrap();
+        assert_eq!(t, FrameTile::DEFAULT);
+        assert_eq!((t.invocations(), t.name()), (128, "16x8".to_string()));
+        assert_eq!(" 32 X 4 ".trim().parse::<FrameTile>().unwrap(), FrameTile::new(32, 4).unwrap());
+        assert_eq!(t.workgroups(512, 512), (32, 64));
+        assert_eq!(t.workgroups(1920, 1080), (120, 135));
+        assert_eq!(t.workgroups(17, 9), (2, 2));
+        for bad in ["12x8", "16x6", "0x8", "8x0", "64x32", "16", "x8", "16x", "ax8", "-8x8"] {
+            let e = bad.parse::<FrameTile>().unwrap_err().to_string();
+            assert!(e.contains("frame tile"), "{bad}: {e}");
+        }
+        assert!(FrameTile::new(32, 32).is_ok(), "1024 invocations");
+        assert!(FrameTile::new(u32::MAX - 7, 4).is_err(), "no overflow");
     }
 }

@@ -28,7 +28,7 @@ pub use context::{ContextOptions, GpuContext, NO_ADAPTER_HELP, context_or_skip, 
 pub use error::{GpuError, Result};
 pub use eval::{EvalQuery, GpuEvaluator, GpuHit, GpuTracer};
 pub use gpu_util::{Specialization, map_read};
-pub use layout::{ALL_COMPONENTS, GpuMaterial, GpuRayCounters};
+pub use layout::{ALL_COMPONENTS, FrameTile, GpuMaterial, GpuRayCounters};
 pub use material::{
     MaterialCache, MaterialData, ResolvedMaterial, pack_materials, resolve_materials,
 };

@@ -24,7 +24,7 @@ use crate::gpu_util::{
 };
 use crate::heap::{Heap, HeapSplit};
 use crate::layout::{
-    ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, FRAME_TILE, GpuFrame, GpuLight, GpuMaterial,
+    ALL_COMPONENTS, FRAME_AO, FRAME_JITTER, FrameTile, GpuFrame, GpuLight, GpuMaterial,
     GpuRayCounters, GpuTonemap,
 };
 use crate::material::{
@@ -159,17 +159,18 @@ fn ao_pick(opts: &RendererOptions, settings: &RenderSettings) -> bool {
     opts.ao_taps == AoTaps::Three && settings.ambient_occlusion
 }
 
-/// The frame kernel (`trace_frame`) compiled with `spec`; `layouts` are the heap, scene and
-/// accumulation bind group layouts.
+/// The frame kernel (`trace_frame`) compiled with `spec` for workgroups of `tile`; `layouts`
+/// are the heap, scene and accumulation bind group layouts.
 fn frame_pipeline(
     device: &wgpu::Device,
     layouts: [&wgpu::BindGroupLayout; 3],
     spec: Specialization,
+    tile: FrameTile,
 ) -> wgpu::ComputePipeline {
     compute_pipeline(
         device,
         "trace_frame",
-        &shaders::frame_module(),
+        &shaders::frame_module_for(tile),
         "trace_frame",
         &layouts,
         Some(spec),
@@ -202,6 +203,9 @@ pub struct RendererOptions {
     pub basis: GpuBasis,
     /// How many of the 9 residual taps an SPMM reads for the ambient-occlusion direction.
     pub ao_taps: AoTaps,
+    /// The pixels a workgroup of the frame kernel shades (the image is the same for every
+    /// tile; only the speed differs).
+    pub tile: FrameTile,
 }
 
 /// The taps of an SPMM's 9-tap residual interpolation read for the ambient-occlusion direction
@@ -249,6 +253,7 @@ impl Default for RendererOptions {
             tone_map: ToneMap::PbrNeutral,
             basis: GpuBasis::Stored,
             ao_taps: AoTaps::Three,
+            tile: FrameTile::DEFAULT,
         }
     }
 }
@@ -349,6 +354,17 @@ impl Renderer {
     ) -> Result<Renderer> {
         settings.validate()?;
         camera.validate()?;
+        // The fields are public: the shape is checked again, then against the adapter.
+        FrameTile::new(opts.tile.width, opts.tile.height)?;
+        let lim = &ctx.limits;
+        let most = lim.max_compute_invocations_per_workgroup.min(lim.max_compute_workgroup_size_x);
+        if opts.tile.invocations() > most {
+            return Err(GpuError::Invalid(format!(
+                "frame tile {}: {} invocations a workgroup, this adapter allows at most {most}",
+                opts.tile.name(),
+                opts.tile.invocations()
+            )));
+        }
         let device = ctx.device.clone();
         let d = &device;
         let max_binding = ctx.max_binding_bytes();
@@ -399,7 +415,8 @@ impl Renderer {
             shared_colour(&light_colours(lights, ambient)).is_some(),
             ao_pick(&opts, &settings),
         );
-        let frame_pipeline = frame_pipeline(d, [&heap_layout, &scene_layout, &accum_layout], spec);
+        let frame_pipeline =
+            frame_pipeline(d, [&heap_layout, &scene_layout, &accum_layout], spec, opts.tile);
         let tonemap_pipeline = compute_pipeline(
             d,
             "tonemap",
@@ -805,6 +822,7 @@ impl Renderer {
                     &self.device,
                     [&self.heap_layout, &self.scene_layout, &self.accum_layout],
                     spec,
+                    self.opts.tile,
                 );
                 FramePipelines { spec, frame, count: None }
             }
@@ -983,8 +1001,8 @@ impl Renderer {
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &self.scene_group, &[]);
             pass.set_bind_group(2, &self.accum_group, &[(i as u64 * SLOT) as u32]);
-            let (tw, th) = FRAME_TILE;
-            pass.dispatch_workgroups(s.width.div_ceil(tw), s.height.div_ceil(th), 1);
+            let (x, y) = self.opts.tile.workgroups(s.width, s.height);
+            pass.dispatch_workgroups(x, y, 1);
         }
         self.frame_index += frames;
         let tm = GpuTonemap {
@@ -1058,7 +1076,7 @@ impl Renderer {
     /// On a device failure.
     pub fn count_rays(&mut self) -> Result<GpuRayCounters> {
         if self.current().count.is_none() {
-            let module = shaders::frame_module()
+            let module = shaders::frame_module_for(self.opts.tile)
                 .replace("override COUNT_RAYS: bool = false;", "override COUNT_RAYS: bool = true;");
             let count = compute_pipeline(
                 &self.device,
@@ -1085,8 +1103,8 @@ impl Renderer {
             pass.set_bind_group(0, &self.heap_group, &[]);
             pass.set_bind_group(1, &self.scene_group, &[]);
             pass.set_bind_group(2, &self.accum_group, &[0]);
-            let (tw, th) = FRAME_TILE;
-            pass.dispatch_workgroups(s.width.div_ceil(tw), s.height.div_ceil(th), 1);
+            let (x, y) = self.opts.tile.workgroups(s.width, s.height);
+            pass.dispatch_workgroups(x, y, 1);
         }
         self.queue.submit([enc.finish()]);
         let bytes = read_buffer(&self.device, &self.queue, &self.counters, self.counters.size())?;

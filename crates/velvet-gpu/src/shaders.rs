@@ -1,6 +1,8 @@
 //! The WGSL sources. WGSL has no includes: each pipeline's module is the concatenation of the
 //! files it needs, in dependency order.
 
+use crate::layout::FrameTile;
+
 /// Heap bindings and the material table.
 pub const HEAP: &str = include_str!("shaders/heap.wgsl");
 /// The seven lobe models.
@@ -28,7 +30,21 @@ pub fn trace_test_module() -> String {
 
 /// The frame pipeline's module (entry point `trace_frame`).
 pub fn frame_module() -> String {
-    [HEAP, LOBES, INTERP, SPMM, TRACE, FRAME].join("\n")
+    frame_module_for(FrameTile::DEFAULT)
+}
+
+/// The frame pipeline's module with workgroups of `tile` (`TILE_W`, `TILE_H` and the
+/// workgroup size written in).
+pub fn frame_module_for(tile: FrameTile) -> String {
+    let frame = FRAME
+        .replacen("const TILE_W: u32 = 16u;", &format!("const TILE_W: u32 = {}u;", tile.width), 1)
+        .replacen("const TILE_H: u32 = 8u;", &format!("const TILE_H: u32 = {}u;", tile.height), 1)
+        .replacen(
+            "@compute @workgroup_size(128)\nfn trace_frame",
+            &format!("@compute @workgroup_size({})\nfn trace_frame", tile.invocations()),
+            1,
+        );
+    [HEAP, LOBES, INTERP, SPMM, TRACE, &frame].join("\n")
 }
 
 /// The tone-mapping pipeline's module (entry point `tonemap`).
@@ -59,11 +75,15 @@ mod tests {
 
     #[test]
     fn the_frame_workgroup_is_one_tile_of_whole_warps() {
-        let module = parse(&frame_module());
-        let ep = module.entry_points.iter().find(|e| e.name == "trace_frame").unwrap();
-        let (w, h) = FRAME_TILE;
-        assert_eq!(ep.workgroup_size, [w * h, 1, 1]);
-        assert!(w % 8 == 0 && h % 4 == 0 && w * h <= 256, "{w} x {h}");
+        for (w, h) in [(16, 8), (8, 8), (8, 4), (32, 4), (16, 16), (32, 32)] {
+            let tile = FrameTile::new(w, h).unwrap();
+            let module = parse(&frame_module_for(tile));
+            let ep = module.entry_points.iter().find(|e| e.name == "trace_frame").unwrap();
+            assert_eq!(ep.workgroup_size, [w * h, 1, 1], "{w}x{h}");
+            let src = frame_module_for(tile);
+            assert!(src.contains(&format!("const TILE_W: u32 = {w}u;")), "{w}x{h}");
+            assert!(src.contains(&format!("const TILE_H: u32 = {h}u;")), "{w}x{h}");
+        }
     }
 
     #[test]
@@ -184,8 +204,8 @@ mod tests {
         assert_eq!(u(find(HEAP, "KIND_MIRROR")), MaterialKindId::Mirror as u32);
         assert_eq!(u(find(FRAME, "FRAME_AO")), FRAME_AO);
         assert_eq!(u(find(FRAME, "FRAME_JITTER")), FRAME_JITTER);
-        assert_eq!(u(find(FRAME, "TILE_W")), FRAME_TILE.0);
-        assert_eq!(u(find(FRAME, "TILE_H")), FRAME_TILE.1);
+        assert_eq!(u(find(FRAME, "TILE_W")), FrameTile::DEFAULT.width);
+        assert_eq!(u(find(FRAME, "TILE_H")), FrameTile::DEFAULT.height);
         assert_eq!(u(find(TRACE, "BVH_MAX_DEPTH")), velvet_scene::BVH_MAX_DEPTH as u32);
         let f = |s: String| -> f32 { s.parse().unwrap() };
         assert_eq!(f(find(LOBES, "COS_EPSILON")), velvet_brdf::lobe::COS_EPSILON);

@@ -214,6 +214,56 @@ fn the_ao_pick_is_compiled_in_only_with_ao() {
     assert_eq!(max_diff(&direct[0], &direct[1]), 0.0, "without AO the options render alike");
 }
 
+/// The frame kernel's tile changes which invocation shades a pixel, never what it computes:
+/// every tile renders the default tile's image bit for bit, on an image whose sides are no
+/// multiple of any tile's; a tile of a bad shape or past the adapter's limit is refused.
+#[test]
+fn every_frame_tile_renders_the_same_image() {
+    use velvet_gpu::FrameTile;
+    let Some(ctx) = context(&ContextOptions::default()) else { return };
+    let mut scene = BuiltinScene::Plane { tilt_deg: 25.0 }.scene(settings(24, 2)).unwrap();
+    scene.render.width = 37;
+    scene.render.height = 23;
+    scene.render.specular_depth = 1;
+    let g = SceneGeometry::build(&scene).unwrap();
+    let m = vec![spmm_slot("spmm0", &common::random_q8_scalar(22, 8, 18, 4))];
+    let render = |tile: FrameTile| {
+        let opts = RendererOptions { tile, ..Default::default() };
+        let mut r = scene_renderer(&ctx, &g, &m, &scene, opts);
+        r.render(2, false).unwrap();
+        r.read_linear().unwrap()
+    };
+    let reference = render(FrameTile::DEFAULT);
+    assert_eq!(reference.len(), 37 * 23);
+    assert!(reference.iter().flatten().all(|x| x.is_finite()), "finite");
+    let lit = reference.iter().filter(|p| p.iter().any(|&x| x > 0.0)).count();
+    assert!(lit > reference.len() / 2, "{lit} of {} pixels lit", reference.len());
+    for (w, h) in [(8, 8), (32, 4)] {
+        let img = render(FrameTile::new(w, h).unwrap());
+        assert_eq!(max_diff(&reference, &img), 0.0, "tile {w}x{h}");
+    }
+    for (tile, needle) in [
+        (FrameTile { width: 12, height: 8 }, "multiple of 8"),
+        (FrameTile { width: 64, height: 64 }, "at most"),
+    ] {
+        let opts = RendererOptions { tile, ..Default::default() };
+        let e = Renderer::new(
+            &ctx,
+            &g,
+            &m,
+            scene.camera,
+            &scene.lights,
+            scene.ambient,
+            scene.render,
+            opts,
+        )
+        .err()
+        .unwrap_or_else(|| panic!("tile {tile:?} accepted"))
+        .to_string();
+        assert!(e.contains("frame tile") && e.contains(needle), "{tile:?}: {e}");
+    }
+}
+
 #[test]
 fn ambient_occlusion_in_a_corner_converges_to_a_quarter() {
     let Some(ctx) = context(&ContextOptions::default()) else { return };

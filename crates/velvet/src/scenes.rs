@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use glam::Vec3;
 use velvet_btf::generate::MaterialKind;
-use velvet_gpu::{AoTaps, GpuBasis};
+use velvet_gpu::{AoTaps, FrameTile, GpuBasis};
 use velvet_scene::{
     BuiltinScene, Material, MaterialKind as SceneMaterialKind, RenderSettings, Scene,
 };
@@ -57,6 +57,18 @@ pub struct AoTapsArgs {
     /// with AO) or `9` (all, as for a point light).
     #[arg(long, default_value = "3", value_name = "3|9")]
     pub ao_taps: AoTaps,
+}
+
+/// The command-line option that picks the frame kernel's tile (`velvet render`, `view`,
+/// `bench`).
+#[derive(Clone, Copy, Debug, clap::Args)]
+pub struct TileArgs {
+    /// Pixels a workgroup of the frame kernel shades, WxH: the width a multiple of 8, the
+    /// height of 4 (each warp an 8 x 4 block), at most 1024 pixels and what the adapter
+    /// allows. The image is the same for every tile; only the speed differs (16x8 measured
+    /// fastest on an H100; other GPUs may prefer others).
+    #[arg(long, default_value = "16x8", value_name = "WxH")]
+    pub tile: FrameTile,
 }
 
 impl DemoArgs {

@@ -53,6 +53,8 @@ fn tiny_bench_writes_csv_json_and_charts() {
         "lights,features",
         "--gpu-basis",
         "u8",
+        "--tile",
+        "8x4",
         "-o",
         "out",
     ];
@@ -65,6 +67,7 @@ fn tiny_bench_writes_csv_json_and_charts() {
         serde_json::from_str(&std::fs::read_to_string(d.join("out/bench.json")).unwrap()).unwrap();
     assert_eq!(json["settings"]["sweeps"], json!(["lights", "features"]));
     assert_eq!(json["settings"]["gpu_basis"], "u8");
+    assert_eq!(json["settings"]["tile"], "8x4");
     assert_eq!(json["command_line"][1], "bench");
     assert!(json["adapter"]["name"].as_str().is_some_and(|n| !n.is_empty()));
     assert!(json["date_utc"].as_str().is_some_and(|t| t.len() == 20 && t.ends_with('Z')));
@@ -280,6 +283,9 @@ fn bad_options_are_refused_by_name() {
         (vec!["bench", "--gpu-basis", "f8"], "--gpu-basis"),
         (vec!["bench", "--rounds", "0"], "--rounds"),
         (vec!["bench", "--rounds", "17"], "--rounds"),
+        (vec!["bench", "--tile", "12x8"], "multiple of 8"),
+        (vec!["bench", "--tile", "64x32"], "at most 1024"),
+        (vec!["bench", "--tile", "16"], "WxH"),
     ] {
         let out = velvet(&args, d);
         assert!(!out.status.success(), "{args:?} should fail");

@@ -19,7 +19,7 @@ pub mod sweeps;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use velvet_gpu::{AoTaps, GpuBasis, GpuContext};
+use velvet_gpu::{AoTaps, FrameTile, GpuBasis, GpuContext};
 
 use crate::scenes::DemoCache;
 use record::{Adapter, Point, Record, Settings, Spread};
@@ -134,6 +134,8 @@ pub struct Options {
     pub gpu_basis: GpuBasis,
     /// SPMM residual taps of the ambient-occlusion direction.
     pub ao_taps: AoTaps,
+    /// Pixels a workgroup of the frame kernel shades.
+    pub tile: FrameTile,
     pub stream_mib: u64,
     pub eval_queries: u32,
     /// The heap's binding size cap, MiB, if lowered from the device's limit.
@@ -283,6 +285,7 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             material_size: opts.demo.size,
             gpu_basis: opts.gpu_basis.name().into(),
             ao_taps: opts.ao_taps.name().into(),
+            tile: opts.tile.name(),
             stream_mib: opts.stream_mib,
             eval_queries: opts.eval_queries,
             max_binding_mib: opts.max_binding_mib,

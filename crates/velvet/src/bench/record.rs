@@ -214,6 +214,10 @@ pub struct Settings {
     /// (records without this field read all 9).
     #[serde(default = "all_ao_taps")]
     pub ao_taps: String,
+    /// `--tile`: the pixels a workgroup of the frame kernel shades, `WxH` (records without
+    /// this field used 8x8).
+    #[serde(default = "eight_by_eight")]
+    pub tile: String,
     /// Requested streaming buffer of the roofline sweep, MiB.
     pub stream_mib: u64,
     /// Queries of the evaluation-kernel measurement of the roofline sweep.
@@ -233,6 +237,10 @@ fn stored_basis() -> String {
 
 fn all_ao_taps() -> String {
     "9".into()
+}
+
+fn eight_by_eight() -> String {
+    "8x8".into()
 }
 
 fn scene_layout() -> String {

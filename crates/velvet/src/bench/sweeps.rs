@@ -250,6 +250,7 @@ impl<'a> Runner<'a> {
         let opts = RendererOptions {
             basis: self.opts.gpu_basis,
             ao_taps: self.opts.ao_taps,
+            tile: self.opts.tile,
             ..Default::default()
         };
         Renderer::for_scene(self.ctx, prepared, opts)
@@ -718,6 +719,7 @@ impl<'a> Runner<'a> {
                         seed: 1,
                         basis: o.gpu_basis,
                         ao_taps: o.ao_taps,
+                        tile: o.tile,
                         ..Default::default()
                     },
                 };

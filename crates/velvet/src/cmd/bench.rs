@@ -7,7 +7,7 @@ use velvet_gpu::{ContextOptions, GpuContext};
 
 use crate::bench::{self, LightLayout, Options, Sweep};
 use crate::cmd::render::{gpu, parse_size};
-use crate::scenes::{AoTapsArgs, DemoArgs, GpuBasisArgs};
+use crate::scenes::{AoTapsArgs, DemoArgs, GpuBasisArgs, TileArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -57,6 +57,8 @@ pub struct Args {
     pub gpu: GpuBasisArgs,
     #[command(flatten)]
     pub ao: AoTapsArgs,
+    #[command(flatten)]
+    pub tile: TileArgs,
     /// Scenes of the lights and features sweeps: built-in names or scene files.
     #[arg(long, default_value = "cornell,plane,spheres:4,drape", value_name = "LIST")]
     pub scenes: String,
@@ -163,6 +165,7 @@ pub fn options(a: &Args) -> Result<Options> {
         demo: a.demo.cache(),
         gpu_basis: a.gpu.gpu_basis,
         ao_taps: a.ao.ao_taps,
+        tile: a.tile.tile,
         stream_mib: a.stream_mib.max(1),
         eval_queries: a.eval_queries.clamp(1, 65_535 * 64),
         max_binding_mib: a.max_binding_mib,

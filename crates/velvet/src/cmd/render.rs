@@ -9,7 +9,7 @@ use velvet_gpu::{
 };
 
 use crate::display::{parse_pair, write_image, write_png_rgba8};
-use crate::scenes::{AoTapsArgs, DemoArgs, DemoMaterials, GpuBasisArgs, load_scene};
+use crate::scenes::{AoTapsArgs, DemoArgs, DemoMaterials, GpuBasisArgs, TileArgs, load_scene};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -54,6 +54,8 @@ pub struct Args {
     pub gpu: GpuBasisArgs,
     #[command(flatten)]
     pub ao: AoTapsArgs,
+    #[command(flatten)]
+    pub tile: TileArgs,
     /// Random seed of the sample sequences.
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -120,6 +122,7 @@ pub fn run(a: Args) -> Result<()> {
             seed: a.seed,
             basis: a.gpu.gpu_basis,
             ao_taps: a.ao.ao_taps,
+            tile: a.tile.tile,
             ..Default::default()
         },
     )?;

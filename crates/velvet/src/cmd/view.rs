@@ -11,8 +11,8 @@ use velvet_viewer::{CompareMode, LoadedScene, ViewerOptions};
 
 use crate::cmd::render::parse_size;
 use crate::scenes::{
-    AoTapsArgs, DemoArgs, DemoCache, DemoMaterials, GpuBasisArgs, bind_demo_materials, is_builtin,
-    load_scene,
+    AoTapsArgs, DemoArgs, DemoCache, DemoMaterials, GpuBasisArgs, TileArgs, bind_demo_materials,
+    is_builtin, load_scene,
 };
 
 #[derive(Debug, clap::Args)]
@@ -35,6 +35,8 @@ pub struct Args {
     pub gpu: GpuBasisArgs,
     #[command(flatten)]
     pub ao: AoTapsArgs,
+    #[command(flatten)]
+    pub tile: TileArgs,
     /// Random seed of the sample sequences (as for `velvet render`).
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -123,6 +125,7 @@ pub fn run(a: Args) -> Result<()> {
             seed: a.seed,
             basis: a.gpu.gpu_basis,
             ao_taps: a.ao.ao_taps,
+            tile: a.tile.tile,
             ..Default::default()
         },
         screenshot_after: a.screenshot_after,
