@@ -216,7 +216,7 @@ fn the_ao_pick_is_compiled_in_only_with_ao() {
 
 /// The frame kernel's tile changes which invocation shades a pixel, never what it computes:
 /// every tile renders the default tile's image bit for bit, on an image whose sides are no
-/// multiple of any tile's; a tile of a bad shape or past the adapter's limit is refused.
+/// multiple of any tile's; a tile of a bad shape or of too many invocations is refused.
 #[test]
 fn every_frame_tile_renders_the_same_image() {
     use velvet_gpu::FrameTile;

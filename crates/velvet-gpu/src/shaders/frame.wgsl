@@ -283,7 +283,7 @@ fn shade_eval_pair(sh: Shade, wia_world: vec3f, wib_world: vec3f, two: bool, xa:
     return out;
 }
 
-// The frame's tile: a workgroup shades TILE_W x TILE_H pixels (`layout::FRAME_TILE`), each 32
+// The frame's tile: a workgroup shades TILE_W x TILE_H pixels (`layout::FrameTile`), each 32
 // invocations (a warp) an 8 x 4 block of it, the blocks row by row.
 const TILE_W: u32 = 16u;
 const TILE_H: u32 = 8u;
