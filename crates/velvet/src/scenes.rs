@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use glam::Vec3;
 use velvet_btf::generate::MaterialKind;
-use velvet_gpu::{AoTaps, FrameTile, GpuBasis};
+use velvet_gpu::{AoTaps, FrameTile, GpuBasis, RendererOptions};
 use velvet_scene::{
     BuiltinScene, Material, MaterialKind as SceneMaterialKind, RenderSettings, Scene,
 };
@@ -36,39 +36,41 @@ pub struct DemoArgs {
     pub cache: Option<PathBuf>,
 }
 
-/// The command-line option that picks how SPMM residual bases are stored on the GPU
-/// (`velvet render`, `view`, `bench`).
+/// The command-line options of the renderer (`velvet render`, `view`, `bench`): how SPMM
+/// residual bases are stored on the GPU, the ambient-occlusion direction's residual taps and
+/// the frame kernel's tile.
 #[derive(Clone, Copy, Debug, clap::Args)]
-pub struct GpuBasisArgs {
+pub struct RendererArgs {
     /// GPU residual basis: `stored` (the file's own: f16, f32 or 8-bit), `u8sq` (8-bit on the
     /// square curve, one scale per cluster and basis vector; half the bytes of f16 or less) or
     /// `u8` (the same on the linear curve).
     #[arg(long, default_value = "stored", value_name = "stored|u8sq|u8")]
     pub gpu_basis: GpuBasis,
-}
-
-/// The command-line option that picks the SPMM residual taps of the ambient-occlusion
-/// direction (`velvet render`, `view`, `bench`).
-#[derive(Clone, Copy, Debug, clap::Args)]
-pub struct AoTapsArgs {
     /// SPMM residual taps read for the ambient-occlusion direction: `3` (one light-side
     /// corner of the 9-tap interpolation, picked at random with its weight as probability: the
     /// same expected image, a little more noise per frame, fewer scattered reads; faster frames
     /// with AO) or `9` (all, as for a point light).
     #[arg(long, default_value = "3", value_name = "3|9")]
     pub ao_taps: AoTaps,
-}
-
-/// The command-line option that picks the frame kernel's tile (`velvet render`, `view`,
-/// `bench`).
-#[derive(Clone, Copy, Debug, clap::Args)]
-pub struct TileArgs {
     /// Pixels a workgroup of the frame kernel shades, WxH: the width a multiple of 8, the
     /// height of 4 (each warp an 8 x 4 block), at most 1024 pixels and what the adapter
     /// allows. The image is the same for every tile; only the speed differs (16x8 measured
     /// fastest on an H100; other GPUs may prefer others).
     #[arg(long, default_value = "16x8", value_name = "WxH")]
     pub tile: FrameTile,
+}
+
+impl RendererArgs {
+    /// The renderer options these name, with sample sequences of `seed`.
+    pub fn options(&self, seed: u32) -> RendererOptions {
+        RendererOptions {
+            seed,
+            basis: self.gpu_basis,
+            ao_taps: self.ao_taps,
+            tile: self.tile,
+            ..Default::default()
+        }
+    }
 }
 
 impl DemoArgs {

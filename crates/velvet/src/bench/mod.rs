@@ -19,7 +19,7 @@ pub mod sweeps;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use velvet_gpu::{AoTaps, FrameTile, GpuBasis, GpuContext};
+use velvet_gpu::{GpuContext, RendererOptions};
 
 use crate::scenes::DemoCache;
 use record::{Adapter, Point, Record, Settings, Spread};
@@ -130,12 +130,9 @@ pub struct Options {
     pub resolutions: Vec<(u32, u32)>,
     pub placeholders: bool,
     pub demo: DemoCache,
-    /// How SPMM residual bases are stored on the GPU.
-    pub gpu_basis: GpuBasis,
-    /// SPMM residual taps of the ambient-occlusion direction.
-    pub ao_taps: AoTaps,
-    /// Pixels a workgroup of the frame kernel shades.
-    pub tile: FrameTile,
+    /// The renderers' options: GPU residual basis, the AO direction's taps, the frame tile
+    /// (the seed 1 of `velvet render`'s default).
+    pub renderer: RendererOptions,
     pub stream_mib: u64,
     pub eval_queries: u32,
     /// The heap's binding size cap, MiB, if lowered from the device's limit.
@@ -283,9 +280,9 @@ pub fn run(ctx: &GpuContext, opts: &Options) -> Result<Record> {
             resolutions: opts.resolutions.iter().map(|&(w, h)| [w, h]).collect(),
             placeholders: opts.placeholders,
             material_size: opts.demo.size,
-            gpu_basis: opts.gpu_basis.name().into(),
-            ao_taps: opts.ao_taps.name().into(),
-            tile: opts.tile.name(),
+            gpu_basis: opts.renderer.basis.name().into(),
+            ao_taps: opts.renderer.ao_taps.name().into(),
+            tile: opts.renderer.tile.name(),
             stream_mib: opts.stream_mib,
             eval_queries: opts.eval_queries,
             max_binding_mib: opts.max_binding_mib,
@@ -328,14 +325,16 @@ pub fn fastest_rounds(rounds: Vec<Vec<Point>>) -> Result<Vec<Point>> {
     if rest.is_empty() {
         return Ok(first);
     }
+    // Every round as long as the first: each yields its i-th point at step i.
+    let mut rest: Vec<std::vec::IntoIter<Point>> = rest.into_iter().map(Vec::into_iter).collect();
     let median = |p: &Point| {
         p.gpu_ms.as_ref().or(p.wall_ms.as_ref()).map(|g| g.median).filter(|m| m.is_finite())
     };
     let mut out = Vec::with_capacity(first.len());
     for (i, p) in first.into_iter().enumerate() {
         let mut all = vec![p];
-        for (r, round) in rest.iter().enumerate() {
-            let q = &round[i];
+        for (r, round) in rest.iter_mut().enumerate() {
+            let q = round.next().expect("the rounds have the same length (checked above)");
             let a = &all[0];
             if (&q.sweep, &q.scene, &q.label, q.width, q.height)
                 != (&a.sweep, &a.scene, &a.label, a.width, a.height)
@@ -352,7 +351,7 @@ pub fn fastest_rounds(rounds: Vec<Vec<Point>>) -> Result<Vec<Point>> {
                     a.label
                 );
             }
-            all.push(q.clone());
+            all.push(q);
         }
         let measured: Vec<(usize, f64)> =
             all.iter().enumerate().filter_map(|(k, p)| median(p).map(|m| (k, m))).collect();

@@ -186,9 +186,9 @@ pub fn roofline(runner: &mut Runner<'_>, size: (u32, u32)) -> Result<Roofline> {
         for kind in DEMO_MATERIALS {
             let (spmm, _) = o.demo.files(kind, false)?;
             let model = runner.cache.spmm(kind.name(), &spmm)?;
-            let stats = SpmmStats::of(&model, o.gpu_basis)?;
+            let stats = SpmmStats::of(&model, o.renderer.basis)?;
             eprintln!("roofline: evaluation kernel on {}", kind.name());
-            let rate = eval_kernel_rate(ctx, kind.name(), model, o.gpu_basis, o.eval_queries)?;
+            let rate = eval_kernel_rate(ctx, kind.name(), model, o.renderer.basis, o.eval_queries)?;
             inverse_rates.push(1.0 / rate);
             materials.push(material_cost(kind.name(), &stats, gbs, gflops, Some(rate)));
             all_stats.push(stats);

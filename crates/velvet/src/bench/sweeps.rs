@@ -9,8 +9,7 @@ use serde_json::{Value, json};
 use velvet_btf::generate::MaterialKind;
 use velvet_gpu::material::max_components;
 use velvet_gpu::{
-    GpuContext, MaterialCache, MaterialData, PreparedScene, Renderer, RendererOptions,
-    ResolvedMaterial,
+    GpuContext, MaterialCache, MaterialData, PreparedScene, Renderer, ResolvedMaterial,
 };
 use velvet_scene::{
     BuiltinScene, Material, MeshInstance, MeshSource, PointLight, RenderSettings, Scene, Shape,
@@ -247,13 +246,7 @@ impl<'a> Runner<'a> {
     }
 
     fn renderer(&self, prepared: &PreparedScene) -> velvet_gpu::Result<Renderer> {
-        let opts = RendererOptions {
-            basis: self.opts.gpu_basis,
-            ao_taps: self.opts.ao_taps,
-            tile: self.opts.tile,
-            ..Default::default()
-        };
-        Renderer::for_scene(self.ctx, prepared, opts)
+        Renderer::for_scene(self.ctx, prepared, self.opts.renderer)
     }
 
     /// Records a point that could not be measured.
@@ -715,13 +708,7 @@ impl<'a> Runner<'a> {
                     warmup: o.warmup.max(4),
                     redraws: o.frames.max(8),
                     interface: mode,
-                    renderer: RendererOptions {
-                        seed: 1,
-                        basis: o.gpu_basis,
-                        ao_taps: o.ao_taps,
-                        tile: o.tile,
-                        ..Default::default()
-                    },
+                    renderer: o.renderer,
                 };
                 let t = headless::measure(self.ctx, loaded, prepared.clone(), &hopts)?;
                 let wall = Spread::of(&t.frame_ms());

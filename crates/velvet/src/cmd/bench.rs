@@ -7,7 +7,7 @@ use velvet_gpu::{ContextOptions, GpuContext};
 
 use crate::bench::{self, LightLayout, Options, Sweep};
 use crate::cmd::render::{gpu, parse_size};
-use crate::scenes::{AoTapsArgs, DemoArgs, GpuBasisArgs, TileArgs};
+use crate::scenes::{DemoArgs, RendererArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -54,11 +54,7 @@ pub struct Args {
     #[command(flatten)]
     pub demo: DemoArgs,
     #[command(flatten)]
-    pub gpu: GpuBasisArgs,
-    #[command(flatten)]
-    pub ao: AoTapsArgs,
-    #[command(flatten)]
-    pub tile: TileArgs,
+    pub renderer: RendererArgs,
     /// Scenes of the lights and features sweeps: built-in names or scene files.
     #[arg(long, default_value = "cornell,plane,spheres:4,drape", value_name = "LIST")]
     pub scenes: String,
@@ -163,9 +159,7 @@ pub fn options(a: &Args) -> Result<Options> {
         resolutions: sizes(&a.resolutions, "--resolutions")?,
         placeholders: a.placeholders,
         demo: a.demo.cache(),
-        gpu_basis: a.gpu.gpu_basis,
-        ao_taps: a.ao.ao_taps,
-        tile: a.tile.tile,
+        renderer: a.renderer.options(1),
         stream_mib: a.stream_mib.max(1),
         eval_queries: a.eval_queries.clamp(1, 65_535 * 64),
         max_binding_mib: a.max_binding_mib,

@@ -4,12 +4,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use velvet_gpu::{
-    ContextOptions, GpuContext, MaterialCache, PreparedScene, Renderer, RendererOptions,
-};
+use velvet_gpu::{ContextOptions, GpuContext, MaterialCache, PreparedScene, Renderer};
 
 use crate::display::{parse_pair, write_image, write_png_rgba8};
-use crate::scenes::{AoTapsArgs, DemoArgs, DemoMaterials, GpuBasisArgs, TileArgs, load_scene};
+use crate::scenes::{DemoArgs, DemoMaterials, RendererArgs, load_scene};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -51,11 +49,7 @@ pub struct Args {
     #[command(flatten)]
     pub demo: DemoArgs,
     #[command(flatten)]
-    pub gpu: GpuBasisArgs,
-    #[command(flatten)]
-    pub ao: AoTapsArgs,
-    #[command(flatten)]
-    pub tile: TileArgs,
+    pub renderer: RendererArgs,
     /// Random seed of the sample sequences.
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -115,17 +109,7 @@ pub fn run(a: Args) -> Result<()> {
     let ctx = gpu(a.adapter.clone())?;
     let t0 = Instant::now();
     let prepared = PreparedScene::new(scene, &mut MaterialCache::new())?;
-    let mut renderer = Renderer::for_scene(
-        &ctx,
-        &prepared,
-        RendererOptions {
-            seed: a.seed,
-            basis: a.gpu.gpu_basis,
-            ao_taps: a.ao.ao_taps,
-            tile: a.tile.tile,
-            ..Default::default()
-        },
-    )?;
+    let mut renderer = Renderer::for_scene(&ctx, &prepared, a.renderer.options(a.seed))?;
     let setup = t0.elapsed();
     let times = renderer.render(settings.frames, ctx.timestamps)?;
     let rgba = renderer.read_rgba8()?;

@@ -4,15 +4,13 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::Result;
-use velvet_gpu::RendererOptions;
 use velvet_scene::RenderSettings;
 use velvet_viewer::settings::{ViewerSettings, default_path};
 use velvet_viewer::{CompareMode, LoadedScene, ViewerOptions};
 
 use crate::cmd::render::parse_size;
 use crate::scenes::{
-    AoTapsArgs, DemoArgs, DemoCache, DemoMaterials, GpuBasisArgs, TileArgs, bind_demo_materials,
-    is_builtin, load_scene,
+    DemoArgs, DemoCache, DemoMaterials, RendererArgs, bind_demo_materials, is_builtin, load_scene,
 };
 
 #[derive(Debug, clap::Args)]
@@ -32,11 +30,7 @@ pub struct Args {
     #[command(flatten)]
     pub demo: DemoArgs,
     #[command(flatten)]
-    pub gpu: GpuBasisArgs,
-    #[command(flatten)]
-    pub ao: AoTapsArgs,
-    #[command(flatten)]
-    pub tile: TileArgs,
+    pub renderer: RendererArgs,
     /// Random seed of the sample sequences (as for `velvet render`).
     #[arg(long, default_value_t = 1)]
     pub seed: u32,
@@ -121,13 +115,7 @@ pub fn run(a: Args) -> Result<()> {
     let opts = ViewerOptions {
         size: a.size.is_some().then_some(size),
         adapter: a.adapter,
-        renderer: RendererOptions {
-            seed: a.seed,
-            basis: a.gpu.gpu_basis,
-            ao_taps: a.ao.ao_taps,
-            tile: a.tile.tile,
-            ..Default::default()
-        },
+        renderer: a.renderer.options(a.seed),
         screenshot_after: a.screenshot_after,
         screenshot: a.screenshot,
         exit_after_screenshot: a.exit,
