@@ -701,18 +701,34 @@ pub fn read_header(path: impl AsRef<Path>) -> Result<SpmmHeader> {
     })
 }
 
-/// Fill `h` from the start of the file, with a format error if the file is shorter.
+/// Fill `h` from the start of the file, with a format error if the file is shorter: "not an
+/// .spmm file" where its first bytes are not the magic's, "truncated" where they are.
 fn read_prefix(path: &Path, f: &mut std::fs::File, h: &mut [u8], len: u64) -> Result<()> {
     if len < h.len() as u64 {
-        return Err(SpmmError::format(
-            path,
-            len,
-            format!(
-                "truncated: the file is {len} bytes, shorter than the {HEADER_BYTES}-byte header"
-            ),
-        ));
+        let have = &mut h[..len as usize];
+        f.read_exact(have).map_err(|e| SpmmError::io(path, e))?;
+        return Err(short_file(path, have));
     }
     f.read_exact(h).map_err(|e| SpmmError::io(path, e))
+}
+
+/// The error of a file of `bytes` (shorter than the header): a wrong magic where the bytes it
+/// has are not the magic's first ones, else truncation.
+fn short_file(path: &Path, bytes: &[u8]) -> SpmmError {
+    let m = bytes.len().min(MAGIC.len());
+    if bytes[..m] != MAGIC[..m] {
+        return SpmmError::format(
+            path,
+            0,
+            format!("not an .spmm file (magic {:02x?}, expected {MAGIC:02x?})", &bytes[..m]),
+        );
+    }
+    let len = bytes.len();
+    SpmmError::format(
+        path,
+        len as u64,
+        format!("truncated: the file is {len} bytes, shorter than the {HEADER_BYTES}-byte header"),
+    )
 }
 
 /// Read a `.spmm` file, validating everything (see the module documentation).
@@ -735,13 +751,7 @@ pub fn from_bytes(path: impl AsRef<Path>, bytes: &[u8]) -> Result<Spmm> {
     let path = path.as_ref();
     let len = bytes.len() as u64;
     if len < HEADER_BYTES {
-        return Err(SpmmError::format(
-            path,
-            len,
-            format!(
-                "truncated: the file is {len} bytes, shorter than the {HEADER_BYTES}-byte header"
-            ),
-        ));
+        return Err(short_file(path, bytes));
     }
     let l = parse_header(path, &bytes[..HEADER_BYTES as usize], len)?;
     from_bytes_checked(path, bytes, l)
@@ -1237,6 +1247,21 @@ mod tests {
                     assert!(matches!(read_header(&path), Err(SpmmError::Format { .. })), "{n}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn a_short_file_of_other_bytes_is_not_an_spmm() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("other.spmm");
+        for bytes in [&b"VSPMX"[..], &b"PK\x03\x04 a zip"[..], &[0x5a; 64][..]] {
+            let (off, msg) = format_error(from_bytes("x", bytes));
+            assert!(msg.contains("not an .spmm file"), "{bytes:?}: {msg}");
+            assert_eq!(off, 0);
+            std::fs::write(&path, bytes).unwrap();
+            let e = read(&path).unwrap_err().to_string();
+            assert!(e.contains("other.spmm") && e.contains("not an .spmm file"), "{e}");
+            assert!(matches!(read_header(&path), Err(SpmmError::Format { offset: 0, .. })));
         }
     }
 

@@ -89,6 +89,27 @@ fn generate_info_sample_export() {
     assert!(!e.contains("panicked"), "{e}");
     let e = fails(&["info", "missing.vbtf"], d);
     assert!(e.contains("missing.vbtf"), "{e}");
+    // A damaged .vbtf or .spmm is reported against its own format, not as an unknown Bonn file.
+    std::fs::write(d.join("noise.vbtf"), [0x5au8; 64]).unwrap();
+    let e = fails(&["info", "noise.vbtf"], d);
+    assert!(e.contains("noise.vbtf") && e.contains("not a .vbtf file"), "{e}");
+    assert!(!e.contains("Bonn"), "{e}");
+    std::fs::write(d.join("cut.spmm"), b"VSPMM").unwrap();
+    std::fs::write(d.join("noise.spmm"), [0x5au8; 64]).unwrap();
+    for f in ["cut.spmm", "noise.spmm"] {
+        for args in
+            [&["info", f][..], &["sample", f, "--texel", "0,0", "--light", "0", "--view", "0"]]
+        {
+            let e = fails(args, d);
+            assert!(e.contains(f) && !e.contains("Bonn") && !e.contains("panicked"), "{e}");
+        }
+    }
+    let e = fails(&["info", "noise.spmm"], d);
+    assert!(e.contains("not an .spmm file"), "{e}");
+    // A model where a BTF is wanted.
+    std::fs::write(d.join("model.spmm"), velvet_spmm::format::MAGIC).unwrap();
+    let e = fails(&["fit", "model.spmm", "-o", "x.spmm"], d);
+    assert!(e.contains("an SPMM model, not a BTF"), "{e}");
 }
 
 #[test]

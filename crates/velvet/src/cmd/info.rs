@@ -276,11 +276,9 @@ pub fn run(a: Args) -> Result<()> {
     }
     let file = a.file.clone().expect("clap requires a file without --adapters");
     let a = ResolvedArgs { file, no_stats: a.no_stats, json: a.json };
-    if super::is_vbtf(&a.file) {
-        info_vbtf(&a)
-    } else if super::is_spmm(&a.file) {
-        info_spmm(&a)
-    } else {
-        info_bonn(&a)
+    match super::file_kind(&a.file) {
+        super::FileKind::Vbtf => info_vbtf(&a),
+        super::FileKind::Spmm => info_spmm(&a),
+        super::FileKind::Bonn => info_bonn(&a),
     }
 }

@@ -14,12 +14,44 @@ pub mod view;
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use velvet_btf::Btf;
+
+/// Which reader a file goes to: by its magic, else by its extension, so that a damaged or
+/// truncated `.vbtf` or `.spmm` is reported against its own format rather than as an unknown
+/// Bonn file; anything else goes to the Bonn reader (a `.btf` file, a zip archive or a folder).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FileKind {
+    Vbtf,
+    Spmm,
+    Bonn,
+}
+
+pub fn file_kind(path: &Path) -> FileKind {
+    if is_vbtf(path) {
+        return FileKind::Vbtf;
+    }
+    if is_spmm(path) {
+        return FileKind::Spmm;
+    }
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("vbtf") => FileKind::Vbtf,
+        Some("spmm") => FileKind::Spmm,
+        _ => FileKind::Bonn,
+    }
+}
 
 /// Read a BTF from any format Velvet reads: `.vbtf`, or a Bonn file / archive / folder.
 pub fn load_btf(path: &Path) -> Result<Btf> {
-    if is_vbtf(path) {
+    if is_spmm(path) {
+        bail!(
+            "{}: an SPMM model, not a BTF: give a BTF here (.vbtf, or a Bonn .btf file, zip \
+             archive or folder of images)",
+            path.display()
+        );
+    }
+    if file_kind(path) == FileKind::Vbtf {
         return velvet_btf::vbtf::read(path).map_err(Into::into);
     }
     let opts = velvet_btf::bonn::ImportOptions::default();
@@ -27,12 +59,12 @@ pub fn load_btf(path: &Path) -> Result<Btf> {
 }
 
 /// Whether `path` starts with the `.vbtf` magic.
-pub fn is_vbtf(path: &Path) -> bool {
+fn is_vbtf(path: &Path) -> bool {
     starts_with(path, &velvet_btf::vbtf::MAGIC)
 }
 
 /// Whether `path` starts with the `.spmm` magic.
-pub fn is_spmm(path: &Path) -> bool {
+fn is_spmm(path: &Path) -> bool {
     starts_with(path, velvet_spmm::format::MAGIC)
 }
 

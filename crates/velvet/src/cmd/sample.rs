@@ -86,7 +86,7 @@ pub fn run(a: Args) -> Result<()> {
         }
         Ok(y as usize * w as usize + x as usize)
     };
-    let value = if super::is_spmm(&a.file) {
+    let value = if super::file_kind(&a.file) == super::FileKind::Spmm {
         let spmm = velvet_spmm::format::read(&a.file)?;
         let t = check(spmm.width(), spmm.height(), spmm.views().len(), spmm.lights().len())?;
         match query {
