@@ -184,6 +184,13 @@ pub fn load_scene(
     }
     let path = Path::new(spec);
     if !path.exists() {
+        // Something that looks like a path is a missing file; a bare word, a misspelt scene.
+        if path.extension().is_some() || spec.contains(std::path::MAIN_SEPARATOR) {
+            anyhow::bail!(
+                "{spec}: no such scene file (or a built-in scene: one of {})",
+                velvet_scene::BUILTIN_SCENES.join(", ")
+            );
+        }
         anyhow::bail!(
             "`{spec}` is neither a scene file nor a built-in scene (one of: {})",
             velvet_scene::BUILTIN_SCENES.join(", ")
@@ -191,4 +198,25 @@ pub fn load_scene(
     }
     let scene = Scene::from_file(path)?;
     Ok((scene, None))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_scene_file_and_a_misspelt_scene_are_told_apart() {
+        let cache = DemoCache { dir: PathBuf::from("/nonexistent/velvet-cache"), size: 8 };
+        let load = |spec: &str| {
+            load_scene(spec, RenderSettings::default(), &cache, DemoMaterials::Placeholders)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string()
+        };
+        let e = load("scenes/nothere.toml");
+        assert!(e.contains("scenes/nothere.toml: no such scene file"), "{e}");
+        let e = load("cornel");
+        assert!(e.contains("`cornel` is neither a scene file nor a built-in scene"), "{e}");
+        assert!(e.contains("cornell"), "{e}");
+    }
 }
