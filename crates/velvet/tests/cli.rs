@@ -109,7 +109,7 @@ fn generate_info_sample_export() {
     // A model where a BTF is wanted.
     std::fs::write(d.join("model.spmm"), velvet_spmm::format::MAGIC).unwrap();
     let e = fails(&["fit", "model.spmm", "-o", "x.spmm"], d);
-    assert!(e.contains("an SPMM model, not a BTF"), "{e}");
+    assert!(e.contains("an .spmm file (an SPMM model), not a BTF"), "{e}");
 }
 
 #[test]
@@ -262,9 +262,12 @@ fn export_and_import_bonn_formats() {
         d,
     );
     ok(&["import", "wp.btf", "-o", "wp-btf.vbtf"], d);
+    // The content decides, not the name: a Bonn file named like Velvet's own formats.
+    std::fs::copy(d.join("wp.btf"), d.join("wp-named.spmm")).unwrap();
+    std::fs::copy(d.join("wp.zip"), d.join("wp-named.vbtf")).unwrap();
     let orig =
         rgb(&ok(&["sample", "wp.vbtf", "--texel", "1,1", "--light", "30", "--view", "12"], d));
-    for f in ["wp-back.vbtf", "wp.zip", "wp.btf"] {
+    for f in ["wp-back.vbtf", "wp.zip", "wp.btf", "wp-named.spmm", "wp-named.vbtf"] {
         let v = rgb(&ok(&["sample", f, "--texel", "1,1", "--light", "30", "--view", "12"], d));
         for c in 0..3 {
             assert!((v[c] - orig[c]).abs() < 2e-3 + 0.01 * orig[c], "{f}: {v:?} vs {orig:?}");
