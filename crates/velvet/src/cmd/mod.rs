@@ -28,6 +28,8 @@ pub enum FileKind {
     Bonn,
 }
 
+/// The [`FileKind`] of `path`: its first 8 bytes read once, and the Bonn formats' detection
+/// only for a file named `.vbtf` or `.spmm` without its format's magic.
 pub fn file_kind(path: &Path) -> FileKind {
     use std::io::Read;
     let mut magic = [0u8; 8];
@@ -50,7 +52,12 @@ pub fn file_kind(path: &Path) -> FileKind {
 
 /// Read a BTF from any format Velvet reads: `.vbtf`, or a Bonn file / archive / folder.
 pub fn load_btf(path: &Path) -> Result<Btf> {
-    match file_kind(path) {
+    load_btf_as(path, file_kind(path))
+}
+
+/// [`load_btf`] for a file whose [`file_kind`] the caller has already found.
+pub fn load_btf_as(path: &Path, kind: FileKind) -> Result<Btf> {
+    match kind {
         FileKind::Vbtf => velvet_btf::vbtf::read(path).map_err(Into::into),
         FileKind::Spmm => bail!(
             "{}: an .spmm file (an SPMM model), not a BTF: give a BTF here (.vbtf, or a Bonn \

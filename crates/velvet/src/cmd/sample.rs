@@ -86,7 +86,8 @@ pub fn run(a: Args) -> Result<()> {
         }
         Ok(y as usize * w as usize + x as usize)
     };
-    let value = if super::file_kind(&a.file) == super::FileKind::Spmm {
+    let kind = super::file_kind(&a.file);
+    let value = if kind == super::FileKind::Spmm {
         let spmm = velvet_spmm::format::read(&a.file)?;
         let t = check(spmm.width(), spmm.height(), spmm.views().len(), spmm.lights().len())?;
         match query {
@@ -102,7 +103,7 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
     } else {
-        let btf = super::load_btf(&a.file)?;
+        let btf = super::load_btf_as(&a.file, kind)?;
         let t = check(btf.width(), btf.height(), btf.n_views(), btf.n_lights())?;
         match query {
             Query::Captured { view, light } => btf.get(t, view, light),
